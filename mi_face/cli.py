@@ -1,0 +1,185 @@
+"""The `mi-face` command line: parses arguments, calls the API, prints. No logic of its own.
+
+Every user mistake raises a `MiFaceError`, printed here as one line with a non-zero exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import ConfigError, MiFaceError
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=1))
+
+
+def cmd_doctor(args) -> int:
+    from .doctor import format_report, report
+
+    r = report()
+    _print_json(r) if args.json else print(format_report(r))
+    return 0 if r["ok"] else 3
+
+
+def cmd_model_import(args) -> int:
+    from .model.importers import import_model
+
+    model = import_model(args.format, args.path, landmarks=args.landmarks,
+                         blendshapes=args.blendshapes, units=args.units, area=args.area)
+    model.save(args.output)
+    info = model.info()
+    if args.json:
+        _print_json({"output": str(args.output), **info})
+    else:
+        print(f"wrote {args.output}: {info['vertices']} vertices, {info['triangles']} triangles, "
+              f"{info['identity_modes']}/{info['expression_modes']}/{info['albedo_modes']} "
+              f"identity/expression/albedo modes (from {info['source_units']})")
+        if not model.landmarks_defined.all():
+            print(f"note: {int((~model.landmarks_defined).sum())} of 68 landmarks undefined; "
+                  "pass --landmarks FILE to define them")
+    return 0
+
+
+def cmd_model_info(args) -> int:
+    from .model.importers import load_model
+
+    info = load_model(args.model).info()
+    if args.json:
+        _print_json(info)
+        return 0
+    for k, v in info.items():
+        if k == "landmarks":
+            v = f"{sum(i >= 0 for i in v)} of 68 defined"
+        elif k == "expression_names":
+            v = ", ".join(v) if len(v) <= 12 else ", ".join(v[:12]) + f", ... ({len(v)})"
+        print(f"{k:>20}: {v}")
+    return 0
+
+
+def _code_for(model, args):
+    import numpy as np
+
+    layout = model.layout()
+    code = layout.load(args.code) if args.code else layout.default()
+    if args.yaw is not None:
+        code.rotation = code.rotation + np.radians([0.0, args.yaw, 0.0])
+    return code
+
+
+def cmd_render(args) -> int:
+    from .camera import Camera
+    from .data.images import write_image
+    from .demo import _exposed
+    from .model.importers import load_model
+
+    if args.spp < 1 or args.max_depth < 1:
+        raise ConfigError("--spp and --max-depth must be at least 1")
+    model = load_model(args.model)
+    code = _code_for(model, args)
+    camera = Camera.from_fov(args.size, args.size, fov_y_deg=args.fov)
+    from .integrators import path
+
+    env = (path.Environment.from_file(args.envmap, scale=args.envmap_scale)
+           if args.envmap else None)
+    img = path.render(path.face_scene(model, code, camera, env, spp=args.spp,
+                                      max_depth=args.max_depth))
+    out = Path(args.output)
+    targets = [out] if out.suffix else [out.with_suffix(".exr"), out.with_suffix(".png")]
+    for t in targets:
+        write_image(t, _exposed(img) if t.suffix.lower() == ".png" and args.expose else img)
+    print("wrote " + ", ".join(map(str, targets)))
+    return 0
+
+
+def cmd_model_export(args) -> int:
+    from .model.importers import load_model
+
+    model = load_model(args.model)
+    code = _code_for(model, args)
+    V = model.shape(code.alpha, code.delta)
+    model.export_mesh(args.output, V, model.albedo(code.beta))
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run
+
+    run(args.output, size=args.size, spp=args.spp, n_samples=args.samples, seed=args.seed)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mi-face", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("doctor", help="report versions, LLVM, variant, threads, data")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_doctor)
+
+    m = sub.add_parser("model", help="import, inspect and export face models")
+    msub = m.add_subparsers(dest="model_command", required=True)
+    mi_ = msub.add_parser("import", help="convert a face model to mi_face's .npz")
+    mi_.add_argument("format", choices=["ict", "bfm2009", "bfm2017", "flame", "sfm"])
+    mi_.add_argument("path", help="model file or folder")
+    mi_.add_argument("-o", "--output", required=True, type=Path)
+    mi_.add_argument("--landmarks", help="landmark index file (BFM, FLAME, SFM)")
+    mi_.add_argument("--blendshapes", help="eos expression blendshapes .bin (SFM)")
+    mi_.add_argument("--units", choices=["mm", "cm", "m", "um"], help="override unit detection")
+    mi_.add_argument("--area", choices=["full", "narrow"], help="ICT: keep only a face area")
+    mi_.add_argument("--json", action="store_true")
+    mi_.set_defaults(func=cmd_model_import)
+    mn = msub.add_parser("info", help="counts, units and landmarks of a model")
+    mn.add_argument("model", help="builtin, ict, or an mi_face .npz")
+    mn.add_argument("--json", action="store_true")
+    mn.set_defaults(func=cmd_model_info)
+    me = msub.add_parser("export", help="write a face of the model as PLY/OBJ")
+    me.add_argument("model", help="builtin, ict, or an mi_face .npz")
+    me.add_argument("-o", "--output", required=True)
+    me.add_argument("--code", help="code JSON (default: the mean face)")
+    me.add_argument("--yaw", type=float, help=argparse.SUPPRESS)
+    me.set_defaults(func=cmd_model_export)
+
+    r = sub.add_parser("render", help="render a model + code")
+    r.add_argument("--model", default="builtin", help="builtin, ict, or an mi_face .npz")
+    r.add_argument("--code", help="code JSON (default: the mean face, frontal)")
+    r.add_argument("--integrator", choices=["path"], default="path")
+    r.add_argument("--size", type=int, default=256)
+    r.add_argument("--fov", type=float, default=25.0, help="vertical field of view (degrees)")
+    r.add_argument("--spp", type=int, default=64)
+    r.add_argument("--max-depth", type=int, default=8)
+    r.add_argument("--envmap", help="HDR/EXR environment map (default: the code's SH light)")
+    r.add_argument("--envmap-scale", type=float, default=1.0)
+    r.add_argument("--yaw", type=float, help="extra yaw in degrees")
+    r.add_argument("--expose", action="store_true", help="auto-expose the PNG")
+    r.add_argument("-o", "--output", required=True, help="OUT.exr, OUT.png, or OUT for both")
+    r.set_defaults(func=cmd_render)
+
+    dm = sub.add_parser("demo", help="render and export the built-in face model")
+    dm.add_argument("-o", "--output", default="demo_out")
+    dm.add_argument("--size", type=int, default=256)
+    dm.add_argument("--spp", type=int, default=64)
+    dm.add_argument("--samples", type=int, default=3)
+    dm.add_argument("--seed", type=int, default=0)
+    dm.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MiFaceError as e:
+        print(f"mi-face: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("mi-face: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

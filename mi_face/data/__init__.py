@@ -1,0 +1,1 @@
+"""Image I/O, colour conversion and datasets."""

@@ -1,0 +1,90 @@
+"""The main job on built-in defaults: render and export the built-in face model.
+
+Path-traced renders (Mitsuba) of the mean face and of random faces from the model's prior,
+under a real HDR environment map when the shared data is present (else the code's SH light),
+with meshes (PLY, OBJ), codes (JSON) and images (EXR linear, PNG sRGB) in the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera
+from .fileio import atomic_write_text
+from .resources import shared_data_dir
+
+DEFAULT_ENVMAP = "studio_small_03_1k.hdr"
+
+
+def default_environment():
+    """The studio HDR map from the shared data, or None (then the code's SH light is used)."""
+    from .integrators.path import Environment
+
+    data = shared_data_dir()
+    if data is None or not (data / "envmaps" / DEFAULT_ENVMAP).is_file():
+        return None
+    return Environment.from_file(data / "envmaps" / DEFAULT_ENVMAP)
+
+
+def demo_codes(model, n_samples: int, seed: int):
+    """The mean face (frontal) and `n_samples` prior samples at varied yaw."""
+    layout = model.layout()
+    rng = np.random.default_rng(seed)
+    codes = [("mean", layout.default())]
+    for i in range(n_samples):
+        c = layout.default()
+        c.alpha, c.delta, c.beta = model.sample(rng, scale=1.0, expression_scale=0.5)
+        c.rotation = np.radians([rng.uniform(-8, 8), rng.uniform(-35, 35), rng.uniform(-5, 5)])
+        codes.append((f"sample{i}", c))
+    return codes
+
+
+def run(out_dir, size: int = 256, spp: int = 64, n_samples: int = 3, seed: int = 0,
+        progress=print) -> dict:
+    """Render and export; returns a summary (also written as summary.json)."""
+    from .data.images import write_exr, write_png
+    from .integrators import path
+    from .model.builtin import builtin_model
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    model = builtin_model()
+    progress(f"model: {model.name}, {model.n_vertices} vertices, {model.n_id}/{model.n_exp}/"
+             f"{model.n_alb} modes ({time.perf_counter() - t0:.1f} s)")
+    env = default_environment()
+    progress(f"lighting: {DEFAULT_ENVMAP if env is not None else 'SH light of the code'}")
+    camera = Camera.from_fov(size, size, fov_y_deg=25.0)
+    layout = model.layout()
+    renders, files = [], []
+    for name, code in demo_codes(model, n_samples, seed):
+        t = time.perf_counter()
+        img = path.render(path.face_scene(model, code, camera, env, spp=spp))
+        dt = time.perf_counter() - t
+        write_exr(out / f"{name}.exr", img)
+        write_png(out / f"{name}.png", _exposed(img))
+        V = model.shape(code.alpha, code.delta)
+        model.export_mesh(out / f"{name}.ply", V, model.albedo(code.beta))
+        model.export_mesh(out / f"{name}.obj", V, model.albedo(code.beta))
+        layout.save(code, out / f"{name}.code.json")
+        renders.append(img)
+        files += [f"{name}.{ext}" for ext in ("exr", "png", "ply", "obj", "code.json")]
+        progress(f"  {name}: path traced {size}x{size} at {spp} spp in {dt:.2f} s")
+    write_png(out / "contact_sheet.png", _exposed(np.concatenate(renders, axis=1)))
+    summary = {"model": model.name, "vertices": model.n_vertices, "size": size, "spp": spp,
+               "lighting": DEFAULT_ENVMAP if env is not None else "sh", "files": files
+               + ["contact_sheet.png"], "seconds": round(time.perf_counter() - t0, 2)}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    progress(f"wrote {len(files) + 2} files to {out} in {summary['seconds']} s")
+    return summary
+
+
+def _exposed(img: np.ndarray) -> np.ndarray:
+    """Scale so the 99th percentile of the face sits at 0.9 (display only)."""
+    lit = img[img.max(axis=-1) > 0]
+    p = np.percentile(lit, 99) if lit.size else 1.0
+    return img * (0.9 / max(p, 1e-8))

@@ -1,0 +1,1 @@
+"""PyTorch networks; the only part of mi_face that imports torch."""

@@ -1,0 +1,29 @@
+"""Where mi_face finds shared data and keeps its caches."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def shared_data_dir() -> Path | None:
+    """The shared data folder: $MI_FACE_DATA, else ../shared/data beside the checkout or the
+    working directory, when it exists; None otherwise (tests then skip with a reason)."""
+    env = os.environ.get("MI_FACE_DATA")
+    if env:
+        p = Path(env)
+        return p if p.is_dir() else None
+    here = Path(__file__).resolve().parent.parent
+    for base in (here, Path.cwd()):
+        p = base.parent / "shared" / "data"
+        if p.is_dir():
+            return p
+    return None
+
+
+def cache_dir() -> Path:
+    """$MI_FACE_CACHE, else $XDG_CACHE_HOME/mi_face, else ~/.cache/mi_face."""
+    env = os.environ.get("MI_FACE_CACHE")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mi_face"

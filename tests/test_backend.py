@@ -1,0 +1,68 @@
+import os
+import subprocess
+import sys
+
+import pytest
+
+from mi_face import backend
+from mi_face.errors import BackendError
+
+
+def test_active_backend_has_llvm_16_or_newer():
+    state = backend.init()
+    assert state.variant in backend.VARIANTS
+    if state.variant.startswith("llvm"):
+        assert state.llvm.usable and state.llvm.version[0] >= 16
+
+
+def test_probe_reads_the_version():
+    lib = backend.find_llvm()
+    probed = backend.probe_llvm(lib.path)
+    assert probed.version == lib.version
+
+
+def test_version_from_file_name():
+    assert backend._version_from_name("/usr/lib/libLLVM-15.so.1") == (15,)
+    assert backend._version_from_name("libLLVM.so.23.1") == (23, 1)
+    assert backend._version_from_name("libfoo.so") is None
+
+
+def _run(env_extra, code="from mi_face.backend import dr"):
+    env = {**os.environ, **env_extra}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=120)
+
+
+def test_not_a_library_is_refused(tmp_path):
+    fake = tmp_path / "libLLVM-17.so"
+    fake.write_bytes(b"not an ELF file")
+    r = _run({"DRJIT_LIBLLVM_PATH": str(fake)})
+    assert r.returncode != 0 and "does not exist or does not load" in r.stderr
+
+
+OLD = [p for p in ("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1",
+                   "/usr/lib/x86_64-linux-gnu/libLLVM-14.so.1",
+                   "/usr/lib/aarch64-linux-gnu/libLLVM-15.so.1") if os.path.exists(p)]
+
+
+@pytest.mark.skipif(not OLD, reason="no LLVM 14/15 library on this machine to test refusal")
+def test_old_llvm_is_refused_not_aborted():
+    r = subprocess.run([sys.executable, "-m", "mi_face.cli", "doctor"], capture_output=True,
+                       text=True, env={**os.environ, "DRJIT_LIBLLVM_PATH": OLD[0]}, timeout=120)
+    assert r.returncode == 3, r.stderr  # a clean refusal, not SIGABRT (-6)
+    assert "needs LLVM >= 16" in r.stdout and "karellen-llvm-core" in r.stdout
+
+
+def test_bad_variant_override():
+    r = _run({"MI_FACE_VARIANT": "scalar_spectral"})
+    assert r.returncode != 0 and "is not one of" in r.stderr
+
+
+def test_set_variant_validates():
+    with pytest.raises(BackendError, match="unknown variant"):
+        backend.set_variant("nope")
+
+
+def test_threads_and_wait_policy():
+    assert backend.init().threads >= 1
+    assert os.environ.get("OMP_WAIT_POLICY") == "PASSIVE"

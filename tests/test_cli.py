@@ -1,0 +1,107 @@
+"""End-to-end tests of the `mi-face` commands on small inputs."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mi_face.cli import main
+
+
+def run(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "mi_face.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=600,
+                          env={**os.environ, **(env or {})})
+
+
+def test_doctor_json():
+    r = run("doctor", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["ok"] and d["variant"] in ("llvm_ad_rgb", "cuda_ad_rgb")
+    if d["variant"] == "llvm_ad_rgb":
+        assert int(d["llvm"]["version"].split(".")[0]) >= 16
+    assert d["drjit_threads"] >= 1 and d["packages"]["mitsuba"]
+
+
+def test_model_info_builtin(capsys, builtin):
+    assert main(["model", "info", "builtin", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["vertices"] == builtin.n_vertices and len(info["landmarks"]) == 68
+    assert main(["model", "info", "builtin"]) == 0
+    assert "identity_modes" in capsys.readouterr().out
+
+
+def test_model_import_ict_checkout_and_packed(tmp_path, shared_data, capsys):
+    out = tmp_path / "m.npz"
+    assert main(["model", "import", "ict", str(shared_data / "ict-facekit" / "FaceXModel"),
+                 "-o", str(out)]) == 0
+    assert main(["model", "info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out.split("\n", 1)[1])
+    assert info["vertices"] == 26719 and info["identity_modes"] == 5
+    assert info["source_units"] == "cm" and info["units"] == "mm"
+    assert info["landmarks"][:3] == [1225, 1888, 1052]
+    out2 = tmp_path / "packed.npz"
+    assert main(["model", "import", "ict", str(shared_data / "ict-facekit" /
+                                               "ict_facekit_light.npz"),
+                 "-o", str(out2), "--area", "full", "--json"]) == 0
+    info2 = json.loads(capsys.readouterr().out)
+    assert info2["vertices"] == 9409 and info2["identity_modes"] == 100
+    assert info2["expression_modes"] == 53 and info2["triangles"] > 18000
+
+
+def test_render_path_and_export(tmp_path, builtin):
+    code = builtin.layout().default()
+    code.rotation = np.radians([0, 30, 0])
+    cp = tmp_path / "c.json"
+    builtin.layout().save(code, cp)
+    r = run("render", "--code", cp, "--size", 48, "--spp", 4, "-o", tmp_path / "img")
+    assert r.returncode == 0, r.stderr
+    from mi_face.data.images import read_image
+
+    img = read_image(tmp_path / "img.exr")
+    assert img.shape == (48, 48, 3) and img.max() > 0.05 and (tmp_path / "img.png").is_file()
+    r = run("model", "export", "builtin", "-o", tmp_path / "face.ply", "--code", cp)
+    assert r.returncode == 0 and (tmp_path / "face.ply").stat().st_size > 1000
+
+
+def test_demo_small(tmp_path):
+    r = run("demo", "-o", tmp_path / "demo", "--size", 48, "--spp", 2, "--samples", 1)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    for f in summary["files"]:
+        assert (tmp_path / "demo" / f).is_file()
+    assert "wrote" in r.stdout
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (["model", "info", "/nonexistent/model.npz"], 2, "no such model file"),
+    (["model", "import", "bfm2009", "/nonexistent.mat", "-o", "x.npz"], 2, "no such file"),
+    (["render", "--code", "/nonexistent.json", "-o", "x.png"], 2, "no such code file"),
+    (["render", "--spp", "0", "-o", "x.png"], 2, "--spp"),
+    (["render", "--envmap", "/nonexistent.hdr", "-o", "x.png"], 2, "no such image"),
+])
+def test_bad_input_gives_one_line_and_exit_code(args, code, message, tmp_path):
+    r = run(*args)
+    assert r.returncode == code
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_corrupt_model_file(tmp_path):
+    p = tmp_path / "bad.npz"
+    p.write_bytes(b"PK\x03\x04garbage")
+    r = run("model", "info", p)
+    assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_code_for_another_model_is_refused(tmp_path):
+    from mi_face.code import CodeLayout
+
+    layout = CodeLayout(3, 2, 1)
+    layout.save(layout.default(), tmp_path / "c.json")
+    r = run("render", "--code", tmp_path / "c.json", "-o", tmp_path / "x.png")
+    assert r.returncode == 2 and "values" in r.stderr
