@@ -1,0 +1,286 @@
+"""The point integrator: MoFA's model-based decoder (thesis eq. 4.2-4.5) in Dr.Jit.
+
+For a batch of codes x (B, size) and vertex ids per image, it computes per vertex
+
+    V   = A_s + E_id alpha + E_exp delta                     (eq. 4.2, one GEMM per batch)
+    n   = area-weighted one-ring normal of V
+    v_c = M (R V) + t,   M = diag(1, -1, -1)                 (model -> OpenCV camera)
+    u   = (fx x_c / z_c + cx, fy y_c / z_c + cy)             (pinhole projection)
+    c   = r * sum_b gamma_b Y_b(R n)                          (eq. 4.4, SH in the view frame)
+    visible = front-facing (n_c . v_c < 0) and inside the image
+
+with r = A_r + E_r beta. Everything is one flat Dr.Jit array of B x S lanes (S vertices per
+image); per-image parameters are gathered by lane // S. The result is differentiable with
+respect to every code part and, with `DeviceModel(requires_grad=True)`, the model bases;
+visibility is not differentiated (thesis ch. 2.2.3).
+
+Known defect (open): with more than one Dr.Jit thread on the LLVM backend, a backward pass
+through this integrator loses the whole adjoint of one code part now and then (an exact zero
+for rotation or translation in about one pass of three, drjit 1.5.0; deterministic and
+correct with `dr.set_thread_count(1)`). The workarounds below (one gather out of each GEMM,
+per-image rotation, per-thread pre-reduction) did not remove it.
+
+Stochastic vertex sampling (thesis eq. 4.13-4.14): `sample_vertices` draws a fresh subset per
+image; only the rows of the bases that the subset and its one-rings need are gathered, so the
+cost scales with the sample, not with the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..backend import dr, mi
+from ..camera import Camera
+from ..code import CodeLayout
+from ..lighting import sh_basis
+from .device_model import DeviceModel
+
+
+@dataclass
+class PointRender:
+    """Per-lane outputs; lane l belongs to image l // per_image and vertex `vertex_ids[l]`."""
+
+    uv: mi.Point2f  # continuous pixel coordinates
+    color: mi.Color3f  # shaded linear radiance
+    visible: mi.Bool
+    depth: mi.Float  # z in the camera frame (mm)
+    position: mi.Point3f  # camera-frame positions (mm)
+    normal: mi.Normal3f  # camera-frame unit normals
+    albedo: mi.Color3f
+    vertex_ids: np.ndarray  # (B * per_image,) model vertex index of each lane
+    batch: int
+    per_image: int
+
+
+def code_tensor(layout: CodeLayout, codes, requires_grad: bool = False) -> mi.TensorXf:
+    """(B, size) Dr.Jit tensor from Code(s) or numpy vector(s)."""
+    x = np.asarray(layout.join(codes) if not isinstance(codes, np.ndarray) else codes,
+                   dtype=np.float32)
+    x = np.atleast_2d(x)
+    if x.shape[-1] != layout.size:
+        from ..errors import CodeError
+
+        raise CodeError(f"code vectors have {x.shape[-1]} values, the model needs {layout.size}")
+    t = mi.TensorXf(np.ascontiguousarray(x))
+    if requires_grad:
+        dr.enable_grad(t)
+    return t
+
+
+def sample_vertices(candidates: np.ndarray, batch: int, count: int,
+                    rng: np.random.Generator) -> np.ndarray:
+    """(batch, count) vertex ids: a fresh random subset (without replacement) per image."""
+    candidates = np.asarray(candidates, dtype=np.int64)
+    count = min(count, len(candidates))
+    keys = rng.random((batch, len(candidates)))
+    return candidates[np.argpartition(keys, count - 1, axis=1)[:, :count]]
+
+
+def _rotation(angles: mi.Float, lane_b: mi.UInt32):
+    """Rows of R = Rz(roll) Ry(yaw) Rx(pitch) per lane, from per-image Euler angles (B*3).
+
+    R is built once per image (B lanes) and its nine entries are gathered per vertex lane.
+    """
+    B = dr.width(angles) // 3
+    img = dr.arange(mi.UInt32, B)
+    pitch, yaw, roll = (dr.gather(mi.Float, angles, img * 3 + k) for k in range(3))
+    sx, cx = dr.sincos(pitch)
+    sy, cy = dr.sincos(yaw)
+    sz, cz = dr.sincos(roll)
+    entries = [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx,
+               sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx,
+               -sy, cy * sx, cy * cx]
+    e = [_per_image(m, 0, 1, lane_b, B) for m in entries]
+    return mi.Vector3f(e[0], e[1], e[2]), mi.Vector3f(e[3], e[4], e[5]), \
+        mi.Vector3f(e[6], e[7], e[8])
+
+
+class _Parts:
+    """Columns of the code batch x (B, size), all read through one identity gather of x.
+
+    x then has a single consumer in the AD graph, and every code part is a gather from that
+    copy: one scatter into grad(x) in the backward pass instead of one per part.
+    """
+
+    def __init__(self, x: mi.TensorXf, layout: CodeLayout):
+        self.B, self.size = x.shape[0], layout.size
+        self.data = dr.gather(mi.Float, x.array, dr.arange(mi.UInt32, self.B * self.size))
+
+    def flat(self, part: slice) -> mi.Float:
+        """(B * k,) row-major values of columns part.start..part.stop."""
+        k = part.stop - part.start
+        i = dr.arange(mi.UInt32, self.B * k)
+        return dr.gather(mi.Float, self.data, (i // k) * self.size + part.start + i % k)
+
+    def tensor(self, start: int, stop: int) -> mi.TensorXf:
+        return mi.TensorXf(self.flat(slice(start, stop)), shape=(self.B, stop - start))
+
+
+def _per_image(values: mi.Float, k: int, stride: int, lane_b: mi.UInt32, B: int) -> mi.Float:
+    """Parameter k of each image (values holds B blocks of `stride`), for every vertex lane.
+
+    A single image uses a size-1 array that broadcasts over the lanes, so its adjoint is a
+    plain reduction; a batch gathers with a per-thread pre-reduction of the adjoint scatter
+    (all lanes of an image land on the same address).
+    """
+    if B == 1:
+        return dr.gather(mi.Float, values, mi.UInt32(k))
+    return dr.gather(mi.Float, values, lane_b * stride + k, mode=dr.ReduceMode.Local)
+
+
+def _apply(rows, v: mi.Vector3f) -> mi.Vector3f:
+    return mi.Vector3f(dr.dot(rows[0], v), dr.dot(rows[1], v), dr.dot(rows[2], v))
+
+
+class PointIntegrator:
+    """Renders codes of one model as projected, shaded points (see the module docstring)."""
+
+    def __init__(self, model, device_model: DeviceModel | None = None):
+        self.dm = device_model or DeviceModel(model)
+        self.model = model
+        self.layout = self.dm.layout
+        self._all = np.arange(model.n_vertices)
+
+    # -- geometry of a vertex subset -------------------------------------------------------------
+    def _subset(self, ids: np.ndarray):
+        """Vertices needed for positions and normals of `ids` (B, S), and lookup tables."""
+        inc = self.dm.incidence_np[ids.ravel()]  # (B*S, D) incident faces
+        if ids.shape[1] == self.model.n_vertices and np.all(ids == self._all):
+            needed = self._all
+        else:
+            mask = np.zeros(self.model.n_vertices, dtype=bool)
+            mask[self.dm.triangles_np[inc[inc >= 0]]] = True
+            mask[ids.ravel()] = True
+            needed = np.flatnonzero(mask)
+        pos = np.full(self.model.n_vertices, -1, dtype=np.int64)
+        pos[needed] = np.arange(len(needed))
+        return needed, pos, inc
+
+    def _rows(self, basis: mi.TensorXf, mean: mi.TensorXf, needed: np.ndarray):
+        """The columns of a (K, 3N) basis (and its mean) for the `needed` vertices."""
+        if len(needed) == self.model.n_vertices:
+            return basis, mean
+        k = basis.shape[0]
+        n3 = 3 * self.model.n_vertices
+        cols = (3 * needed[:, None] + np.arange(3)).ravel()
+        idx = (np.arange(k)[:, None] * n3 + cols[None]).ravel()
+        sub = dr.gather(mi.Float, basis.array, mi.UInt32(idx.astype(np.uint32)))
+        sub_mean = dr.gather(mi.Float, mean.array, mi.UInt32(cols.astype(np.uint32)))
+        return (mi.TensorXf(sub, shape=(k, len(cols))),
+                mi.TensorXf(sub_mean, shape=(1, len(cols))))
+
+    def render(self, x: mi.TensorXf, camera: Camera, vertex_ids: np.ndarray | None = None
+               ) -> PointRender:
+        """Render the batch of codes x (B, size) at `vertex_ids` (B, S); default all vertices."""
+        B = x.shape[0]
+        n_id_exp = self.dm.n_id + self.dm.n_exp
+        s = self.layout.slices()
+        ids = (np.broadcast_to(self._all, (B, self.model.n_vertices)) if vertex_ids is None
+               else np.asarray(vertex_ids, dtype=np.int64).reshape(B, -1))
+        S = ids.shape[1]
+        needed, pos, inc = self._subset(ids)
+        U = len(needed)
+
+        # Geometry and albedo of the needed vertices: one GEMM each for the whole batch.
+        E, A = self._rows(self.dm.shape_basis, self.dm.shape_mean, needed)
+        part = _Parts(x, self.layout)
+        X = part.tensor(s["alpha"].start, s["alpha"].start + n_id_exp)
+        V = dr.matmul(X, E) + A if n_id_exp else A
+        alb_mask = np.zeros(self.model.n_vertices, dtype=bool)
+        alb_mask[ids.ravel()] = True
+        alb_ids = np.flatnonzero(alb_mask)
+        Er, Ar = self._rows(self.dm.albedo_basis, self.dm.albedo_mean, alb_ids)
+        R_alb = (dr.matmul(part.tensor(s["beta"].start, s["beta"].stop), Er) + Ar
+                 if self.dm.n_alb else Ar)
+        lane = dr.arange(mi.UInt32, B * S)
+        b = lane // S
+
+        # All positions this batch reads (each lane's vertex and its incident faces' corners)
+        # come out of V in one gather: Dr.Jit propagates adjoints edge by edge, and every edge
+        # out of the GEMM would otherwise cost a GEMM of its own in the backward pass.
+        D = inc.shape[1]
+        tri_pos = pos[self.dm.triangles_np]  # corner positions in the needed set
+        valid = inc >= 0  # (B*S, D)
+        corners = np.where(valid[..., None], tri_pos[np.maximum(inc, 0)], 0)  # (B*S, D, 3)
+        slots = np.concatenate([pos[ids.ravel()][:, None], corners.reshape(B * S, 3 * D)], 1)
+        base = np.arange(B)[:, None] * (3 * U) if V.shape[0] == B else np.zeros((B, 1), int)
+        flat = (np.repeat(base, S, axis=0)[:, :, None] + 3 * slots[:, :, None]
+                + np.arange(3)).astype(np.uint32)  # (B*S, 1 + 3D, 3)
+        n_slots = 1 + 3 * D
+        P = dr.gather(mi.Float, V.array, mi.UInt32(flat.ravel()))
+        lane_slot = lane * (3 * n_slots)
+
+        def slot(k: int) -> mi.Vector3f:
+            i = lane_slot + 3 * k
+            return mi.Vector3f(dr.gather(mi.Float, P, i), dr.gather(mi.Float, P, i + 1),
+                               dr.gather(mi.Float, P, i + 2))
+
+        v = slot(0)
+        # Area-weighted one-ring normal: sum of the incident (un-normalised) face normals.
+        n = dr.zeros(mi.Vector3f, B * S)
+        for j in range(D):
+            c0, c1, c2 = slot(1 + 3 * j), slot(2 + 3 * j), slot(3 + 3 * j)
+            face_n = dr.cross(c1 - c0, c2 - c0)
+            n += dr.select(mi.Bool(np.ascontiguousarray(valid[:, j])), face_n, 0.0)
+        n = dr.normalize(n)
+
+        # Pose: model frame -> view frame (R) -> OpenCV camera frame (flip y, z) + t.
+        rot = _rotation(part.flat(s["rotation"]), b)
+        t = part.flat(s["translation"])
+        tx, ty, tz = (_per_image(t, k, 3, b, B) for k in range(3))
+        v_view, n_view = _apply(rot, v), _apply(rot, n)
+        p = mi.Point3f(v_view.x + tx, -v_view.y + ty, -v_view.z + tz)
+        n_cam = mi.Normal3f(n_view.x, -n_view.y, -n_view.z)
+
+        # Pinhole projection (OpenCV pixel convention).
+        z = dr.maximum(p.z, 1e-3)
+        uv = mi.Point2f(camera.fx * p.x / z + camera.cx, camera.fy * p.y / z + camera.cy)
+
+        # SH-Lambertian shading with MoFA's gamma in the view frame (channel-major).
+        Y = sh_basis(n_view.x, n_view.y, n_view.z)
+        g = part.flat(s["gamma"])
+        shade = [sum(_per_image(g, c * 9 + i, 27, b, B) * Y[i] for i in range(9))
+                 for c in range(3)]
+        # Albedo per lane, again through a single gather out of the GEMM result.
+        base_r = (np.arange(B) * 3 * len(alb_ids) if R_alb.shape[0] == B else np.zeros(B, int))
+        apos = np.searchsorted(alb_ids, ids.ravel())
+        ri = (np.repeat(base_r, S)[:, None] + 3 * apos[:, None] + np.arange(3)).astype(np.uint32)
+        Rg = dr.gather(mi.Float, R_alb.array, mi.UInt32(ri.ravel()))
+        albedo = mi.Color3f(*(dr.gather(mi.Float, Rg, 3 * lane + k) for k in range(3)))
+        color = mi.Color3f(albedo.x * shade[0], albedo.y * shade[1], albedo.z * shade[2])
+
+        # Visibility: backface culling plus the image rectangle (not differentiated).
+        front = dr.detach(dr.dot(n_cam, mi.Vector3f(p))) < 0
+        uvd = dr.detach(uv)
+        inside = (dr.detach(p.z) > 1e-3) & (uvd.x >= 0) & (uvd.x < camera.width) & \
+            (uvd.y >= 0) & (uvd.y < camera.height)
+        return PointRender(uv=uv, color=color, visible=front & inside, depth=p.z, position=p,
+                           normal=n_cam, albedo=albedo, vertex_ids=ids.ravel(), batch=B,
+                           per_image=S)
+
+
+def splat(render: PointRender, camera: Camera, radius: int = 1) -> np.ndarray:
+    """A preview image (B, H, W, 3) for humans: visible points drawn nearest-first.
+
+    Each visible point paints a (2 radius + 1)^2 square; of several points per pixel the
+    nearest wins (a per-pixel depth test done in numpy). Not differentiable, not for losses.
+    """
+    B, S = render.batch, render.per_image
+    H, W = camera.height, camera.width
+    uv = np.array(dr.detach(render.uv)).T.reshape(B, S, 2)
+    col = np.array(dr.detach(render.color)).T.reshape(B, S, 3)
+    z = np.array(dr.detach(render.depth)).reshape(B, S)
+    vis = np.array(render.visible).reshape(B, S)
+    out = np.zeros((B, H, W, 3), dtype=np.float32)
+    for bi in range(B):
+        keep = np.flatnonzero(vis[bi])
+        order = keep[np.argsort(-z[bi, keep])]  # far to near: near points overwrite
+        px = np.floor(uv[bi, order]).astype(np.int64)
+        for dy in range(-radius, radius + 1):
+            for dx in range(-radius, radius + 1):
+                x_, y_ = px[:, 0] + dx, px[:, 1] + dy
+                ok = (x_ >= 0) & (x_ < W) & (y_ >= 0) & (y_ < H)
+                out[bi, y_[ok], x_[ok]] = col[bi, order[ok]]
+    return out

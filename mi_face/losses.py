@@ -1,0 +1,150 @@
+"""The MoFA energy (thesis eq. 4.7-4.11) on point-integrator outputs, in Dr.Jit.
+
+    E = w_land E_land + w_photo E_photo + w_reg E_reg
+
+- E_photo (eq. 4.8, 4.13): mean over visible (sampled) vertices of the robust l2,1 residual
+  ||I(u_i) - c_i||_2 with bilinear sampling of the target image at the projected position;
+  the norm is smoothed as sqrt(r^2 + eps^2) so it is differentiable at 0. Each image of a
+  batch is averaged over its own visible vertices; an image with none contributes 0 (no NaN).
+- E_land (eq. 4.9): sum_j c_j ||u_kj - s_j||^2 with confidences c_j; positions are measured
+  in units of the image width so the thesis weights apply at any resolution.
+- E_reg (eq. 4.10): sum alpha^2 + w_beta sum beta^2 + w_delta sum delta^2.
+- `irls_weights` (eq. 4.11): 1 / ||r_i(x_old)||, turning E_photo into a sum of squares for
+  Gauss-Newton.
+
+Images are (B, H, W, 3) linear RGB tensors; pixel (i, j) has its centre at (j + .5, i + .5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backend import dr, mi
+from .code import CodeLayout
+from .integrators.point import PointRender
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Thesis defaults (ch. 4.5): w_photo 1.92, w_reg 2.9e-5, w_beta 1.7e-3, w_delta 0.8."""
+
+    photo: float = 1.92
+    land: float = 1.0
+    reg: float = 2.9e-5
+    beta: float = 1.7e-3
+    delta: float = 0.8
+    eps: float = 1e-4  # smoothing of the l2 norm at zero
+
+
+def image_tensor(images: np.ndarray) -> mi.TensorXf:
+    """(B, H, W, 3) or (H, W, 3) float image(s) -> Dr.Jit tensor (B, H, W, 3)."""
+    img = np.asarray(images, dtype=np.float32)
+    if img.ndim == 3:
+        img = img[None]
+    if img.ndim != 4 or img.shape[-1] != 3:
+        from .errors import ImageError
+
+        raise ImageError(f"target images must be (B, H, W, 3), got {img.shape}")
+    return mi.TensorXf(np.ascontiguousarray(img))
+
+
+def bilinear(image: mi.TensorXf, uv: mi.Point2f, b: mi.UInt32) -> mi.Color3f:
+    """Bilinear lookup in image b at continuous pixel coordinates uv (clamped at the border).
+
+    Differentiable with respect to uv (through the interpolation weights) and the image.
+    """
+    _, H, W, _ = image.shape
+    x = dr.clip(uv.x - 0.5, 0.0, W - 1.0)
+    y = dr.clip(uv.y - 0.5, 0.0, H - 1.0)
+    x0 = mi.UInt32(dr.minimum(dr.floor(dr.detach(x)), W - 2.0)) if W > 1 else mi.UInt32(0)
+    y0 = mi.UInt32(dr.minimum(dr.floor(dr.detach(y)), H - 2.0)) if H > 1 else mi.UInt32(0)
+    fx, fy = x - mi.Float(x0), y - mi.Float(y0)
+    dx, dy = (1 if W > 1 else 0), (1 if H > 1 else 0)
+    data = image.array
+    out = []
+    for c in range(3):
+        def at(xx, yy, c=c):
+            return dr.gather(mi.Float, data, ((b * H + yy) * W + xx) * 3 + c)
+        top = dr.lerp(at(x0, y0), at(x0 + dx, y0), fx)
+        bottom = dr.lerp(at(x0, y0 + dy), at(x0 + dx, y0 + dy), fx)
+        out.append(dr.lerp(top, bottom, fy))
+    return mi.Color3f(*out)
+
+
+def _lane_image(render: PointRender) -> mi.UInt32:
+    return dr.arange(mi.UInt32, render.batch * render.per_image) // render.per_image
+
+
+def photometric_residuals(render: PointRender, target: mi.TensorXf) -> mi.Color3f:
+    """I(u_i) - c_i per lane (zero where not visible)."""
+    if target.shape[0] != render.batch:
+        from .errors import ImageError
+
+        raise ImageError(f"{target.shape[0]} target images for a batch of {render.batch}")
+    observed = bilinear(target, render.uv, _lane_image(render))
+    return dr.select(render.visible, observed - render.color, 0.0)
+
+
+def per_image_mean(values: mi.Float, render: PointRender, mask: mi.Bool) -> mi.Float:
+    """(B,) mean of `values` over the masked lanes of each image; 0 for an empty image."""
+    S = render.per_image
+    total = dr.block_sum(dr.select(mask, values, 0.0), S)
+    count = dr.block_sum(dr.select(mask, mi.Float(1.0), 0.0), S)
+    return total / dr.maximum(count, 1.0)
+
+
+def photometric(render: PointRender, target: mi.TensorXf, eps: float = 1e-4,
+                weights: mi.Float | None = None) -> mi.Float:
+    """(B,) robust l2,1 photometric term (eq. 4.8/4.13), or its IRLS form with `weights`."""
+    r = photometric_residuals(render, target)
+    sq = dr.squared_norm(r)
+    per_vertex = sq * weights if weights is not None else dr.sqrt(sq + eps * eps)
+    return per_image_mean(per_vertex, render, render.visible)
+
+
+def irls_weights(render: PointRender, target: mi.TensorXf, eps: float = 1e-4) -> mi.Float:
+    """1 / ||r_i(x_old)||, detached (eq. 4.11): sum w r^2 equals the l2,1 term at x_old."""
+    r = dr.detach(photometric_residuals(render, target))
+    return dr.rcp(dr.sqrt(dr.squared_norm(r) + eps * eps))
+
+
+def landmarks(render: PointRender, target_uv: np.ndarray, confidence: np.ndarray,
+              lanes: np.ndarray, width: float) -> mi.Float:
+    """(B,) sum_j c_j ||u_kj - s_j||^2 in image-width units (eq. 4.9).
+
+    `lanes` (B, J) are the lanes of `render` holding the landmark vertices, `target_uv`
+    (B, J, 2) the detected positions in pixels and `confidence` (B, J) their weights (0 drops a
+    landmark, e.g. one the model does not define).
+    """
+    B, J = np.shape(lanes)
+    li = mi.UInt32(np.asarray(lanes, dtype=np.uint32).ravel())
+    u = dr.gather(mi.Point2f, render.uv, li)
+    s = mi.Point2f(np.asarray(target_uv, dtype=np.float32).reshape(-1, 2).T)
+    c = mi.Float(np.asarray(confidence, dtype=np.float32).ravel())
+    per = c * dr.squared_norm(u - s) / (width * width)
+    return dr.block_sum(per, J)
+
+
+def regulariser(x: mi.TensorXf, layout: CodeLayout, w: LossWeights = LossWeights()) -> mi.Float:
+    """(B,) statistical prior (eq. 4.10) on the code batch x (B, size)."""
+    s = layout.slices()
+
+    def sumsq(part: slice) -> mi.Float:
+        k = part.stop - part.start
+        if k == 0:
+            return dr.zeros(mi.Float, x.shape[0])
+        v = x[:, part].array
+        return dr.block_sum(v * v, k)
+
+    return sumsq(s["alpha"]) + w.beta * sumsq(s["beta"]) + w.delta * sumsq(s["delta"])
+
+
+def total(render: PointRender, x: mi.TensorXf, layout: CodeLayout, target: mi.TensorXf,
+          w: LossWeights = LossWeights(), landmark_terms: tuple | None = None) -> mi.Float:
+    """Scalar energy (eq. 4.7) summed over the batch."""
+    e = w.photo * photometric(render, target, w.eps) + w.reg * regulariser(x, layout, w)
+    if landmark_terms is not None and w.land:
+        e = e + w.land * landmarks(render, *landmark_terms)
+    return dr.sum(e)

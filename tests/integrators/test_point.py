@@ -1,0 +1,194 @@
+"""The point integrator against an independent numpy implementation, and its gradients."""
+
+import numpy as np
+import pytest
+
+from mi_face import geometry, lighting
+from mi_face.backend import dr, mi
+from mi_face.camera import Camera, pose_to_camera
+from mi_face.integrators.device_model import DeviceModel, vertex_face_incidence
+from mi_face.integrators.point import PointIntegrator, code_tensor, sample_vertices, splat
+
+CAM = Camera.from_fov(200, 200, 25)
+
+
+@pytest.fixture
+def one_thread():
+    """Gradient checks run on one Dr.Jit thread.
+
+    With 2 threads, drjit 1.5.0 (LLVM) drops the whole adjoint of one code part in about one
+    backward pass of three on this integrator (an exact zero for rotation or translation; see
+    mi_face/integrators/point.py). With one thread the result is deterministic and matches
+    finite differences, so these tests pin the math; the race is an open defect.
+    """
+    n = dr.thread_count()
+    dr.set_thread_count(1)
+    yield
+    dr.set_thread_count(n)
+
+
+@pytest.fixture(scope="module")
+def small(builtin):
+    """The built-in model with few modes (fast, still every code part)."""
+    return builtin.truncated(6, 4, 3)
+
+
+@pytest.fixture(scope="module")
+def integrator(small):
+    return PointIntegrator(small)
+
+
+def random_codes(model, B, seed=0):
+    rng = np.random.default_rng(seed)
+    layout = model.layout()
+    out = []
+    for _ in range(B):
+        c = layout.default()
+        c.alpha, c.delta, c.beta = rng.normal(size=model.n_id), rng.uniform(
+            0, 0.8, model.n_exp), rng.normal(size=model.n_alb)
+        c.rotation = rng.uniform(-0.5, 0.5, 3)
+        c.translation = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), 600.0])
+        c.gamma = 0.4 * rng.normal(size=(3, 9))
+        c.gamma[:, 0] += 3.0
+        out.append(layout.join(c))
+    return np.stack(out)
+
+
+def numpy_reference(model, x):
+    c = model.layout().split(x)
+    V = model.shape(c.alpha, c.delta)
+    N = geometry.vertex_normals(V, model.triangles)
+    R, t = pose_to_camera(c.rotation, c.translation)
+    P, Nc = V @ R.T + t, N @ R.T
+    uv = CAM.project(P)
+    n_view = N @ geometry.euler_to_matrix(c.rotation).T
+    color = model.albedo(c.beta) * lighting.shading(c.gamma, n_view)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < CAM.width) & (uv[:, 1] >= 0) & (uv[:, 1] < CAM.height)
+    visible = (np.einsum("ij,ij->i", Nc, P) < 0) & inside
+    return uv, color, visible, P
+
+
+def unpack(r):
+    B, S = r.batch, r.per_image
+    return (np.array(r.uv).T.reshape(B, S, 2), np.array(r.color).T.reshape(B, S, 3),
+            np.array(r.visible).reshape(B, S))
+
+
+def test_incidence_table():
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    t = vertex_face_incidence(F, 5)
+    assert t.shape == (5, 2)
+    assert sorted(t[0]) == [0, 1] and t[1].tolist() == [0, -1] and t[4].tolist() == [-1, -1]
+
+
+def test_matches_numpy_reference_batched(small, integrator):
+    X = random_codes(small, 3)
+    uv, col, vis = unpack(integrator.render(code_tensor(small.layout(), X), CAM))
+    for b in range(3):
+        uv_r, col_r, vis_r, _ = numpy_reference(small, X[b])
+        assert np.abs(uv[b] - uv_r).max() < 1e-3  # px
+        assert np.abs(col[b] - col_r).max() < 1e-4
+        # Visibility may differ only where n.v is at float32 round-off.
+        assert (vis[b] != vis_r).sum() <= 2
+        assert vis_r.sum() > 0.3 * small.n_vertices
+
+
+def test_sampled_lanes_equal_full_lanes(small, integrator):
+    X = random_codes(small, 2, seed=1)
+    x = code_tensor(small.layout(), X)
+    uv, col, vis = unpack(integrator.render(x, CAM))
+    ids = sample_vertices(np.arange(small.n_vertices), 2, 300, np.random.default_rng(0))
+    uv_s, col_s, vis_s = unpack(integrator.render(x, CAM, ids))
+    rows = np.arange(2)[:, None]
+    assert np.allclose(uv_s, uv[rows, ids], atol=1e-4)
+    assert np.allclose(col_s, col[rows, ids], atol=1e-5)
+    assert np.array_equal(vis_s, vis[rows, ids])
+
+
+def test_sampling_is_fresh_per_image_and_without_replacement():
+    ids = sample_vertices(np.arange(1000), 4, 100, np.random.default_rng(0))
+    assert ids.shape == (4, 100)
+    assert all(len(set(r)) == 100 for r in ids)
+    assert len({tuple(sorted(r)) for r in ids}) == 4
+
+
+def _fd_check(integrator, model, x0, part, h, seed=0, dm_grad=None):
+    """Directional derivative of a fixed random functional of (u, c) by AD vs central FD."""
+    layout = model.layout()
+    rng = np.random.default_rng(seed)
+    s = layout.slices()[part]
+    d = np.zeros(layout.size)
+    d[s] = rng.normal(size=s.stop - s.start)
+    base = integrator.render(code_tensor(layout, x0), CAM)
+    mask = np.array(base.visible)
+    w_uv = rng.normal(size=(2, len(mask))).astype(np.float32) * mask
+    w_c = rng.normal(size=(3, len(mask))).astype(np.float32) * mask * 100.0
+
+    def f(r):
+        return dr.sum(dr.dot(r.uv, mi.Point2f(w_uv)) + dr.dot(r.color, mi.Color3f(w_c)))
+
+    x = code_tensor(layout, x0, requires_grad=True)
+    dr.backward(f(integrator.render(x, CAM)))
+    ad = float(np.asarray(dr.grad(x)).ravel() @ d)
+    fp = float(f(integrator.render(code_tensor(layout, x0 + h * d), CAM))[0])
+    fm = float(f(integrator.render(code_tensor(layout, x0 - h * d), CAM))[0])
+    fd = (fp - fm) / (2 * h)
+    return ad, fd
+
+
+@pytest.mark.parametrize("part, h", [("alpha", 1e-2), ("delta", 1e-2), ("beta", 1e-2),
+                                     ("rotation", 1e-3), ("translation", 0.5),
+                                     ("gamma", 1e-2)])
+def test_gradients_match_finite_differences(small, integrator, part, h, one_thread):
+    x0 = random_codes(small, 1, seed=2)
+    ad, fd = _fd_check(integrator, small, x0, part, h)
+    assert ad == pytest.approx(fd, rel=2e-2, abs=1e-3 * max(1.0, abs(fd))), (ad, fd)
+
+
+def test_gradients_with_respect_to_the_bases(small, one_thread):
+    dm = DeviceModel(small, requires_grad=True)
+    integ = PointIntegrator(small, dm)
+    layout = small.layout()
+    x0 = random_codes(small, 1, seed=3)
+    rng = np.random.default_rng(0)
+    base = integ.render(code_tensor(layout, x0), CAM)
+    w = rng.normal(size=(2, small.n_vertices)).astype(np.float32) * np.array(base.visible)
+
+    def f(r):
+        return dr.sum(dr.dot(r.uv, mi.Point2f(w)))
+
+    dr.backward(f(integ.render(code_tensor(layout, x0), CAM)))
+    g = np.array(dr.grad(dm.shape_basis)).ravel()
+    D = rng.normal(size=g.shape).astype(np.float32)
+    ad = float(g @ D)
+    E0 = np.array(dm.shape_basis)
+    h = 1e-2
+    vals = []
+    for sgn in (1, -1):
+        dm.shape_basis = mi.TensorXf((E0.ravel() + sgn * h * D).reshape(E0.shape))
+        vals.append(float(f(integ.render(code_tensor(layout, x0), CAM))[0]))
+    dm.shape_basis = mi.TensorXf(E0)
+    fd = (vals[0] - vals[1]) / (2 * h)
+    assert ad == pytest.approx(fd, rel=2e-2), (ad, fd)
+
+
+def test_backfacing_and_offscreen_points_are_invisible(small, integrator):
+    layout = small.layout()
+    c = layout.default()
+    c.rotation = np.array([0.0, np.pi, 0.0])  # the back of the mask faces the camera
+    _, _, vis = unpack(integrator.render(code_tensor(layout, layout.join(c)), CAM))
+    frontal = unpack(integrator.render(code_tensor(layout, layout.join(layout.default())),
+                                       CAM))[2]
+    assert vis.sum() < 0.6 * frontal.sum()
+    c = layout.default()
+    c.translation = np.array([5000.0, 0.0, 600.0])  # far outside the image
+    _, _, vis = unpack(integrator.render(code_tensor(layout, layout.join(c)), CAM))
+    assert vis.sum() == 0
+
+
+def test_splat_preview(small, integrator):
+    r = integrator.render(code_tensor(small.layout(), random_codes(small, 2)), CAM)
+    img = splat(r, CAM)
+    assert img.shape == (2, 200, 200, 3)
+    covered = (img.sum(-1) > 0).mean()
+    assert 0.05 < covered < 0.9
