@@ -88,7 +88,8 @@ def _phi_grid() -> np.ndarray:
 
 
 def _topology():
-    """Grid parameters, triangles (with the mouth slit) and the lower-lip duplicate map."""
+    """Grid parameters (N, 2), triangles, and masks of the lower-lip copies and of the slit
+    (both lips' vertices along the mouth opening)."""
     phi, mouth_row = _phi_grid()
     theta = np.radians(np.linspace(-AZIMUTH_DEG, AZIMUTH_DEG, N_COLS))
     TH, PH = np.meshgrid(theta, phi)  # (rows, cols)
@@ -110,10 +111,11 @@ def _topology():
     param = np.concatenate([np.stack([TH.ravel(), PH.ravel()], 1),
                             np.stack([theta[slit_cols], np.full(len(slit_cols),
                                                                 phi[mouth_row])], 1)])
-    source = np.concatenate([idx.ravel(), idx[mouth_row, slit_cols]])
     lower = np.zeros(len(param), bool)
     lower[dup] = True
-    return param, F, source, lower, idx, mouth_row
+    slit = lower.copy()
+    slit[idx[mouth_row, slit_cols]] = True
+    return param, F, lower, slit
 
 
 def _taper(y):
@@ -314,11 +316,7 @@ def _landmarks(V: np.ndarray, normals: np.ndarray, lower_lip: np.ndarray, slit: 
 def generate(seed: int = 0) -> FaceModel:
     """Build the model from scratch (a few seconds). Prefer `builtin_model()`, which caches."""
     rng = np.random.default_rng(seed)
-    param, F, _, lower_lip, _, _ = _topology()
-    slit = np.zeros(len(param), bool)
-    slit_rows = np.isclose(param[:, 1], _phi_grid()[0][_phi_grid()[1]])
-    X_mouth = _surface(param, lower_lip, {})
-    slit[slit_rows & (np.abs(X_mouth[:, 0]) < MOUTH_HALF_WIDTH)] = True
+    param, F, lower_lip, slit = _topology()
     mean = _surface(param, lower_lip, {})
     F = geometry.orient_outward(mean, F)
     normals = geometry.vertex_normals(mean, F)
