@@ -92,41 +92,16 @@ def _rotation(angles: mi.Float, lane_b: mi.UInt32):
     entries = [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx,
                sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx,
                -sy, cy * sx, cy * cx]
-    e = [_per_image(m, 0, 1, lane_b, B) for m in entries]
+    e = [_per_image(m, 0, 1, lane_b) for m in entries]
     return mi.Vector3f(e[0], e[1], e[2]), mi.Vector3f(e[3], e[4], e[5]), \
         mi.Vector3f(e[6], e[7], e[8])
 
 
-class _Parts:
-    """Columns of the code batch x (B, size), all read through one identity gather of x.
-
-    x then has a single consumer in the AD graph, and every code part is a gather from that
-    copy: one scatter into grad(x) in the backward pass instead of one per part.
-    """
-
-    def __init__(self, x: mi.TensorXf, layout: CodeLayout):
-        self.B, self.size = x.shape[0], layout.size
-        self.data = dr.gather(mi.Float, x.array, dr.arange(mi.UInt32, self.B * self.size))
-
-    def flat(self, part: slice) -> mi.Float:
-        """(B * k,) row-major values of columns part.start..part.stop."""
-        k = part.stop - part.start
-        i = dr.arange(mi.UInt32, self.B * k)
-        return dr.gather(mi.Float, self.data, (i // k) * self.size + part.start + i % k)
-
-    def tensor(self, start: int, stop: int) -> mi.TensorXf:
-        return mi.TensorXf(self.flat(slice(start, stop)), shape=(self.B, stop - start))
-
-
-def _per_image(values: mi.Float, k: int, stride: int, lane_b: mi.UInt32, B: int) -> mi.Float:
+def _per_image(values: mi.Float, k: int, stride: int, lane_b: mi.UInt32) -> mi.Float:
     """Parameter k of each image (values holds B blocks of `stride`), for every vertex lane.
 
-    A single image uses a size-1 array that broadcasts over the lanes, so its adjoint is a
-    plain reduction; a batch gathers with a per-thread pre-reduction of the adjoint scatter
-    (all lanes of an image land on the same address).
+    All lanes of an image read one address, so the adjoint scatter pre-reduces per thread.
     """
-    if B == 1:
-        return dr.gather(mi.Float, values, mi.UInt32(k))
     return dr.gather(mi.Float, values, lane_b * stride + k, mode=dr.ReduceMode.Local)
 
 
@@ -142,21 +117,49 @@ class PointIntegrator:
         self.model = model
         self.layout = self.dm.layout
         self._all = np.arange(model.n_vertices)
+        self._full_tables: dict[int, dict] = {}
 
-    # -- geometry of a vertex subset -------------------------------------------------------------
-    def _subset(self, ids: np.ndarray):
-        """Vertices needed for positions and normals of `ids` (B, S), and lookup tables."""
+    # -- index tables of a vertex subset ---------------------------------------------------------
+    def _union(self, *id_arrays: np.ndarray) -> np.ndarray:
+        """Sorted unique vertex ids of all arrays (a mask is faster than np.unique here)."""
+        mask = np.zeros(self.model.n_vertices, dtype=bool)
+        for a in id_arrays:
+            mask[a.ravel()] = True
+        return np.flatnonzero(mask)
+
+    def _tables(self, ids: np.ndarray) -> dict:
+        """Index arrays for lanes `ids` (B, S): the vertices whose positions are needed (each
+        lane's own and its incident faces' corners), where each lane reads them, and the
+        albedo vertices. Computed in numpy; the full-mesh tables are cached per batch size."""
+        B, S = ids.shape
+        full = S == self.model.n_vertices and bool(np.all(ids == self._all))
+        if full and B in self._full_tables:
+            return self._full_tables[B]
         inc = self.dm.incidence_np[ids.ravel()]  # (B*S, D) incident faces
-        if ids.shape[1] == self.model.n_vertices and np.all(ids == self._all):
-            needed = self._all
-        else:
-            mask = np.zeros(self.model.n_vertices, dtype=bool)
-            mask[self.dm.triangles_np[inc[inc >= 0]]] = True
-            mask[ids.ravel()] = True
-            needed = np.flatnonzero(mask)
+        valid = inc >= 0
+        needed = self._all if full else self._union(
+            ids, self.dm.triangles_np[inc[valid]])
         pos = np.full(self.model.n_vertices, -1, dtype=np.int64)
         pos[needed] = np.arange(len(needed))
-        return needed, pos, inc
+        corners = np.where(valid[..., None], pos[self.dm.triangles_np][np.maximum(inc, 0)], 0)
+        slots = np.concatenate([pos[ids.ravel()][:, None], corners.reshape(B * S, -1)], 1)
+        albedo_ids = self._all if full else self._union(ids)
+        # Flat indices into the GEMM outputs (B, 3U) and (B, 3 |albedo_ids|); a model without
+        # shape or albedo modes has a single shared row.
+        rows_v = B if self.dm.n_id + self.dm.n_exp else 1
+        rows_r = B if self.dm.n_alb else 1
+        lane_img = np.repeat(np.arange(B), S)
+        flat = ((lane_img % rows_v * 3 * len(needed))[:, None, None] + 3 * slots[:, :, None]
+                + np.arange(3))
+        apos = np.searchsorted(albedo_ids, ids.ravel())
+        ri = (lane_img % rows_r * 3 * len(albedo_ids))[:, None] + 3 * apos[:, None] + np.arange(3)
+        tables = {"needed": needed, "albedo_ids": albedo_ids, "n_slots": slots.shape[1],
+                  "positions": mi.UInt32(flat.ravel().astype(np.uint32)),
+                  "albedo": mi.UInt32(ri.ravel().astype(np.uint32)),
+                  "valid": [mi.Bool(np.ascontiguousarray(c)) for c in valid.T]}
+        if full:
+            self._full_tables[B] = tables
+        return tables
 
     def _rows(self, basis: mi.TensorXf, mean: mi.TensorXf, needed: np.ndarray):
         """The columns of a (K, 3N) basis (and its mean) for the `needed` vertices."""
@@ -180,36 +183,22 @@ class PointIntegrator:
         ids = (np.broadcast_to(self._all, (B, self.model.n_vertices)) if vertex_ids is None
                else np.asarray(vertex_ids, dtype=np.int64).reshape(B, -1))
         S = ids.shape[1]
-        needed, pos, inc = self._subset(ids)
-        U = len(needed)
+        tab = self._tables(ids)
 
         # Geometry and albedo of the needed vertices: one GEMM each for the whole batch.
-        E, A = self._rows(self.dm.shape_basis, self.dm.shape_mean, needed)
-        part = _Parts(x, self.layout)
-        X = part.tensor(s["alpha"].start, s["alpha"].start + n_id_exp)
+        E, A = self._rows(self.dm.shape_basis, self.dm.shape_mean, tab["needed"])
+        X = x[:, s["alpha"].start: s["alpha"].start + n_id_exp]
         V = dr.matmul(X, E) + A if n_id_exp else A
-        alb_mask = np.zeros(self.model.n_vertices, dtype=bool)
-        alb_mask[ids.ravel()] = True
-        alb_ids = np.flatnonzero(alb_mask)
-        Er, Ar = self._rows(self.dm.albedo_basis, self.dm.albedo_mean, alb_ids)
-        R_alb = (dr.matmul(part.tensor(s["beta"].start, s["beta"].stop), Er) + Ar
-                 if self.dm.n_alb else Ar)
+        Er, Ar = self._rows(self.dm.albedo_basis, self.dm.albedo_mean, tab["albedo_ids"])
+        R_alb = dr.matmul(x[:, s["beta"]], Er) + Ar if self.dm.n_alb else Ar
         lane = dr.arange(mi.UInt32, B * S)
         b = lane // S
 
         # All positions this batch reads (each lane's vertex and its incident faces' corners)
         # come out of V in one gather: Dr.Jit propagates adjoints edge by edge, and every edge
         # out of the GEMM would otherwise cost a GEMM of its own in the backward pass.
-        D = inc.shape[1]
-        tri_pos = pos[self.dm.triangles_np]  # corner positions in the needed set
-        valid = inc >= 0  # (B*S, D)
-        corners = np.where(valid[..., None], tri_pos[np.maximum(inc, 0)], 0)  # (B*S, D, 3)
-        slots = np.concatenate([pos[ids.ravel()][:, None], corners.reshape(B * S, 3 * D)], 1)
-        base = np.arange(B)[:, None] * (3 * U) if V.shape[0] == B else np.zeros((B, 1), int)
-        flat = (np.repeat(base, S, axis=0)[:, :, None] + 3 * slots[:, :, None]
-                + np.arange(3)).astype(np.uint32)  # (B*S, 1 + 3D, 3)
-        n_slots = 1 + 3 * D
-        P = dr.gather(mi.Float, V.array, mi.UInt32(flat.ravel()))
+        n_slots = tab["n_slots"]
+        P = dr.gather(mi.Float, V.array, tab["positions"])
         lane_slot = lane * (3 * n_slots)
 
         def slot(k: int) -> mi.Vector3f:
@@ -220,16 +209,15 @@ class PointIntegrator:
         v = slot(0)
         # Area-weighted one-ring normal: sum of the incident (un-normalised) face normals.
         n = dr.zeros(mi.Vector3f, B * S)
-        for j in range(D):
+        for j, valid in enumerate(tab["valid"]):
             c0, c1, c2 = slot(1 + 3 * j), slot(2 + 3 * j), slot(3 + 3 * j)
-            face_n = dr.cross(c1 - c0, c2 - c0)
-            n += dr.select(mi.Bool(np.ascontiguousarray(valid[:, j])), face_n, 0.0)
+            n += dr.select(valid, dr.cross(c1 - c0, c2 - c0), 0.0)
         n = dr.normalize(n)
 
         # Pose: model frame -> view frame (R) -> OpenCV camera frame (flip y, z) + t.
-        rot = _rotation(part.flat(s["rotation"]), b)
-        t = part.flat(s["translation"])
-        tx, ty, tz = (_per_image(t, k, 3, b, B) for k in range(3))
+        rot = _rotation(x[:, s["rotation"]].array, b)
+        t = x[:, s["translation"]].array
+        tx, ty, tz = (_per_image(t, k, 3, b) for k in range(3))
         v_view, n_view = _apply(rot, v), _apply(rot, n)
         p = mi.Point3f(v_view.x + tx, -v_view.y + ty, -v_view.z + tz)
         n_cam = mi.Normal3f(n_view.x, -n_view.y, -n_view.z)
@@ -240,14 +228,11 @@ class PointIntegrator:
 
         # SH-Lambertian shading with MoFA's gamma in the view frame (channel-major).
         Y = sh_basis(n_view.x, n_view.y, n_view.z)
-        g = part.flat(s["gamma"])
-        shade = [sum(_per_image(g, c * 9 + i, 27, b, B) * Y[i] for i in range(9))
+        g = x[:, s["gamma"]].array
+        shade = [sum(_per_image(g, c * 9 + i, 27, b) * Y[i] for i in range(9))
                  for c in range(3)]
         # Albedo per lane, again through a single gather out of the GEMM result.
-        base_r = (np.arange(B) * 3 * len(alb_ids) if R_alb.shape[0] == B else np.zeros(B, int))
-        apos = np.searchsorted(alb_ids, ids.ravel())
-        ri = (np.repeat(base_r, S)[:, None] + 3 * apos[:, None] + np.arange(3)).astype(np.uint32)
-        Rg = dr.gather(mi.Float, R_alb.array, mi.UInt32(ri.ravel()))
+        Rg = dr.gather(mi.Float, R_alb.array, tab["albedo"])
         albedo = mi.Color3f(*(dr.gather(mi.Float, Rg, 3 * lane + k) for k in range(3)))
         color = mi.Color3f(albedo.x * shade[0], albedo.y * shade[1], albedo.z * shade[2])
 
