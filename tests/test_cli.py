@@ -245,3 +245,39 @@ def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):
     assert r.returncode == 0, r.stderr
     r = run("eval", tmp_path / "nope.pt", corpus)
     assert r.returncode == 2 and "no such checkpoint" in r.stderr
+
+
+def test_mesh_ae_data_train_resume_eval_sample_interpolate(tmp_path):
+    data = tmp_path / "meshes.npz"
+    r = run("mesh-ae", "data", "--identities", 2, "--intensities", 1, "--decimation", 16,
+            "-o", data)
+    assert r.returncode == 0 and "36 meshes" in r.stdout, r.stdout + r.stderr
+    cfg = tmp_path / "ae.toml"
+    cfg.write_text(f'[mesh_ae]\ndata = "{data}"\nout = "{tmp_path / "lwae"}"\nmodel = "lwae"\n'
+                   'latent = 4\nchannels = [4, 8]\nratios = [4, 4]\nbatch_size = 8\n'
+                   'epochs = 2\ncheckpoint_every = 2\n')
+    r = run("mesh-ae", "train", "--config", cfg, "--epochs", 1)
+    assert r.returncode == 0 and "test:" in r.stdout, r.stdout + r.stderr
+    r = run("mesh-ae", "train", "--config", cfg, "--resume", "--json")
+    assert r.returncode == 0 and "resumed" in r.stderr, r.stderr
+    assert json.loads(r.stdout)["steps"] == 8
+    ckpt = tmp_path / "lwae" / "checkpoint.pt"
+    r = run("mesh-ae", "eval", ckpt, "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["model"] == "lwae" and res["mean_mm"] > 0 and res["n_test"] == 4
+    r = run("mesh-ae", "sample", ckpt, "-n", 2, "-o", tmp_path / "s")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "s" / "samples.png").is_file()
+    assert len(list((tmp_path / "s").glob("sample_*.ply"))) == 2
+    r = run("mesh-ae", "interpolate", ckpt, "--steps", 3, "-o", tmp_path / "i")
+    assert r.returncode == 0 and "part 3:" in r.stdout, r.stdout + r.stderr
+    rep = json.loads((tmp_path / "i" / "locality.json").read_text())
+    assert len(rep["parts"]) == 4 and (tmp_path / "i" / "interpolation.png").is_file()
+    for args, message in ((["eval", tmp_path / "none.pt"], "no such checkpoint"),
+                          (["interpolate", ckpt, "--source", 99, "-o", tmp_path / "j"],
+                           "test-mesh numbers below 4"),
+                          (["train", "--config", tmp_path / "none.toml"], "no such config")):
+        r = run("mesh-ae", *args)
+        assert r.returncode == 2 and message in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1

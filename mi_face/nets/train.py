@@ -27,11 +27,7 @@ import torch
 from ..errors import ConfigError
 from ..fileio import atomic_path, atomic_write_text
 from ..losses import LossWeights
-
-try:
-    import tomllib
-except ImportError:  # Python 3.10
-    import tomli as tomllib
+from .config import load_config
 
 
 @dataclass
@@ -56,28 +52,7 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path) -> TrainConfig:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"{p}: no such config file")
-        try:
-            if p.suffix.lower() in (".yaml", ".yml"):
-                try:
-                    import yaml
-                except ImportError:
-                    raise ConfigError("YAML configs need PyYAML; use TOML") from None
-                raw = yaml.safe_load(p.read_text()) or {}
-            else:
-                raw = tomllib.loads(p.read_text())
-        except (tomllib.TOMLDecodeError, ValueError) as e:
-            raise ConfigError(f"{p}: not a valid config ({e})") from None
-        raw = raw.get("train", raw)
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(raw) - names)
-        if unknown:
-            raise ConfigError(f"{p}: unknown setting(s) {', '.join(unknown)}")
-        cfg = cls(**raw)
-        cfg.check()
-        return cfg
+        return load_config(cls, path, "train")
 
     def check(self) -> None:
         if not self.data:
