@@ -253,7 +253,8 @@ def cmd_mesh_ae_data(args) -> int:
             print(f"  {i}/{n} identities", file=sys.stderr)
 
     ds = generate(load_model(args.model), args.identities, args.intensities,
-                  args.identity_scale, args.decimation, args.seed, progress)
+                  args.identity_scale, args.decimation, args.seed, progress,
+                  args.prior_expressions)
     ds.save(args.output)
     print(f"{len(ds)} meshes of {ds.n_vertices} vertices, {len(ds.label_names)} expression "
           f"classes -> {args.output}")
@@ -451,6 +452,9 @@ def build_parser() -> argparse.ArgumentParser:
     mad.add_argument("--identity-scale", type=float, default=0.8, help="identity sigma")
     mad.add_argument("--decimation", type=float, default=4.0,
                      help="keep 1/D of the face vertices (1: all)")
+    mad.add_argument("--prior-expressions", type=float, metavar="SCALE",
+                     help="per identity, --intensities expressions drawn from the model's "
+                     "prior at this scale (several at once) instead of the named ones")
     mad.add_argument("--seed", type=int, default=0)
     mad.add_argument("-o", "--output", required=True, help="dataset .npz")
     mad.set_defaults(func=cmd_mesh_ae_data)

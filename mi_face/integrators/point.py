@@ -124,9 +124,13 @@ class PointIntegrator:
         self.layout = self.dm.layout
         self._all = np.arange(model.n_vertices)
 
-    def render(self, x: mi.TensorXf, camera: Camera, vertex_ids: np.ndarray | None = None
-               ) -> PointRender:
-        """Render the batch of codes x (B, size) at `vertex_ids` (B, S); default all vertices."""
+    def render(self, x: mi.TensorXf, camera: Camera, vertex_ids: np.ndarray | None = None,
+               vertices: mi.Float | None = None) -> PointRender:
+        """Render the batch of codes x (B, size) at `vertex_ids` (B, S); default all vertices.
+
+        `vertices` (flat B * N * 3, or N * 3 shared) replaces the linear shape A_s + E alpha:
+        any differentiable shape model (a mesh-AE decoder) renders through the same decoder;
+        the code's alpha and delta are then unused."""
         B = x.shape[0]
         n_id_exp = self.dm.n_id + self.dm.n_exp
         s = self.layout.slices()
@@ -138,14 +142,22 @@ class PointIntegrator:
         # Geometry and albedo of every vertex: one GEMM each for the whole batch (a model
         # without modes has one shared row). Sampling only thins the per-vertex work below:
         # the GEMM streams the bases once, and that is the memory-bandwidth floor anyway.
-        V = basis_product(x, s["alpha"].start, self.dm.shape_basis, self.dm.shape_mean) \
-            if n_id_exp else self.dm.shape_mean
+        if vertices is not None:
+            if dr.width(vertices) not in (N * 3, B * N * 3):
+                raise ValueError(f"vertices must hold {N} or {B} x {N} positions")
+            V = vertices
+        else:
+            V = basis_product(x, s["alpha"].start, self.dm.shape_basis, self.dm.shape_mean) \
+                if n_id_exp else self.dm.shape_mean
         R_alb = basis_product(x, s["beta"].start, self.dm.albedo_basis, self.dm.albedo_mean) \
             if self.dm.n_alb else self.dm.albedo_mean
-        row_v = N * 3 if n_id_exp else 0  # stride between the images' rows of V
+        # stride between the images' rows of V
+        row_v = (N * 3 if dr.width(vertices) > N * 3 else 0) if vertices is not None else \
+            (N * 3 if n_id_exp else 0)
         row_r = N * 3 if self.dm.n_alb else 0
         vid = mi.UInt32(np.ascontiguousarray(ids.ravel(), dtype=np.uint32))
-        out = shade_points(V.array, R_alb.array, x.array, vid, self.dm.incidence,
+        V = V.array if isinstance(V, mi.TensorXf) else V
+        out = shade_points(V, R_alb.array, x.array, vid, self.dm.incidence,
                            self.dm.triangles, camera, self.layout, B, S, D, row_v, row_r)
         return PointRender(**out, vertex_ids=ids.ravel(), batch=B, per_image=S)
 

@@ -84,6 +84,22 @@ def test_sampled_lanes_equal_full_lanes(small, integrator):
     assert np.array_equal(vis_s, vis[rows, ids])
 
 
+def test_external_vertices_render_like_the_linear_shape(small, integrator):
+    """`vertices=` (a non-linear shape model's output) replaces A_s + E alpha exactly."""
+    X = random_codes(small, 2, seed=2)
+    x = code_tensor(small.layout(), X)
+    V = np.concatenate([small.shape(*(lambda c: (c.alpha, c.delta))(small.layout().split(r)))
+                        .ravel() for r in X]).astype(np.float32)
+    ref = unpack(integrator.render(x, CAM))
+    got = unpack(integrator.render(x, CAM, vertices=mi.Float(V)))
+    for a, b in zip(ref, got, strict=True):
+        assert np.allclose(a, b, atol=1e-3)
+    one = unpack(integrator.render(x[:1], CAM, vertices=mi.Float(V[: V.size // 2])))
+    assert np.allclose(one[0][0], ref[0][0], atol=1e-3)
+    with pytest.raises(ValueError, match="positions"):
+        integrator.render(x, CAM, vertices=mi.Float(V[:10]))
+
+
 def test_sampling_is_fresh_per_image_and_without_replacement():
     ids = sample_vertices(np.arange(1000), 4, 100, np.random.default_rng(0))
     assert ids.shape == (4, 100)

@@ -105,22 +105,33 @@ def face_mesh(model, decimation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def generate(model, identities: int = 100, intensities: int = 2, identity_scale: float = 0.8,
-             decimation: float = 4.0, seed: int = 0, progress=None) -> MeshDataset:
+             decimation: float = 4.0, seed: int = 0, progress=None,
+             prior_expressions: float | None = None) -> MeshDataset:
     """identities x (neutral + every expression at `intensities` random strengths in
-    [0.3, 1]); for a PCA expression model, random N(0, 1) expressions form one class."""
+    [0.3, 1]); for a PCA expression model, random N(0, 1) expressions form one class.
+
+    With `prior_expressions` = s, each identity instead gets `intensities` expressions drawn
+    from the model's prior at scale s (`FaceModel.sample`: several blendshapes at once), one
+    class "random": the distribution a shape prior for fitting must cover."""
     rng = np.random.default_rng(seed)
     ids, tri = face_mesh(model, decimation)
     mean = model.mean_shape[ids].astype(np.float64)
     E_id = model.id_basis[:, ids].astype(np.float64)       # sigma-scaled: alpha ~ N(0, 1)
     E_exp = model.exp_basis[:, ids].astype(np.float64)
     blend = model.expression_kind == "blendshape"
-    names = ("neutral",) + (tuple(model.exp_names) if blend else ("random",))
+    names = ("neutral",) + (tuple(model.exp_names) if blend and prior_expressions is None
+                            else ("random",))
     V, labels, who = [], [], []
     for i in range(identities):
         shape = mean + np.tensordot(identity_scale * rng.standard_normal(model.n_id), E_id, 1)
         V.append(shape)
         labels.append(0)
-        if blend:
+        if prior_expressions is not None:
+            for _ in range(intensities):
+                delta = model.sample(rng, 1.0, prior_expressions)[1]
+                V.append(shape + np.tensordot(delta, E_exp, 1))
+                labels.append(1)
+        elif blend:
             for e in range(model.n_exp):
                 for w in rng.uniform(0.3, 1.0, intensities):
                     V.append(shape + w * E_exp[e])

@@ -279,21 +279,25 @@ def _latent_size(net) -> int:
 
 
 @torch.no_grad()
-def sample(checkpoint, n: int, seed: int = 0) -> np.ndarray:
-    """(n, N, 3) mm decoded from the prior: N(0, I) for the VAE; for the others a Gaussian
-    fitted to the training meshes' codes (they have no prior of their own)."""
-    net, cfg, norm, ds, _ = load_trained(checkpoint)
-    g = torch.Generator().manual_seed(seed)
+def latent_gaussian(net, cfg: MeshAEConfig, norm: Normalizer, ds: MeshDataset):
+    """(mu, L): the latent prior, N(0, I) for the VAE; for the others (which have no prior
+    of their own) the mean and Cholesky factor of the training meshes' codes."""
     if cfg.model == "feast_vae":
-        z = torch.randn(n, net.latent, generator=g)
-    else:
-        train_idx, _ = ds.split(cfg.split, cfg.seed)
-        Z = torch.cat([net.encode(norm(ds.vertices[train_idx[i:i + 64]]))
-                       for i in range(0, len(train_idx), 64)]).double()
-        mu, C = Z.mean(0), torch.cov(Z.T) + 1e-6 * torch.eye(Z.shape[1], dtype=Z.dtype)
-        L = torch.linalg.cholesky(C)
-        z = (mu + torch.randn(n, Z.shape[1], generator=g, dtype=Z.dtype) @ L.T).float()
-    return norm.inverse(net.decode(z))
+        return torch.zeros(net.latent), torch.eye(net.latent)
+    train_idx, _ = ds.split(cfg.split, cfg.seed)
+    Z = torch.cat([net.encode(norm(ds.vertices[train_idx[i:i + 64]]))
+                   for i in range(0, len(train_idx), 64)]).double()
+    C = torch.cov(Z.T) + 1e-6 * torch.eye(Z.shape[1], dtype=Z.dtype)
+    return Z.mean(0).float(), torch.linalg.cholesky(C).float()
+
+
+@torch.no_grad()
+def sample(checkpoint, n: int, seed: int = 0) -> np.ndarray:
+    """(n, N, 3) mm decoded from the latent prior (`latent_gaussian`)."""
+    net, cfg, norm, ds, _ = load_trained(checkpoint)
+    mu, L = latent_gaussian(net, cfg, norm, ds)
+    g = torch.Generator().manual_seed(seed)
+    return norm.inverse(net.decode(mu + torch.randn(n, len(mu), generator=g) @ L.T))
 
 
 @torch.no_grad()
