@@ -63,10 +63,14 @@ def test_energy_gradient_matches_finite_differences(builtin, shape):
     rng = np.random.default_rng(1)
     for _ in range(3):
         v = torch.from_numpy(rng.standard_normal(shape.latent).astype(np.float32))
-        h = 0.005  # small: larger steps cross visibility changes of the photometric term
-        with torch.no_grad():
-            fd = (E(h * v) - E(-h * v)) / (2 * h)
-        assert float(fd) == pytest.approx(float(g @ v), rel=0.05, abs=1e-4)
+        # The photometric term jumps where a vertex turns back-facing: central differences
+        # agree once the step is below the distance to the nearest such change.
+        errs = []
+        for h in (0.004, 0.002, 0.001):
+            with torch.no_grad():
+                fd = float((E(h * v) - E(-h * v)) / (2 * h))
+            errs.append(abs(fd - float(g @ v)) / max(abs(fd), 1e-4))
+        assert min(errs) < 0.03, errs
 
 
 def test_fit_lowers_the_energy(builtin, shape):
