@@ -18,6 +18,14 @@ def _print_json(obj) -> None:
     print(json.dumps(obj, indent=1))
 
 
+def _print_metrics(res: dict, as_json: bool) -> None:
+    if as_json:
+        _print_json(res)
+        return
+    for k, v in res.items():
+        print(f"{k:>18}: {v:.4f}" if isinstance(v, float) else f"{k:>18}: {v}")
+
+
 def cmd_doctor(args) -> int:
     from .doctor import format_report, report
 
@@ -236,11 +244,7 @@ def cmd_eval(args) -> int:
 
     encoder, model, camera, _ = _encoder_from(args.checkpoint)
     res = evaluate(encoder, model, camera, Corpus(args.data), args.images)
-    if args.json:
-        _print_json(res)
-    else:
-        for k, v in res.items():
-            print(f"{k:>18}: {v:.4f}" if isinstance(v, float) else f"{k:>18}: {v}")
+    _print_metrics(res, args.json)
     return 0
 
 
@@ -281,11 +285,7 @@ def cmd_mesh_ae_eval(args) -> int:
     from .nets.mesh.train import evaluate
 
     res = evaluate(args.checkpoint, args.split)
-    if args.json:
-        _print_json(res)
-    else:
-        for k, v in res.items():
-            print(f"{k:>18}: {v:.4f}" if isinstance(v, float) else f"{k:>18}: {v}")
+    _print_metrics(res, args.json)
     return 0
 
 
