@@ -254,7 +254,8 @@ def reconstruct(net, norm: Normalizer, V: np.ndarray, batch: int = 64) -> np.nda
 
 def evaluate(checkpoint, split: str | None = None) -> dict:
     """Per-vertex Euclidean error (mm) on the test meshes of the checkpoint's split (or
-    `split`): mean, std, median; per held-out expression for extrapolation splits."""
+    `split`): mean, std and median over all test vertices, the time per mesh, and the
+    do-nothing baseline (the training mean mesh) on the same meshes."""
     net, cfg, norm, ds, _ = load_trained(checkpoint)
     _, test = ds.split(split or cfg.split, cfg.seed)
     t0 = time.perf_counter()
