@@ -10,7 +10,8 @@ fitting cases (path traced, `mi_face.fitting.synthetic`).
 2. Per case (exact landmarks): the landmark stage of the linear model gives the pose; then
    - linear Opt (Gauss-Newton, 5 iterations) and linear Adam (same iterations as below),
    - the AE fit: Adam on the latent (prior units) + albedo, pose, light through the Dr.Jit
-     point integrator (`mi_face.nets.mesh.fit`).
+     point integrator (`mi_face.nets.mesh.fit`), from the latent mean and from the encoder's
+     code of the linear landmark fit.
    Geometric error (mm, face region after similarity alignment), photometric error, landmark
    error (px) and seconds, next to the mean face and the AE's mean code.
 Writes mesh_ae_fitting_<model>.json and prints the table.
@@ -79,7 +80,7 @@ def main() -> int:
         case = make_case(model, camera, rng, envmaps, spp=args.spp)
         obs = Observation(case.image, case.landmarks, case.confidence.copy())
 
-        def score(x, V, seconds):
+        def score(x, V, seconds, case=case):
             return {"geometric_mm": geometric_error(model, V, case.vertices),
                     "photometric": photometric_error(model, camera, x, V, case.image, case.mask),
                     "landmark_px": landmark_error(model, camera, x, V, case.landmarks,
@@ -106,8 +107,13 @@ def main() -> int:
             V_mean = full(shape.vertices(torch.zeros(shape.latent)).numpy())
         row["AE mean code"] = {"geometric_mm": geometric_error(model, V_mean, case.vertices)}
         t0 = time.perf_counter()
-        r = fit_ae(shape, camera, obs, x_lm[: model.layout().size], args.iterations)
+        r = fit_ae(shape, camera, obs, x_lm, args.iterations)
         row["AE: Adam"] = score(r.x, full(r.vertices), time.perf_counter() - t0)
+        # the same, started from the encoder's code of the linear landmark fit
+        t0 = time.perf_counter()
+        r = fit_ae(shape, camera, obs, x_lm, args.iterations, u0=shape.latent_of(V_lm[face]))
+        row["AE: Adam from encode(landmarks)"] = score(r.x, full(r.vertices),
+                                                       time.perf_counter() - t0)
         rows.append(row)
         print(f"case {i + 1}/{args.cases} ({case.light}): " + ", ".join(
             f"{k} {v['geometric_mm']:.2f}" for k, v in row.items() if isinstance(v, dict)))

@@ -52,6 +52,7 @@ class AEShapeModel:
         used = np.unique(fm.triangles)
         index = np.full(fm.n_vertices, -1, np.int64)
         index[used] = np.arange(len(used))
+        self.kept_face = where                  # face-model index of each decoded vertex
         kept = np.searchsorted(used, where)
         _, up = sampling_matrices(fm.mean_shape[used], index[fm.triangles], kept, ds.triangles)
         place = sp.csr_matrix((np.ones(len(used)), (used, np.arange(len(used)))),
@@ -64,6 +65,14 @@ class AEShapeModel:
     @property
     def latent(self) -> int:
         return len(self.mu)
+
+    @torch.no_grad()
+    def latent_of(self, V_face: np.ndarray) -> np.ndarray:
+        """u of a face-region shape through the encoder: the latent that starts a fit from
+        another estimate (e.g. the linear model's landmark fit)."""
+        z = self.net.encode(self.norm(V_face[self.kept_face][None]))[0]
+        return torch.linalg.solve_triangular(self.L, (z - self.mu)[:, None],
+                                             upper=False)[:, 0].numpy()
 
     def vertices(self, u: torch.Tensor) -> torch.Tensor:
         """(N_face, 3) mm, differentiable in u (latent, prior units)."""
@@ -87,9 +96,11 @@ class AEFitResult:
 
 def fit_ae(shape: AEShapeModel, camera: Camera, obs: Observation, x0: np.ndarray,
            iterations: int = 200, lr_latent: float = 0.03, samples: int | None = 2000,
-           weights: LossWeights = OPT_WEIGHTS, seed: int = 0) -> AEFitResult:
+           weights: LossWeights = OPT_WEIGHTS, seed: int = 0,
+           u0: np.ndarray | None = None) -> AEFitResult:
     """Adam on (u, beta, rotation, translation, gamma) of the face model's code x0 (from the
-    landmark stage), minimising the Opt energy with V = V(u)."""
+    landmark stage), minimising the Opt energy with V = V(u), from u0 (default 0: the mean
+    of the training codes)."""
     t0 = time.perf_counter()
     model = shape.face_model
     lay = model.layout()
@@ -112,7 +123,8 @@ def fit_ae(shape: AEShapeModel, camera: Camera, obs: Observation, x0: np.ndarray
     # does not scale with the gradient, so scaling gradients instead would not do).
     base, rate = torch.from_numpy(x0)[None], torch.from_numpy(lr)[None]
     d = torch.zeros_like(base, requires_grad=True)
-    u = torch.zeros(shape.latent, requires_grad=True)
+    u = torch.zeros(shape.latent) if u0 is None else torch.tensor(u0, dtype=torch.float32)
+    u.requires_grad_(True)
     opt = torch.optim.Adam([{"params": [u], "lr": lr_latent}, {"params": [d], "lr": 1.0}])
     energies = []
     for _ in range(iterations):

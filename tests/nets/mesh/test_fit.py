@@ -83,3 +83,10 @@ def test_fit_lowers_the_energy(builtin, shape):
     assert res.vertices.shape == (shape.face_model.n_vertices, 3)
     with pytest.raises(ConfigError, match="landmarks"):
         fit_ae(shape, CAM, Observation(case.image, None, None), x0, iterations=1)
+
+
+def test_latent_of_inverts_vertices(shape):
+    u = np.random.default_rng(0).standard_normal(shape.latent).astype(np.float32) * 0.5
+    with torch.no_grad():
+        V = shape.vertices(torch.from_numpy(u)).numpy()
+    np.testing.assert_allclose(shape.latent_of(V), u, atol=1e-2)
