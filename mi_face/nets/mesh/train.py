@@ -105,16 +105,20 @@ class Normalizer:
 
 def build_model(cfg: MeshAEConfig, ds: MeshDataset, train_idx: np.ndarray, norm: Normalizer):
     """The network for `cfg` on the dataset's topology (hierarchy cached per topology)."""
+    try:
+        return _build(cfg, ds, train_idx, norm)
+    except ValueError as e:   # sizes that do not fit the mesh, too many parts, ...
+        raise ConfigError(f"config: {e}") from None
+
+
+def _build(cfg: MeshAEConfig, ds: MeshDataset, train_idx: np.ndarray, norm: Normalizer):
     torch.manual_seed(cfg.seed)
     if cfg.model == "pca":
         return PCAModel(ds.n_vertices, cfg.latent).fit(norm(ds.vertices[train_idx]).numpy())
     channels, ratios = cfg.resolved_channels(), cfg.resolved_ratios()
     if len(channels) != len(ratios):
-        raise ConfigError(f"config: {len(channels)} channels for {len(ratios)} ratios")
-    try:
-        h = mesh_hierarchy(norm.mean, ds.triangles, ratios)
-    except ValueError as e:
-        raise ConfigError(f"mesh sampling failed: {e}") from None
+        raise ValueError(f"{len(channels)} channels for {len(ratios)} ratios")
+    h = mesh_hierarchy(norm.mean, ds.triangles, ratios)
     if cfg.model == "lwae":
         level = len(ratios)
         coarse = ds.vertices[train_idx][:, _coarse_ids(h, level)]

@@ -92,6 +92,10 @@ def test_extrapolation_split_and_bad_configs(mesh_data, tmp_path):
         MeshAEConfig(data=str(path), model="spiral").check()
     with pytest.raises(ConfigError, match="channels for"):
         train(_cfg(path, tmp_path / "y", "coma", channels=[4, 8, 8]), progress=lambda m: None)
+    with pytest.raises(ConfigError, match="parts"):
+        train(_cfg(path, tmp_path / "z", "lwae", parts=500), progress=lambda m: None)
+    with pytest.raises(ConfigError, match="rank"):
+        train(_cfg(path, tmp_path / "w", "pca", latent=5000), progress=lambda m: None)
     cfg_file = tmp_path / "c.toml"
     cfg_file.write_text('[mesh_ae]\ndata = "x.npz"\nlearning_rate = 3\n')
     with pytest.raises(ConfigError, match="unknown setting"):
