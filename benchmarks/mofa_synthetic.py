@@ -32,6 +32,8 @@ def main() -> int:
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--landmarks", action="store_true", help="add the surrogate landmark loss")
     ap.add_argument("--reg", type=float, default=2.9e-5, help="w_reg (thesis 2.9e-5)")
+    ap.add_argument("--samples", type=int, default=2000,
+                    help="vertices per image and step (thesis ch. 4.6); 0: all")
     ap.add_argument("--run", default="run", help="name of the training folder under -o")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mofa"))
     args = ap.parse_args()
@@ -49,6 +51,7 @@ def main() -> int:
     cfg = TrainConfig(data=str(out / "train"), val_data=str(out / "val"),
                       out=str(out / args.run), encoder=args.encoder, width=args.width,
                       steps=args.steps, lr=args.lr, landmarks=args.landmarks,
+                      samples=args.samples,
                       weights={"reg": args.reg}, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
     _, model, camera, encoder, _ = build(cfg)
@@ -60,7 +63,7 @@ def main() -> int:
     result = {"model": model.name, "train_images": args.train, "val_images": args.val,
               "steps": args.steps, "size": args.size, "spp": args.spp,
               "encoder": f"{args.encoder} width {args.width}", "landmarks": args.landmarks,
-              "reg": args.reg, "lr": args.lr, "before": before,
+              "reg": args.reg, "lr": args.lr, "samples": args.samples, "before": before,
               "after": after,
               # From the step log, so that a resumed (or already finished) run reports the
               # time its steps took, not the time of the last call.
