@@ -101,21 +101,22 @@ def main() -> int:
 
 
 def _locality(ckpt: Path, pairs: int) -> dict:
-    from mi_face.nets.mesh.train import evaluate, interpolate_part
+    from mi_face.nets.mesh.train import evaluate, interpolate_part, load_trained
 
     rng = np.random.default_rng(0)
-    n_test = evaluate(ckpt)["n_test"]
+    trained = load_trained(ckpt)
+    m = evaluate(trained)
+    n_test = m["n_test"]
     rows = []
     for _ in range(pairs):
         s, t = rng.choice(n_test, 2, replace=False)
-        rows += interpolate_part(ckpt, int(s), int(t), steps=2)["parts"]
+        rows += interpolate_part(trained, int(s), int(t), steps=2)["parts"]
     parts = sorted({r["part"] for r in rows})
     per_part = [{"part": k,
                  "inside_share": float(np.mean([r["inside_share"] for r in rows
                                                 if r["part"] == k])),
                  "area_share": float(np.mean([r["area_share"] for r in rows
                                               if r["part"] == k]))} for k in parts]
-    m = evaluate(ckpt)
     return {"per_part": per_part, "inside_share": float(np.mean([r["inside_share"]
                                                                 for r in rows])),
             "area_share": float(np.mean([r["area_share"] for r in rows])),

@@ -13,8 +13,17 @@ from .data import MeshDataset, face_mesh, generate
 from .local_weights import local_weights
 from .models import GraphAE, LocallyWeightedAE, PCAModel
 from .sampling import MeshHierarchy, decimate, mesh_hierarchy
-from .train import MeshAEConfig, evaluate, interpolate_part, load_trained, sample, train
+from .train import (
+    MeshAEConfig,
+    Trained,
+    evaluate,
+    interpolate_part,
+    load_trained,
+    sample,
+    train,
+)
 
 __all__ = ["GraphAE", "LocallyWeightedAE", "MeshAEConfig", "MeshDataset", "MeshHierarchy",
-           "PCAModel", "decimate", "evaluate", "face_mesh", "generate", "interpolate_part",
-           "load_trained", "local_weights", "mesh_hierarchy", "sample", "train"]
+           "PCAModel", "Trained", "decimate", "evaluate", "face_mesh", "generate",
+           "interpolate_part", "load_trained", "local_weights", "mesh_hierarchy", "sample",
+           "train"]

@@ -39,7 +39,8 @@ class AEShapeModel:
     """V(u) on the face region of `model` from the mesh-AE `checkpoint` trained on it."""
 
     def __init__(self, checkpoint, model):
-        self.net, self.cfg, self.norm, ds, _ = load_trained(checkpoint)
+        trained = load_trained(checkpoint)
+        self.net, self.cfg, self.norm, ds = trained.net, trained.cfg, trained.norm, trained.ds
         face = model.regions.get("face", np.ones(model.n_vertices, bool))
         self.face_model = model.restricted(face)
         face_ids = np.flatnonzero(face)
@@ -60,7 +61,7 @@ class AEShapeModel:
         self.up = to_torch_sparse(place @ up, torch.float32)
         # vertices in no triangle (landmark helpers of some models) keep the mean shape
         self.isolated = np.setdiff1d(np.arange(fm.n_vertices), used)
-        self.mu, self.L = latent_gaussian(self.net, self.cfg, self.norm, ds)
+        self.mu, self.L = latent_gaussian(trained)
 
     @property
     def latent(self) -> int:

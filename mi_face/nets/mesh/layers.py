@@ -37,15 +37,6 @@ def vertex_product(S: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return y.reshape(S.shape[0], B, F).permute(1, 0, 2)
 
 
-def mesh_adjacency(triangles: np.ndarray, n: int) -> sp.csr_matrix:
-    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    A = ((A + A.T) > 0).astype(np.float64)
-    A.setdiag(0)
-    A.eliminate_zeros()
-    return A
-
-
 def scaled_laplacian(A: sp.csr_matrix) -> sp.csr_matrix:
     """L~ = -D^-1/2 A D^-1/2 (the normalised Laplacian rescaled with lambda_max = 2)."""
     d = np.asarray(A.sum(1)).ravel()

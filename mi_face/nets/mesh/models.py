@@ -23,12 +23,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .layers import ChebConv, FeaStConv, Pool, mesh_adjacency, scaled_laplacian
+from ...geometry import adjacency
+from .layers import ChebConv, FeaStConv, Pool, scaled_laplacian
 from .sampling import MeshHierarchy
 
 
 def _conv(kind: str, h: MeshHierarchy, level: int, c_in: int, c_out: int, K: int, M: int):
-    A = mesh_adjacency(h.levels[level].triangles, h.sizes()[level])
+    A = adjacency(h.levels[level].triangles, h.sizes()[level])
     if kind == "cheb":
         return ChebConv(scaled_laplacian(A), c_in, c_out, K)
     if kind == "feast":

@@ -21,8 +21,9 @@ def write_samples(checkpoint, out, n: int = 8, seed: int = 0, size: int = 160,
                   columns: int = 8) -> dict:
     """sample_<i>.ply for n meshes decoded from the prior and samples.png, a grid of them."""
     out = Path(out)
-    _, _, _, ds, _ = load_trained(checkpoint)
-    meshes = sample(checkpoint, n, seed)
+    trained = load_trained(checkpoint)
+    ds = trained.ds
+    meshes = sample(trained, n, seed)
     for i, V in enumerate(meshes):
         _ply(out / f"sample_{i:03d}.ply", V, ds.triangles)
     png = out / "samples.png"
@@ -41,9 +42,9 @@ def write_interpolation(checkpoint, out, source: int = 0, target: int = 1, steps
     from ...data.images import write_png
 
     out = Path(out)
-    _, _, _, ds, _ = load_trained(checkpoint)
-    F = ds.triangles
-    res = interpolate_part(checkpoint, source, target, steps, part)
+    trained = load_trained(checkpoint)
+    F = trained.ds.triangles
+    res = interpolate_part(trained, source, target, steps, part)
     frames = []
     for r, seq in enumerate(res["sequences"]):
         d = np.linalg.norm(seq[-1] - seq[0], axis=-1)

@@ -53,12 +53,16 @@ class MeshHierarchy:
     levels: tuple[MeshLevel, ...]
     ratios: tuple[float, ...]
 
+    def vertex_ids(self, level: int) -> np.ndarray:
+        """The template vertices that survive to `level` (indices into level 0)."""
+        ids = np.arange(len(self.template))
+        for lv in self.levels[1:level + 1]:
+            ids = ids[lv.kept]
+        return ids
+
     def positions(self, level: int) -> np.ndarray:
         """The template's positions at `level` (a subset of its vertices)."""
-        V = self.template
-        for lv in self.levels[1:level + 1]:
-            V = V[lv.kept]
-        return V
+        return self.template[self.vertex_ids(level)]
 
     def sizes(self) -> list[int]:
         return [len(self.template)] + [len(lv.kept) for lv in self.levels[1:]]
@@ -85,11 +89,7 @@ def _face_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
         np.add.at(Q, F[:, c], K)
     # Boundary edges get a plane through the edge, perpendicular to its face, so that the
     # open border of a face mask is kept in place (Garland & Heckbert 1997, sec. 6).
-    half = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    face_of = np.tile(np.arange(len(F)), 3)
-    key = np.sort(half, 1)
-    _, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    b = count[inv.ravel()] == 1
+    half, face_of, b = _half_edges(F)
     if b.any():
         a, c = half[b, 0], half[b, 1]
         d = V[c] - V[a]
@@ -103,11 +103,19 @@ def _face_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return Q
 
 
+def _half_edges(F: np.ndarray):
+    """(half-edges (3m, 2), their faces (3m,), on-boundary mask (3m,)): a boundary edge
+    belongs to one triangle only."""
+    half = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    _, inv, count = np.unique(np.sort(half, 1), axis=0, return_inverse=True,
+                              return_counts=True)
+    return half, np.tile(np.arange(len(F)), 3), count[inv.ravel()] == 1
+
+
 def _boundary_vertices(F: np.ndarray, n: int) -> np.ndarray:
-    key = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1)
-    e, count = np.unique(key, axis=0, return_counts=True)
+    half, _, b = _half_edges(F)
     on = np.zeros(n, bool)
-    on[e[count == 1].ravel()] = True
+    on[half[b].ravel()] = True
     return on
 
 

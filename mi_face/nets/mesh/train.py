@@ -121,7 +121,7 @@ def _build(cfg: MeshAEConfig, ds: MeshDataset, train_idx: np.ndarray, norm: Norm
     h = mesh_hierarchy(norm.mean, ds.triangles, ratios)
     if cfg.model == "lwae":
         level = len(ratios)
-        coarse = ds.vertices[train_idx][:, _coarse_ids(h, level)]
+        coarse = ds.vertices[train_idx][:, h.vertex_ids(level)]
         W = local_weights(h.positions(level), coarse, cfg.parts, cfg.nmf_sparsity,
                           seed=cfg.seed)
         return LocallyWeightedAE(h, W, cfg.latent, channels, cfg.cheb_k, cfg.variant,
@@ -129,13 +129,6 @@ def _build(cfg: MeshAEConfig, ds: MeshDataset, train_idx: np.ndarray, norm: Norm
     return GraphAE(h, "cheb" if cfg.model == "coma" else "feast", channels, cfg.latent,
                    cfg.cheb_k, cfg.feast_m, variational=cfg.model == "feast_vae",
                    kl_weight=cfg.kl_weight, kl_warmup=cfg.kl_warmup)
-
-
-def _coarse_ids(h, level: int) -> np.ndarray:
-    ids = np.arange(len(h.template))
-    for lv in h.levels[1:level + 1]:
-        ids = ids[lv.kept]
-    return ids
 
 
 def _batches(cfg: MeshAEConfig, n: int, epoch: int) -> list[np.ndarray]:
@@ -155,8 +148,20 @@ def _save(path: Path, net, optimizer, step: int, cfg: MeshAEConfig, norm: Normal
         torch.save(state, tmp)
 
 
-def load_trained(path):
-    """(net in eval mode, config, normaliser, dataset) from a checkpoint."""
+@dataclass(frozen=True)
+class Trained:
+    """A loaded checkpoint: the network (eval mode), its config, normaliser and dataset."""
+
+    net: torch.nn.Module
+    cfg: MeshAEConfig
+    norm: Normalizer
+    ds: MeshDataset
+
+    def split(self, spec: str | None = None):
+        return self.ds.split(spec or self.cfg.split, self.cfg.seed)
+
+
+def load_trained(path) -> Trained:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: no such checkpoint")
@@ -170,7 +175,12 @@ def load_trained(path):
     train_idx, _ = ds.split(cfg.split, cfg.seed)
     net = build_model(cfg, ds, train_idx, norm)
     net.load_state_dict(state["model"])
-    return net.eval(), cfg, norm, ds, state
+    return Trained(net.eval(), cfg, norm, ds)
+
+
+def _trained(model) -> Trained:
+    """A checkpoint path or an already loaded `Trained` (read a checkpoint once, use it often)."""
+    return model if isinstance(model, Trained) else load_trained(model)
 
 
 def train(cfg: MeshAEConfig, resume: bool = False, progress=print) -> dict:
@@ -191,7 +201,8 @@ def train(cfg: MeshAEConfig, resume: bool = False, progress=print) -> dict:
     t_start = time.perf_counter()
     if cfg.model == "pca":
         _save(ckpt, net, None, 0, cfg, norm)
-        return _finish(out, ckpt, cfg, 0, time.perf_counter() - t_start, progress)
+        return _finish(out, Trained(net.eval(), cfg, norm, ds), 0,
+                       time.perf_counter() - t_start, progress)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     start = 0
     log = out / "log.jsonl"
@@ -236,11 +247,12 @@ def train(cfg: MeshAEConfig, resume: bool = False, progress=print) -> dict:
             if step % max(1, total // 20) == 0 or step == total:
                 progress(f"  step {step}/{total} (epoch {epoch + 1}): loss {loss.item():.4f}")
     _save(ckpt, net, optimizer, step, cfg, norm)
-    return _finish(out, ckpt, cfg, step, time.perf_counter() - t_start, progress)
+    return _finish(out, Trained(net.eval(), cfg, norm, ds), step,
+                   time.perf_counter() - t_start, progress)
 
 
-def _finish(out: Path, ckpt: Path, cfg, steps: int, seconds: float, progress) -> dict:
-    metrics = evaluate(ckpt)
+def _finish(out: Path, trained: Trained, steps: int, seconds: float, progress) -> dict:
+    metrics = evaluate(trained)
     metrics.update({"steps": steps, "train_seconds": seconds})
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1))
     progress(f"  test: {metrics['mean_mm']:.3f} +- {metrics['std_mm']:.3f} mm per vertex "
@@ -256,12 +268,14 @@ def reconstruct(net, norm: Normalizer, V: np.ndarray, batch: int = 64) -> np.nda
     return np.concatenate(out)
 
 
-def evaluate(checkpoint, split: str | None = None) -> dict:
+def evaluate(model, split: str | None = None) -> dict:
     """Per-vertex Euclidean error (mm) on the test meshes of the checkpoint's split (or
     `split`): mean, std and median over all test vertices, the time per mesh, and the
-    do-nothing baseline (the training mean mesh) on the same meshes."""
-    net, cfg, norm, ds, _ = load_trained(checkpoint)
-    _, test = ds.split(split or cfg.split, cfg.seed)
+    do-nothing baseline (the training mean mesh) on the same meshes. `model`: a checkpoint
+    path or a `Trained`."""
+    t = _trained(model)
+    net, cfg, norm, ds = t.net, t.cfg, t.norm, t.ds
+    _, test = t.split(split)
     t0 = time.perf_counter()
     err = np.linalg.norm(reconstruct(net, norm, ds.vertices[test]) - ds.vertices[test], axis=-1)
     ms = (time.perf_counter() - t0) * 1e3 / len(test)
@@ -284,29 +298,30 @@ def _latent_size(net) -> int:
 
 
 @torch.no_grad()
-def latent_gaussian(net, cfg: MeshAEConfig, norm: Normalizer, ds: MeshDataset):
+def latent_gaussian(t: Trained):
     """(mu, L): the latent prior, N(0, I) for the VAE; for the others (which have no prior
     of their own) the mean and Cholesky factor of the training meshes' codes."""
-    if cfg.model == "feast_vae":
+    net, norm = t.net, t.norm
+    if t.cfg.model == "feast_vae":
         return torch.zeros(net.latent), torch.eye(net.latent)
-    train_idx, _ = ds.split(cfg.split, cfg.seed)
-    Z = torch.cat([net.encode(norm(ds.vertices[train_idx[i:i + 64]]))
+    train_idx, _ = t.split()
+    Z = torch.cat([net.encode(norm(t.ds.vertices[train_idx[i:i + 64]]))
                    for i in range(0, len(train_idx), 64)]).double()
     C = torch.cov(Z.T) + 1e-6 * torch.eye(Z.shape[1], dtype=Z.dtype)
     return Z.mean(0).float(), torch.linalg.cholesky(C).float()
 
 
 @torch.no_grad()
-def sample(checkpoint, n: int, seed: int = 0) -> np.ndarray:
+def sample(model, n: int, seed: int = 0) -> np.ndarray:
     """(n, N, 3) mm decoded from the latent prior (`latent_gaussian`)."""
-    net, cfg, norm, ds, _ = load_trained(checkpoint)
-    mu, L = latent_gaussian(net, cfg, norm, ds)
+    t = _trained(model)
+    mu, L = latent_gaussian(t)
     g = torch.Generator().manual_seed(seed)
-    return norm.inverse(net.decode(mu + torch.randn(n, len(mu), generator=g) @ L.T))
+    return t.norm.inverse(t.net.decode(mu + torch.randn(n, len(mu), generator=g) @ L.T))
 
 
 @torch.no_grad()
-def interpolate_part(checkpoint, source: int, target: int, steps: int = 9,
+def interpolate_part(model, source: int, target: int, steps: int = 9,
                      part: int | None = None) -> dict:
     """Move one part code (LWAE) or the whole code from test mesh `source` to `target`.
 
@@ -315,8 +330,9 @@ def interpolate_part(checkpoint, source: int, target: int, steps: int = 9,
     falls on the vertices the part's weight map dominates (000 Fig. 18, measured), next to the
     share of vertices there (what an unlocalised change would give).
     """
-    net, cfg, norm, ds, _ = load_trained(checkpoint)
-    _, test = ds.split(cfg.split, cfg.seed)
+    t = _trained(model)
+    net, norm, ds = t.net, t.norm, t.ds
+    _, test = t.split()
     if not (0 <= source < len(test) and 0 <= target < len(test)):
         raise ConfigError(f"source and target must be test-mesh numbers below {len(test)}")
     X = norm(ds.vertices[test[[source, target]]])

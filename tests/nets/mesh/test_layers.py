@@ -3,13 +3,8 @@ import pytest
 import scipy.sparse as sp
 import torch
 
-from mi_face.nets.mesh.layers import (
-    ChebConv,
-    FeaStConv,
-    Pool,
-    mesh_adjacency,
-    scaled_laplacian,
-)
+from mi_face.geometry import adjacency
+from mi_face.nets.mesh.layers import ChebConv, FeaStConv, Pool, scaled_laplacian
 
 from .conftest import grid_mesh
 
@@ -17,7 +12,7 @@ from .conftest import grid_mesh
 @pytest.fixture(scope="module")
 def graph():
     V, F = grid_mesh(5)
-    return mesh_adjacency(F, len(V))
+    return adjacency(F, len(V))
 
 
 def test_scaled_laplacian_is_minus_normalised_adjacency(graph):

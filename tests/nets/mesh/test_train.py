@@ -49,8 +49,9 @@ def test_tiny_run_per_model(mesh_data, tmp_path, model):
     seq = ip["sequences"][0]
     assert seq.shape == (3, ds.n_vertices, 3)
     # the first frame is the source's reconstruction
-    net, cfg, norm, _, _ = load_trained(ckpt)
-    _, test = ds.split(cfg.split, cfg.seed)
+    t = load_trained(ckpt)
+    net, norm = t.net, t.norm
+    _, test = t.split()
     with torch.no_grad():
         rec = norm.inverse(net.decode(net.encode(norm(ds.vertices[test[:1]]))))[0]
     np.testing.assert_allclose(seq[0], rec, atol=1e-3)
