@@ -54,12 +54,12 @@ class Energy:
 
     # The per-vertex part (freezable): every Dr.Jit array is an argument, the ints are the
     # configuration.
-    def _core_impl(self, V, R, x, target, vid, incidence, triangles, lm_lanes, lm_uv, lm_conf,
-                   B, S, H, W, n_landmarks):
+    def _core_impl(self, V, R, x, target, vid, incidence, corners, triangles, lm_lanes, lm_uv,
+                   lm_conf, B, S, H, W, n_landmarks):
         dr.enable_grad(V, R, x)
         N = self.model.n_vertices
-        out = shade_points(V, R, x, vid, incidence, triangles, self.camera, self.layout, B, S,
-                           self.dm.max_valence, 3 * N if self.k else 0,
+        out = shade_points(V, R, x, vid, incidence, corners, triangles, self.camera,
+                           self.layout, B, S, self.dm.max_valence, 3 * N if self.k else 0,
                            3 * N if self.kb else 0)
         render = PointRender(**out, vertex_ids=None, batch=B, per_image=S)
         xt = mi.TensorXf(x, shape=(B, self.layout.size))
@@ -102,7 +102,8 @@ class Energy:
         e, gV, gR, gx = self._core(
             mi.Float(V.reshape(-1).numpy()), mi.Float(R.reshape(-1).numpy()),
             mi.Float(X.ravel()), img.array, mi.UInt32(ids.ravel().astype(np.uint32)),
-            self.dm.incidence, self.dm.triangles, lm[0], lm[1], lm[2], B, S, H, W, lm[3])
+            self.dm.incidence, self.dm.corners, self.dm.triangles, lm[0], lm[1], lm[2], B, S, H,
+            W, lm[3])
         g = torch.from_dlpack(gx).reshape(B, -1).clone()
         if self.k:
             g[:, self.k0:self.k0 + self.k] += torch.from_dlpack(gV).reshape(B, -1) @ self.E.T

@@ -9,7 +9,7 @@ with noisy (2 px) landmarks, and after each stage the fit is scored:
   of the fit over the true face mask (pixels the fit does not cover count as black);
 - landmark error: mean 2D distance (px) of the projected landmark vertices to the exact
   landmarks, over the visible ones;
-- time per image of each stage.
+- time per image of each stage (the median over the cases: the first also compiles).
 Every row comes with the do-nothing baseline: the mean face, neutral, under the same alignment.
 """
 
@@ -105,7 +105,9 @@ def summarise(rows: list, stages) -> dict:
                 "removed_share": float(1 - g.mean() / base.mean()),
                 "photometric": float(np.mean([r["stages"][st]["photometric"] for r in sel])),
                 "landmark_px": float(np.mean([r["stages"][st]["landmark_px"] for r in sel])),
-                "seconds": float(np.mean([r["stages"][st]["seconds"] for r in sel]))}
+                # The median: the first image of a run also pays for compiling the kernels.
+                "seconds": float(np.median([r["stages"][st]["seconds"] for r in sel])),
+                "seconds_mean": float(np.mean([r["stages"][st]["seconds"] for r in sel]))}
     return out
 
 
@@ -113,7 +115,7 @@ def table(result: dict) -> str:
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
              f"{result['size']}x{result['size']} px path traced at {result['spp']} spp", "",
              "| landmarks | stage | geometric (mm) | removed vs mean face | photometric | "
-             "landmarks (px) | time / image |", "|---|---|---|---|---|---|---|"]
+             "landmarks (px) | time / image (median) |", "|---|---|---|---|---|---|---|"]
     for variant, s in result["summary"].items():
         b = s["baseline_mm"]
         lines.append(f"| {variant} | mean face (baseline) | {b[0]:.2f} +- {b[1]:.2f} | - | - "

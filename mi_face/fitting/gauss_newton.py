@@ -182,31 +182,33 @@ class GaussNewton:
         import torch
 
         lay, s = self.layout, self.layout.slices()
-        N, dm, P = self.model.n_vertices, self.integ.dm, len(geo)
+        dm, P = self.integ.dm, len(geo)
         k_shape = dm.n_id + dm.n_exp
         xt = torch.from_numpy(x.astype(np.float32))
-        E = torch.from_dlpack(dm.shape_basis)
         V0 = torch.from_dlpack(dm.shape_mean)[0]
         if k_shape:
-            V0 = V0 + xt[s["alpha"].start:s["alpha"].start + k_shape] @ E
+            V0 = V0 + xt[s["alpha"].start:s["alpha"].start + k_shape] @ \
+                torch.from_dlpack(dm.shape_basis)
         R0 = torch.from_dlpack(dm.albedo_mean)[0]
         if dm.n_alb:
             R0 = R0 + xt[s["beta"]] @ torch.from_dlpack(dm.albedo_basis)
-        tV = torch.zeros((P, 3 * N))
+        # Copy p moves along basis row `mode[p]` (a shape column, tangent on t) or carries a
+        # unit tangent on its code entry (a pose column); the primal is x for every copy.
+        geo = np.asarray(geo)
+        shape_col = geo < s["delta"].stop
+        mode = np.where(shape_col, geo - s["alpha"].start, 0).astype(np.uint32)
         tx = np.zeros((P, lay.size), np.float32)
-        for p, k in enumerate(geo):
-            if k < s["delta"].stop:
-                tV[p] = E[k - s["alpha"].start]
-            else:
-                tx[p, k] = 1.0
-        V = mi.Float(V0.expand(P, -1).reshape(-1).contiguous())
+        tx[np.flatnonzero(~shape_col), geo[~shape_col]] = 1.0
+        t = dr.zeros(mi.Float, P)
         X = mi.Float(np.tile(x.astype(np.float32), P))
-        dr.enable_grad(V, X)
-        dr.set_grad(V, mi.Float(tV.reshape(-1)))
+        dr.enable_grad(t, X)
+        dr.set_grad(t, mi.Float(shape_col.astype(np.float32)))
         dr.set_grad(X, mi.Float(tx.ravel()))
         vid = mi.UInt32(np.tile(ids, P).astype(np.uint32))
-        out = shade_points(V, mi.Float(R0.contiguous()), X, vid, dm.incidence, dm.triangles,
-                           self.camera, lay, P, S, dm.max_valence, 3 * N, 0)
+        directions = (dm.shape_basis.array, mi.UInt32(mode), t) if k_shape else None
+        out = shade_points(mi.Float(V0.contiguous()), mi.Float(R0.contiguous()), X, vid,
+                           dm.incidence, dm.corners, dm.triangles, self.camera, lay, P, S,
+                           dm.max_valence, 0, 0, directions)
         diff = bilinear(target, out["uv"], dr.zeros(mi.UInt32, P * S)) - out["color"]
         res = [diff.x, diff.y, diff.z]
         if lm is not None:
@@ -215,16 +217,19 @@ class GaussNewton:
             u = dr.gather(mi.Point2f, dr.ravel(out["uv"]), li)
             res += [u.x, u.y]
         dr.forward_to(*res)
+        # One kernel for all tangents: read one at a time, each would re-run the whole
+        # forward pass (measured: three 19 ms kernels instead of one).
+        grads = [dr.grad(r) for r in res]
+        dr.eval(*grads)
         cols = [col[int(k)] for k in geo]
         for c in range(3):
-            J[c * S:(c + 1) * S, cols] = scale[:, None] * np.array(dr.grad(res[c])).reshape(
-                P, S).T
+            J[c * S:(c + 1) * S, cols] = scale[:, None] * np.array(grads[c]).reshape(P, S).T
         if lm is not None:
             J_lm = len(lm[1][0])
             wl = np.sqrt(self.w.land * lm[1][0]) / self.camera.width
             for c in range(2):
                 J[3 * S + c * J_lm:3 * S + (c + 1) * J_lm, cols] = \
-                    wl[:, None] * np.array(dr.grad(res[3 + c])).reshape(P, J_lm).T
+                    wl[:, None] * np.array(grads[3 + c]).reshape(P, J_lm).T
 
     def _project(self, x: np.ndarray) -> np.ndarray:
         if self.model.expression_kind == "blendshape":

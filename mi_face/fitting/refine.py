@@ -70,8 +70,8 @@ def refine(model, camera: Camera, x: np.ndarray, image: np.ndarray,
     out = RefineResult(vertices=VC, displacement=np.zeros_like(VC))
     for it in range(settings.iterations):
         d = dr.clip(opt["D"], -settings.max_displacement, settings.max_displacement) * movable
-        r = shade_points(Vc + d, Rf, xs, vid, dm.incidence, dm.triangles, camera, lay, 1, N,
-                         dm.max_valence, 3 * N, 3 * N)
+        r = shade_points(Vc + d, Rf, xs, vid, dm.incidence, dm.corners, dm.triangles, camera,
+                         lay, 1, N, dm.max_valence, 3 * N, 3 * N)
         r["visible"] = r["visible"] & face_mask
         render = PointRender(**r, vertex_ids=None, batch=1, per_image=N)
         e_photo = photometric(render, target)

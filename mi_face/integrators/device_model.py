@@ -7,7 +7,10 @@ is a tiled GEMM on the CPU and differentiable in both operands, so the same obje
 fitting (gradients to X) and model learning (gradients to the bases, see `requires_grad`).
 
 Normals use a padded vertex->face incidence table (N, max valence), kept on the device with the
-triangles, so that the integrator computes every index it gathers inside its kernels.
+triangles, so that the integrator computes every index it gathers inside its kernels, and a
+corner table (N, max valence, 2) holding, per incident face (v, a, b), its other two corners in
+winding order: a sparse set of lanes then gathers 2 instead of 4 indices and 2 instead of 3
+positions per incident face.
 """
 
 from __future__ import annotations
@@ -32,7 +35,23 @@ def vertex_face_incidence(triangles: np.ndarray, n_vertices: int) -> np.ndarray:
     return table
 
 
-NO_FACE = 0xFFFFFFFF  # padding of the device-side incidence table
+def vertex_face_corners(triangles: np.ndarray, incidence: np.ndarray) -> np.ndarray:
+    """(N, D, 2): per incident face of vertex v, its corners after v in winding order (a, b),
+    so that the face is (v, a, b) up to a cyclic shift and its normal is (a - v) x (b - v);
+    padded with -1 where `incidence` is."""
+    F = np.asarray(triangles, dtype=np.int64)
+    f = np.where(incidence < 0, 0, incidence)
+    tri = F[f]  # (N, D, 3)
+    v = np.arange(len(incidence))[:, None, None]
+    k = np.argmax(tri == v, axis=2)  # the position of v in each of its faces
+    a = np.take_along_axis(tri, ((k + 1) % 3)[..., None], 2)[..., 0]
+    b = np.take_along_axis(tri, ((k + 2) % 3)[..., None], 2)[..., 0]
+    out = np.stack([a, b], -1)
+    out[incidence < 0] = -1
+    return out
+
+
+NO_FACE = 0xFFFFFFFF  # padding of the device-side incidence and corner tables
 
 
 def _torch(a):
@@ -113,6 +132,9 @@ class DeviceModel:
         self.incidence = mi.UInt32(np.where(self.incidence_np < 0, NO_FACE,
                                             self.incidence_np).astype(np.uint32).ravel())
         self.triangles = mi.UInt32(self.triangles_np.astype(np.uint32).ravel())
+        corners = vertex_face_corners(self.triangles_np, self.incidence_np)
+        self.corners = mi.UInt32(np.where(corners < 0, NO_FACE, corners).astype(np.uint32)
+                                 .ravel())
         if requires_grad:
             dr.enable_grad(self.shape_basis, self.shape_mean, self.albedo_basis,
                            self.albedo_mean)

@@ -157,31 +157,42 @@ class PointIntegrator:
         row_r = N * 3 if self.dm.n_alb else 0
         vid = mi.UInt32(np.ascontiguousarray(ids.ravel(), dtype=np.uint32))
         V = V.array if isinstance(V, mi.TensorXf) else V
-        out = shade_points(V, R_alb.array, x.array, vid, self.dm.incidence,
+        out = shade_points(V, R_alb.array, x.array, vid, self.dm.incidence, self.dm.corners,
                            self.dm.triangles, camera, self.layout, B, S, D, row_v, row_r)
         return PointRender(**out, vertex_ids=ids.ravel(), batch=B, per_image=S)
 
 
 def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
-                 incidence: mi.UInt32, triangles: mi.UInt32, camera: Camera,
-                 layout: CodeLayout, B: int, S: int, D: int, row_v: int, row_r: int) -> dict:
+                 incidence: mi.UInt32, corners: mi.UInt32, triangles: mi.UInt32,
+                 camera: Camera, layout: CodeLayout, B: int, S: int, D: int, row_v: int,
+                 row_r: int, directions: tuple | None = None) -> dict:
     """The per-vertex part of the decoder for lanes l = b * S + k at vertex vid[l]: normals,
     pose, projection, shading, visibility, from the flat vertex positions V and albedos R_alb
     (B rows of row_v / row_r values; a stride of 0 shares one row) and the flat codes x.
 
     Every array is an argument (no captured state), so the function can be frozen
-    (`dr.freeze`); B, S, D, the strides, camera and layout are the static configuration."""
+    (`dr.freeze`); B, S, D, the strides, camera and layout are the static configuration.
+
+    `directions` (E, mode, t) moves image b's vertices along one row of E (K, row_v flat):
+    V_b = V_b + t[b] E[mode[b]]. With t = 0 and unit tangents on t, a forward-mode pass gives
+    the derivative along each basis row (the Gauss-Newton Jacobian) without a tangent array
+    of B x row_v values."""
     s = layout.slices()
     lane = dr.arange(mi.UInt32, B * S)
     b = lane // S
     # Positions come straight out of V: the lane's vertex, and the corners of its incident
-    # faces (padded incidence table, NO_FACE marks unused slots). V is a leaf or a custom-op
-    # output (not a Dr.Jit GEMM), so its many gather edges accumulate into one adjoint; an
-    # intermediate (lanes x slots) buffer instead cost a 17 MB memset and scatter per step.
-    def position(vertex: mi.UInt32, img: mi.UInt32) -> mi.Vector3f:
+    # faces (padded incidence and corner tables, NO_FACE marks unused slots). V is a leaf or a
+    # custom-op output (not a Dr.Jit GEMM), so its many gather edges accumulate into one
+    # adjoint; an intermediate (lanes x slots) buffer cost a 17 MB memset and scatter per step.
+    def position(vertex: mi.UInt32, img: mi.UInt32, active=True) -> mi.Vector3f:
         i = img * row_v + 3 * vertex
-        return mi.Vector3f(dr.gather(mi.Float, V, i), dr.gather(mi.Float, V, i + 1),
-                           dr.gather(mi.Float, V, i + 2))
+        p = mi.Vector3f(*(dr.gather(mi.Float, V, i + k, active) for k in range(3)))
+        if directions is not None:
+            E, mode, t = directions
+            j = dr.gather(mi.UInt32, mode, img) * dr.width(V) + 3 * vertex
+            p += dr.gather(mi.Float, t, img) * mi.Vector3f(
+                *(dr.gather(mi.Float, E, j + k, active) for k in range(3)))
+        return p
 
     def face_normal(face: mi.UInt32, img: mi.UInt32, active=True) -> mi.Vector3f:
         c0, c1, c2 = (position(dr.gather(mi.UInt32, triangles, face * 3 + k, active), img)
@@ -203,10 +214,14 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
             valid = face != NO_FACE
             n += dr.gather(mi.Vector3f, fn, b * n_faces + face, valid)
     else:
+        # Sparse lanes: the corner table gives each incident face as (v, a, b), so its normal
+        # is (a - v) x (b - v) from two gathered positions (v is the lane's own).
         for j in range(D):
-            face = dr.gather(mi.UInt32, incidence, vid * D + j)
-            valid = face != NO_FACE
-            n += dr.select(valid, face_normal(face, b, valid), 0.0)
+            a = dr.gather(mi.UInt32, corners, (vid * D + j) * 2)
+            c = dr.gather(mi.UInt32, corners, (vid * D + j) * 2 + 1)
+            valid = a != NO_FACE
+            pa, pc = position(a, b, valid), position(c, b, valid)
+            n += dr.select(valid, dr.cross(pa - v, pc - v), 0.0)
     n = dr.normalize(n)
     # Evaluate here: without it, every later kernel (and every adjoint kernel of the backward
     # pass) re-derives the normals from the one-ring gathers.

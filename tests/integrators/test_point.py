@@ -6,7 +6,11 @@ import pytest
 from mi_face import geometry, lighting
 from mi_face.backend import dr, mi
 from mi_face.camera import Camera, pose_to_camera
-from mi_face.integrators.device_model import DeviceModel, vertex_face_incidence
+from mi_face.integrators.device_model import (
+    DeviceModel,
+    vertex_face_corners,
+    vertex_face_incidence,
+)
 from mi_face.integrators.point import PointIntegrator, code_tensor, sample_vertices, splat
 
 CAM = Camera.from_fov(200, 200, 25)
@@ -58,6 +62,19 @@ def test_incidence_table():
     t = vertex_face_incidence(F, 5)
     assert t.shape == (5, 2)
     assert sorted(t[0]) == [0, 1] and t[1].tolist() == [0, -1] and t[4].tolist() == [-1, -1]
+
+
+def test_corner_table_gives_each_face_in_winding_order(small):
+    F = np.asarray(small.triangles)
+    inc = vertex_face_incidence(F, small.n_vertices)
+    corners = vertex_face_corners(F, inc)
+    assert ((corners < 0) == (inc < 0)[..., None]).all()
+    v, j = np.nonzero(inc >= 0)
+    a, b = corners[v, j, 0], corners[v, j, 1]
+    tri = F[inc[v, j]]
+    # (v, a, b) is a cyclic shift of the face's own corner order.
+    shifts = [np.roll(tri, -k, axis=1) for k in range(3)]
+    assert np.any([(s == np.stack([v, a, b], 1)).all(1) for s in shifts], axis=0).all()
 
 
 def test_matches_numpy_reference_batched(small, integrator):
@@ -230,3 +247,32 @@ def test_repeated_backward_passes_on_all_threads_agree_with_one_thread():
                        cwd=root, timeout=300, env={**os.environ, "PYTHONPATH": str(root)})
     assert r.returncode == 0, r.stderr[-2000:]
     assert "BAD 0" in r.stdout, r.stdout
+
+
+def test_directions_move_each_image_along_its_basis_row(small):
+    """shade_points(directions=(E, mode, t)) renders V + t_b E[mode_b], sparse and dense lanes."""
+    from mi_face.integrators.point import shade_points
+
+    dm = DeviceModel(small)
+    lay = small.layout()
+    x = random_codes(small, 1, seed=4)[0]
+    c = lay.split(x)
+    V0 = small.shape(c.alpha, c.delta)
+    R = small.albedo(c.beta)
+    E = np.asarray(dm.shape_basis.numpy()).reshape(-1, 3 * small.n_vertices)
+    mode, t = np.array([0, 3, 5]), np.array([0.5, -1.0, 2.0])
+    for ids in (np.arange(0, small.n_vertices, 7), np.arange(small.n_vertices)):
+        S = len(ids)
+        out = shade_points(mi.Float(V0.ravel()), mi.Float(R.ravel()), mi.Float(np.tile(x, 3)),
+                           mi.UInt32(np.tile(ids, 3).astype(np.uint32)), dm.incidence,
+                           dm.corners, dm.triangles, CAM, lay, 3, S, dm.max_valence, 0, 0,
+                           (dm.shape_basis.array, mi.UInt32(mode.astype(np.uint32)),
+                            mi.Float(t)))
+        for b in range(3):
+            Vb = (V0.ravel() + t[b] * E[mode[b]]).astype(np.float32)
+            ref = shade_points(mi.Float(Vb), mi.Float(R.ravel()), mi.Float(x),
+                               mi.UInt32(ids.astype(np.uint32)), dm.incidence, dm.corners,
+                               dm.triangles, CAM, lay, 1, S, dm.max_valence, 0, 0)
+            for key in ("uv", "color"):
+                got = np.array(out[key]).T.reshape(3, S, -1)[b]
+                assert np.allclose(got, np.array(ref[key]).T, atol=2e-4), key
