@@ -192,10 +192,13 @@ def cmd_bench_fit(args) -> int:
     results = []
     for name in models:
         model = load_model(name)
-        out = Path(args.output) / f"fit_{name.replace('/', '_')}.json" if args.output else None
-        progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, {args.spp} spp")
+        tag = "" if args.renderer == "path" else f"_{args.renderer}"
+        out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
+            if args.output else None
+        progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "
+                 f"{args.renderer}" + (f" {args.spp} spp" if args.renderer == "path" else ""))
         res = run(model, args.cases, args.size, args.spp, envmaps, args.seed, settings,
-                  progress, out)
+                  progress, out, renderer=args.renderer)
         results.append(res)
         if not args.json:
             print(table(res))
@@ -412,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
                     "HDR maps")
+    bf.add_argument("--renderer", choices=["path", "raster"], default="path",
+                    help="what renders the cases: Mitsuba path tracing (the ground truth) or "
+                    "the raster reference of mi_face's own image formation (no model error)")
     bf.add_argument("-o", "--output", help="folder for fit_<model>.json")
     bf.add_argument("--json", action="store_true")
     bf.set_defaults(func=cmd_bench_fit)

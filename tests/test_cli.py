@@ -281,3 +281,13 @@ def test_mesh_ae_data_train_resume_eval_sample_interpolate(tmp_path):
         r = run("mesh-ae", *args)
         assert r.returncode == 2 and message in r.stderr, r.stderr
         assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bench_fit_raster_cases(tmp_path):
+    r = run("bench", "fit", "--cases", 1, "--size", 96, "--iterations", 1, "--samples", 300,
+            "--renderer", "raster", "-o", tmp_path, "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)[0]
+    assert res["renderer"] == "raster" and (tmp_path / "fit_builtin_raster.json").is_file()
+    assert res["summary"]["exact"]["opt"]["photometric"] < \
+        res["summary"]["exact"]["landmarks"]["photometric"]

@@ -47,14 +47,18 @@ def landmark_error(model, camera, x, V, landmarks: np.ndarray, confidence: np.nd
 
 
 def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), seed: int = 0,
-        settings: FitSettings | None = None, progress=print, out: Path | None = None) -> dict:
+        settings: FitSettings | None = None, progress=print, out: Path | None = None,
+        renderer: str = "path") -> dict:
+    """`renderer` "raster" renders the cases with mi_face's own image formation (the raster
+    reference under the SH of the light) instead of path tracing: what Opt reaches without the
+    model error of the SH-Lambertian simplification."""
     settings = settings or FitSettings()
     camera = Camera.from_fov(size, size, 25)
     rng = np.random.default_rng(seed)
     rows = []
     for i in range(n_cases):
         t0 = time.perf_counter()
-        case = make_case(model, camera, rng, envmaps, spp=spp)
+        case = make_case(model, camera, rng, envmaps, kind=renderer, spp=spp)
         render_s = time.perf_counter() - t0
         mean = model.mean_shape.astype(np.float64)
         base = {"geometric_mm": geometric_error(model, mean, case.vertices)}
@@ -81,7 +85,8 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                      f"{k} {v['geometric_mm']:.2f} mm" for k, v in last.items()) + " (noisy)")
     summary = summarise(rows, settings.stages)
     result = {"model": model.name, "vertices": model.n_vertices, "cases": n_cases,
-              "size": size, "spp": spp, "lights": sorted({r["light"] for r in rows}),
+              "size": size, "renderer": renderer, "spp": spp,
+              "lights": sorted({r["light"] for r in rows}),
               "settings": {"stages": list(settings.stages), "optimizer": settings.optimizer,
                            "opt_iterations": settings.opt_iterations,
                            "samples": settings.samples},
@@ -112,8 +117,10 @@ def summarise(rows: list, stages) -> dict:
 
 
 def table(result: dict) -> str:
+    how = f"path traced at {result['spp']} spp" if result.get("renderer", "path") == "path" \
+        else "rendered by the raster reference"
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
-             f"{result['size']}x{result['size']} px path traced at {result['spp']} spp", "",
+             f"{result['size']}x{result['size']} px {how}", "",
              "| landmarks | stage | geometric (mm) | removed vs mean face | photometric | "
              "landmarks (px) | time / image (median) |", "|---|---|---|---|---|---|---|"]
     for variant, s in result["summary"].items():

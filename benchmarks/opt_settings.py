@@ -1,0 +1,87 @@
+"""Opt's settings against its geometric error on path-traced cases (an ablation).
+
+    python benchmarks/opt_settings.py [--model ict] [--cases 6] [--spp 64]
+
+Each setting fits the same path-traced cases (HDR light, `mi_face.fitting.synthetic`) from their
+exact landmarks through the landmark stage and Opt, and reports the geometric error after each
+(mm, after similarity alignment, mean over the cases) and Opt's median time. Settings: the
+defaults (w_land 1, 5 full steps, 2000 sampled vertices), a 10x / 30x / 100x landmark weight,
+10 full steps, 500, 1000, 4000 and all vertices. Writes results/opt_settings_<model>.json
+and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+SETTINGS = {"defaults": {}, "w_land 10": {"land": 10.0}, "w_land 30": {"land": 30.0},
+            "w_land 100": {"land": 100.0}, "10 full steps": {"opt_iterations": 10},
+            "500 vertices": {"samples": 500}, "1000 vertices": {"samples": 1000},
+            "4000 vertices": {"samples": 4000}, "all vertices": {"samples": None}}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default="ict")
+    ap.add_argument("--cases", type=int, default=6)
+    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
+    args = ap.parse_args()
+
+    from mi_face.camera import Camera
+    from mi_face.fileio import atomic_write_text
+    from mi_face.fitting.benchmark import geometric_error
+    from mi_face.fitting.gauss_newton import Observation
+    from mi_face.fitting.pipeline import FitSettings, fit
+    from mi_face.fitting.synthetic import make_case
+    from mi_face.model.importers import load_model
+    from mi_face.resources import shared_data_dir
+
+    data = shared_data_dir()
+    envmaps = sorted((data / "envmaps").glob("*.hdr")) if data else []
+    model = load_model(args.model)
+    camera = Camera.from_fov(240, 240, 25)
+    rng = np.random.default_rng(0)
+    cases = [make_case(model, camera, rng, envmaps, spp=args.spp) for _ in range(args.cases)]
+    mean = model.mean_shape.astype(np.float64)
+    rows = []
+    for name, change in SETTINGS.items():
+        base = FitSettings(stages=("landmarks", "opt"))
+        w = dataclasses.replace(base.weights, land=change.get("land", base.weights.land))
+        settings = dataclasses.replace(base, weights=w, **{k: v for k, v in change.items()
+                                                           if k != "land"})
+        geo = {"mean face": [], "landmarks": [], "opt": []}
+        seconds = []
+        for case in cases:
+            r = fit(model, camera, [Observation(case.image, case.landmarks,
+                                                case.confidence.copy())], settings,
+                    progress=lambda m: None)
+            geo["mean face"].append(geometric_error(model, mean, case.vertices))
+            for stage in ("landmarks", "opt"):
+                geo[stage].append(geometric_error(model, r.snapshots[stage][1][0],
+                                                  case.vertices))
+            seconds.append(next(e["seconds"] for e in r.log if e["stage"] == "opt"))
+        rows.append({"setting": name, **{k: float(np.mean(v)) for k, v in geo.items()},
+                     "opt_seconds": float(np.median(seconds))})
+        print(f"  {name}: landmarks {rows[-1]['landmarks']:.3f} -> opt {rows[-1]['opt']:.3f} mm",
+              flush=True)
+    lights = sorted({c.light for c in cases})
+    atomic_write_text(args.output / f"opt_settings_{args.model}.json",
+                      json.dumps({"model": model.name, "cases": args.cases, "spp": args.spp,
+                                  "lights": lights, "rows": rows}, indent=1))
+    print(f"\n{model.name}, {args.cases} path-traced cases ({args.spp} spp), exact landmarks\n")
+    print("| Opt setting | mean face (mm) | landmarks (mm) | opt (mm) | Opt time |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['setting']} | {r['mean face']:.2f} | {r['landmarks']:.2f} | {r['opt']:.2f} "
+              f"| {1e3 * r['opt_seconds']:.0f} ms |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,102 @@
+"""Where a Gauss-Newton step of Opt spends its time, and what Opt costs per image.
+
+    python benchmarks/opt_step.py [--model builtin ict] [--samples 500 1000 2000] [--repeats 7]
+
+For a synthetic case of each model (rendered by the raster reference, fitted from its exact
+landmarks), one full-code step (`stage="all"`) split into its parts, medians of `--repeats`
+after a warm-up, side by side in one process: the linearisation (residuals and the exact
+Jacobian: closed-form light and albedo columns, the geometric columns from one forward-mode
+pass over the code's copies), J^T J and J^T F, and one energy evaluation (each step evaluates
+two: the trial and the fresh samples' reference). Then Opt as `mi-face fit` runs it (2 pose +
+5 full steps). Writes results/opt_step.json and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _median_ms(f, repeats: int) -> float:
+    f()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def step_row(model, camera, case, samples: int, repeats: int) -> dict:
+    from mi_face.fitting.gauss_newton import STAGES, GaussNewton, Observation
+    from mi_face.fitting.landmark_init import fit_landmarks
+    from mi_face.fitting.pipeline import FitSettings, fit
+    from mi_face.losses import image_tensor
+
+    lay, s = model.layout(), model.layout().slices()
+    f = fit_landmarks(model, camera, case.landmarks, case.confidence.copy())
+    obs = Observation(case.image, case.landmarks, case.confidence.copy(), f.vertices)
+    x = lay.join(f.code)
+    free = np.concatenate([np.arange(s[p].start, s[p].stop) for p in STAGES["all"]])
+    target = image_tensor(case.image)
+    gn = GaussNewton(model, camera, samples=samples)
+    ids = gn.vertex_ids(obs)
+    F, J = gn.linearise(x, obs, target, ids, free)
+    geometric = sum(s["alpha"].start <= k < s["delta"].stop
+                    or s["rotation"].start <= k < s["translation"].stop for k in free)
+    row = {"model": model.name, "vertices": model.n_vertices, "samples": samples,
+           "rows": J.shape[0], "columns": J.shape[1], "geometric_columns": int(geometric),
+           "linearise_ms": _median_ms(lambda: gn.linearise(x, obs, target, ids, free), repeats),
+           "normal_equations_ms": _median_ms(lambda: (J.T @ J, J.T @ F), repeats),
+           "energy_ms": _median_ms(lambda: gn.energy_of(x, obs, target, ids), repeats)}
+    settings = FitSettings(stages=("landmarks", "opt"), samples=samples)
+    opt = []
+    for _ in range(4):  # the first one warms up
+        r = fit(model, camera, [Observation(case.image, case.landmarks, case.confidence.copy())],
+                settings, progress=lambda m: None)
+        opt.append(next(e["seconds"] for e in r.log if e["stage"] == "opt"))
+    row["opt_ms"] = 1e3 * float(np.median(opt[1:]))
+    return row
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", nargs="+", default=["builtin", "ict"])
+    ap.add_argument("--samples", type=int, nargs="+", default=[500, 1000, 2000])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/opt_step.json"))
+    args = ap.parse_args()
+
+    from mi_face.camera import Camera
+    from mi_face.fileio import atomic_write_text
+    from mi_face.fitting.synthetic import make_case
+    from mi_face.model.importers import load_model
+
+    camera = Camera.from_fov(240, 240, 25)
+    rows = []
+    for spec in args.model:
+        model = load_model(spec)
+        case = make_case(model, camera, np.random.default_rng(0), (), kind="raster")
+        for samples in args.samples:
+            rows.append(step_row(model, camera, case, samples, args.repeats))
+            print(f"  {model.name}, {samples} samples: Opt {rows[-1]['opt_ms']:.0f} ms",
+                  flush=True)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.output, json.dumps(rows, indent=1))
+    print("\n| model | samples | J: rows x columns (geometric) | linearise | J^T J, J^T F "
+          "| energy | Opt (2 + 5 steps) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['model']} | {r['samples']} | {r['rows']} x {r['columns']} "
+              f"({r['geometric_columns']}) | {r['linearise_ms']:.1f} ms | "
+              f"{r['normal_equations_ms']:.1f} ms | {r['energy_ms']:.1f} ms | "
+              f"{r['opt_ms']:.0f} ms |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
