@@ -11,11 +11,13 @@ the prior rows sqrt(w_reg) alpha, sqrt(w_reg w_beta) beta, sqrt(w_reg w_delta) d
 The Jacobian is exact. Lighting and albedo columns are closed-form (the colour is linear in
 both); the geometric columns (identity, expression, pose) come from one forward-mode AD pass of
 the point integrator's per-vertex part over a batch of copies, copy p carrying the unit tangent
-of parameter p (for a shape mode, the tangent of the vertex positions is its basis row): every
-geometric column at once, normals included, at the cost of P forward passes over the sampled
-vertices. J^T J and J^T F are then dense BLAS products and the
-damped normal equations (J^T J + lambda diag(J^T J)) d = -J^T F are solved by Cholesky; a step
-is taken only if the true (l2,1) energy decreases, otherwise lambda grows tenfold.
+of parameter p (a shape copy moves its vertices along its basis row, V + t E_p with a unit
+tangent on t = 0, gathered inside the kernel; a pose copy has the tangent on its code entry):
+every geometric column at once, normals included, read out of one kernel, at the cost of P
+forward passes over the sampled vertices (`benchmarks/opt_step.py` times it). J^T J and J^T F
+are then dense BLAS products and the damped normal equations
+(J^T J + lambda diag(J^T J)) d = -J^T F are solved by Cholesky; a step is taken only if the true
+(l2,1) energy decreases, otherwise lambda grows tenfold.
 """
 
 from __future__ import annotations
@@ -112,8 +114,8 @@ class GaussNewton:
 
         Lighting and albedo enter the colour linearly, so their columns are closed-form
         (-r_c Y_b(n) and -s_c E_r[k]); the geometric columns (shape, expression, pose) come
-        from one forward-mode pass over a batch of copies, one per column, whose vertex
-        tangents are the basis rows themselves (no basis product is recomputed).
+        from one forward-mode pass over a batch of copies, one per column, each moving along
+        its basis row (no basis product is recomputed).
         `irls_scale` (S,) replaces the IRLS row scaling of x (for finite-difference checks);
         the scaling used is stored in `self.last_scale`."""
         import torch
