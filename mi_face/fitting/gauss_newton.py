@@ -206,23 +206,16 @@ class GaussNewton:
         dr.enable_grad(t, X)
         dr.set_grad(t, mi.Float(shape_col.astype(np.float32)))
         dr.set_grad(X, mi.Float(tx.ravel()))
-        # Only the lanes whose rows are not zero: the visible ones (IRLS scale > 0) and the
-        # landmarks' (their 2D residuals count whether or not the vertex is visible).
-        keep = scale > 0
-        if lm is not None:
-            keep[lm[2][0]] = True
-        lanes = np.flatnonzero(keep)
-        Sk = len(lanes)
-        vid = mi.UInt32(np.tile(ids[lanes], P).astype(np.uint32))
+        vid = mi.UInt32(np.tile(ids, P).astype(np.uint32))
         directions = (dm.shape_basis.array, mi.UInt32(mode), t) if k_shape else None
         out = shade_points(mi.Float(V0.contiguous()), mi.Float(R0.contiguous()), X, vid,
-                           dm.incidence, dm.corners, dm.triangles, self.camera, lay, P, Sk,
+                           dm.incidence, dm.corners, dm.triangles, self.camera, lay, P, S,
                            dm.max_valence, 0, 0, directions)
-        diff = bilinear(target, out["uv"], dr.zeros(mi.UInt32, P * Sk)) - out["color"]
+        diff = bilinear(target, out["uv"], dr.zeros(mi.UInt32, P * S)) - out["color"]
         res = [diff.x, diff.y, diff.z]
         if lm is not None:
-            at = np.searchsorted(lanes, lm[2][0])  # the landmark lanes among the kept ones
-            li = mi.UInt32((np.arange(P)[:, None] * Sk + at[None]).ravel().astype(np.uint32))
+            lanes = lm[2][0]
+            li = mi.UInt32((np.arange(P)[:, None] * S + lanes[None]).ravel().astype(np.uint32))
             u = dr.gather(mi.Point2f, dr.ravel(out["uv"]), li)
             res += [u.x, u.y]
         dr.forward_to(*res)
@@ -232,8 +225,7 @@ class GaussNewton:
         dr.eval(*grads)
         cols = [col[int(k)] for k in geo]
         for c in range(3):
-            J[np.ix_(c * S + lanes, cols)] = \
-                scale[lanes, None] * np.array(grads[c]).reshape(P, Sk).T
+            J[c * S:(c + 1) * S, cols] = scale[:, None] * np.array(grads[c]).reshape(P, S).T
         if lm is not None:
             J_lm = len(lm[1][0])
             wl = np.sqrt(self.w.land * lm[1][0]) / self.camera.width
