@@ -15,20 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
-
-
-def _median_ms(f, repeats: int) -> float:
-    f()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+from image_formation import median_ms  # benchmarks/ is the script's folder
 
 
 def step_row(model, camera, case, samples: int, repeats: int) -> dict:
@@ -50,9 +40,9 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
                     or s["rotation"].start <= k < s["translation"].stop for k in free)
     row = {"model": model.name, "vertices": model.n_vertices, "samples": samples,
            "rows": J.shape[0], "columns": J.shape[1], "geometric_columns": int(geometric),
-           "linearise_ms": _median_ms(lambda: gn.linearise(x, obs, target, ids, free), repeats),
-           "normal_equations_ms": _median_ms(lambda: (J.T @ J, J.T @ F), repeats),
-           "energy_ms": _median_ms(lambda: gn.energy_of(x, obs, target, ids), repeats)}
+           "linearise_ms": median_ms(lambda: gn.linearise(x, obs, target, ids, free), repeats),
+           "normal_equations_ms": median_ms(lambda: (J.T @ J, J.T @ F), repeats),
+           "energy_ms": median_ms(lambda: gn.energy_of(x, obs, target, ids), repeats)}
     settings = FitSettings(stages=("landmarks", "opt"), samples=samples)
     opt = []
     for _ in range(4):  # the first one warms up

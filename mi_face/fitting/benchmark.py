@@ -111,13 +111,12 @@ def summarise(rows: list, stages) -> dict:
                 "photometric": float(np.mean([r["stages"][st]["photometric"] for r in sel])),
                 "landmark_px": float(np.mean([r["stages"][st]["landmark_px"] for r in sel])),
                 # The median: the first image of a run also pays for compiling the kernels.
-                "seconds": float(np.median([r["stages"][st]["seconds"] for r in sel])),
-                "seconds_mean": float(np.mean([r["stages"][st]["seconds"] for r in sel]))}
+                "seconds": float(np.median([r["stages"][st]["seconds"] for r in sel]))}
     return out
 
 
 def table(result: dict) -> str:
-    how = f"path traced at {result['spp']} spp" if result.get("renderer", "path") == "path" \
+    how = f"path traced at {result['spp']} spp" if result["renderer"] == "path" \
         else "rendered by the raster reference"
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
              f"{result['size']}x{result['size']} px {how}", "",

@@ -173,7 +173,8 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
     Every array is an argument (no captured state), so the function can be frozen
     (`dr.freeze`); B, S, D, the strides, camera and layout are the static configuration.
 
-    `directions` (E, mode, t) moves image b's vertices along one row of E (K, row_v flat):
+    `directions` (E, mode, t) moves image b's vertices along one row of E (K rows of one
+    image's flat positions):
     V_b = V_b + t[b] E[mode[b]]. With t = 0 and unit tangents on t, a forward-mode pass gives
     the derivative along each basis row (the Gauss-Newton Jacobian) without a tangent array
     of B x row_v values."""
@@ -189,7 +190,7 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
         p = mi.Vector3f(*(dr.gather(mi.Float, V, i + k, active) for k in range(3)))
         if directions is not None:
             E, mode, t = directions
-            j = dr.gather(mi.UInt32, mode, img) * dr.width(V) + 3 * vertex
+            j = dr.gather(mi.UInt32, mode, img) * (row_v or dr.width(V)) + 3 * vertex
             p += dr.gather(mi.Float, t, img) * mi.Vector3f(
                 *(dr.gather(mi.Float, E, j + k, active) for k in range(3)))
         return p

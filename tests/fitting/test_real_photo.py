@@ -17,6 +17,7 @@ def test_fit_real_photo(tmp_path, capsys):
     from PIL import Image
 
     from mi_face.data.images import read_image
+    from mi_face.data.landmarks2d import read_landmarks
 
     photo = tmp_path / "astronaut.png"
     Image.fromarray(skimage_data.astronaut()).save(photo)
@@ -37,7 +38,7 @@ def test_fit_real_photo(tmp_path, capsys):
     img = read_image(photo)
     fitted, start = (read_image(tmp_path / d / "astronaut_raster.exr") for d in ("out", "lm"))
     mask = (fitted.sum(-1) > 0) & (start.sum(-1) > 0)
-    inner = np.loadtxt(PTS, skiprows=3, max_rows=68)[17:].astype(int)  # brows, eyes, nose..
+    inner = read_landmarks(PTS)[0][17:].astype(int)  # brows, eyes, nose, mouth
     assert mask[inner[:, 1], inner[:, 0]].mean() > 0.95
     err = [np.linalg.norm(r - img, axis=-1)[mask].mean() for r in (fitted, start)]
     assert err[0] < 0.7 * err[1], err

@@ -261,11 +261,14 @@ def test_directions_move_each_image_along_its_basis_row(small):
     R = small.albedo(c.beta)
     E = np.asarray(dm.shape_basis.numpy()).reshape(-1, 3 * small.n_vertices)
     mode, t = np.array([0, 3, 5]), np.array([0.5, -1.0, 2.0])
-    for ids in (np.arange(0, small.n_vertices, 7), np.arange(small.n_vertices)):
+    cases = [(ids, rows) for ids in (np.arange(0, small.n_vertices, 7),
+                                    np.arange(small.n_vertices)) for rows in (1, 3)]
+    for ids, rows in cases:  # V shared by the images (stride 0) or one row per image
         S = len(ids)
-        out = shade_points(mi.Float(V0.ravel()), mi.Float(R.ravel()), mi.Float(np.tile(x, 3)),
-                           mi.UInt32(np.tile(ids, 3).astype(np.uint32)), dm.incidence,
-                           dm.corners, dm.triangles, CAM, lay, 3, S, dm.max_valence, 0, 0,
+        out = shade_points(mi.Float(np.tile(V0.ravel(), rows)), mi.Float(R.ravel()),
+                           mi.Float(np.tile(x, 3)), mi.UInt32(np.tile(ids, 3).astype(np.uint32)),
+                           dm.incidence, dm.corners, dm.triangles, CAM, lay, 3, S,
+                           dm.max_valence, 0 if rows == 1 else V0.size, 0,
                            (dm.shape_basis.array, mi.UInt32(mode.astype(np.uint32)),
                             mi.Float(t)))
         for b in range(3):
