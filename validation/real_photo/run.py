@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,12 @@ def main() -> int:
     ap.add_argument("-o", "--output", type=Path, default=HERE / "out")
     args = ap.parse_args()
 
-    import skimage.data
+    try:
+        import skimage.data
+    except ImportError:
+        print("this needs scikit-image (pip install -e .[dev]): the photo ships with it",
+              file=sys.stderr)
+        return 2
     from PIL import Image
 
     from mi_face.cli import main as cli
