@@ -154,7 +154,9 @@ def cmd_fit(args) -> int:
     if args.init:
         import torch
 
-        encoder, enc_model, enc_camera, _ = _encoder_from(args.init)
+        from .nets.train import load_encoder
+
+        encoder, enc_model, enc_camera, _ = load_encoder(args.init)
         if enc_model.layout().size != model.layout().size:
             raise ConfigError("--init: the checkpoint was trained for another model")
         if (enc_camera.width, enc_camera.height) != (camera.width, camera.height):
@@ -230,22 +232,12 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _encoder_from(path):
-    from .nets.train import TrainConfig, build, load_checkpoint
-
-    state = load_checkpoint(path)
-    cfg = TrainConfig(**state["config"])
-    corpus, model, camera, encoder, _ = build(cfg)
-    encoder.load_state_dict(state["encoder"])
-    encoder.eval()
-    return encoder, model, camera, cfg
-
-
 def cmd_eval(args) -> int:
     from .data.corpus import Corpus
     from .nets.evaluate import evaluate
+    from .nets.train import load_encoder
 
-    encoder, model, camera, _ = _encoder_from(args.checkpoint)
+    encoder, model, camera, _ = load_encoder(args.checkpoint)
     res = evaluate(encoder, model, camera, Corpus(args.data), args.images)
     _print_metrics(res, args.json)
     return 0

@@ -116,9 +116,11 @@ def load_manifest(root) -> dict:
 
 
 class Corpus:
-    """Random access to a corpus' images (loads shards on demand, keeps the last few)."""
+    """Random access to a corpus' images: loads shards on demand and keeps them in memory up to
+    `cache_bytes` (then drops the oldest), so that training on a corpus that fits reads each
+    shard once (random batches otherwise reload a shard almost every step)."""
 
-    def __init__(self, root, keep: int = 4):
+    def __init__(self, root, cache_bytes: int = 2 << 30):
         self.root = Path(root)
         self.manifest = load_manifest(root)
         self.n = self.manifest["images"]
@@ -129,17 +131,19 @@ class Corpus:
             raise ConfigError(f"{root}: {len(missing)} shards missing (e.g. shard {missing[0]}); "
                               "rerun `mi-face corpus` with the same settings to complete it")
         self._cache: dict[int, dict] = {}
-        self.keep = keep
+        self.cache_bytes = cache_bytes
 
     def __len__(self) -> int:
         return self.n
 
     def _load(self, k: int) -> dict:
         if k not in self._cache:
-            if len(self._cache) >= self.keep:
-                self._cache.pop(next(iter(self._cache)))
             with np.load(shard_path(self.root, k)) as z:
-                self._cache[k] = {name: z[name] for name in z.files}
+                shard = {name: z[name] for name in z.files}
+            size = sum(a.nbytes for a in shard.values())
+            while self._cache and size * (len(self._cache) + 1) > self.cache_bytes:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[k] = shard
         return self._cache[k]
 
     def get(self, indices) -> dict:

@@ -100,3 +100,30 @@ def write_pts(path: str | os.PathLike, pts: np.ndarray) -> None:
 
     rows = "\n".join(f"{x + 0.5:.3f} {y + 0.5:.3f}" for x, y in np.asarray(pts))
     atomic_write_text(path, f"version: 1\nn_points: {len(pts)}\n{{\n{rows}\n}}\n")
+
+
+def _mirror_order() -> np.ndarray:
+    """Index j of the iBUG point that point i becomes in the mirror image (left <-> right)."""
+    pairs = [(i, 16 - i) for i in range(8)]  # jaw
+    pairs += [(17 + i, 26 - i) for i in range(5)]  # eyebrows
+    pairs += [(31, 35), (32, 34)]  # nostrils
+    pairs += [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46)]  # eyes
+    pairs += [(48, 54), (49, 53), (50, 52), (55, 59), (56, 58)]  # outer lips
+    pairs += [(60, 64), (61, 63), (65, 67)]  # inner lips
+    order = np.arange(N_POINTS)
+    for a, b in pairs:
+        order[a], order[b] = b, a
+    return order
+
+
+MIRROR = _mirror_order()
+
+
+def mirror_landmarks(pts: np.ndarray, conf: np.ndarray, width: int):
+    """Landmarks (..., 68, 2) and confidences (..., 68) of the horizontally mirrored image.
+
+    x -> width - x in continuous coordinates, and each point takes its mirror partner's place
+    (the left eye's corner becomes the right eye's)."""
+    out = np.array(pts, dtype=np.float32)[..., MIRROR, :]
+    out[..., 0] = width - out[..., 0]
+    return out, np.asarray(conf)[..., MIRROR]

@@ -1,9 +1,15 @@
 """MoFA encoders in plain PyTorch: image (B, 3, H, W) -> code vector (B, size).
 
 Two backbones (no torchvision): an AlexNet-like CNN (thesis ch. 4.7 uses AlexNet) and a
-ResNet-18-like one. The code head is one zero-initialised linear layer per code part, added to
-the mean code, so that the first prediction is the mean face in the middle of the image, lit
-by the ambient SH term (thesis: "all weights in the last fully connected layer are initialized
+ResNet-18-like one. Both end in a `grid` x `grid` average pool whose cells are flattened, not
+in a global average: the code must say where the face is, and a global average throws away
+where the features are (`benchmarks/mofa_signal.py` measures how much faster the grid learns
+pose). The encoder shrinks larger inputs to `input_size` (area average) first, so callers pass
+full images; at 120 px from a 240 px corpus a step costs about half.
+
+The code head is one zero-initialised linear layer per code part, added to the mean code, so
+that the first prediction is the mean face in the middle of the image, lit by the ambient SH
+term (thesis: "all weights in the last fully connected layer are initialized
 to zero ... the ambient coefficients have an offset"). Each part's layer is its own parameter
 group, so its learning rate can be scaled (thesis: Z translation 0.0005 vs 0.1 for the rest).
 """
@@ -60,7 +66,7 @@ class CodeHead(nn.Module):
 
 
 class AlexNetLike(nn.Module):
-    def __init__(self, width: int = 64):
+    def __init__(self, width: int = 64, grid: int = 3):
         super().__init__()
         w = width
         self.features = nn.Sequential(
@@ -69,8 +75,9 @@ class AlexNetLike(nn.Module):
             nn.Conv2d(3 * w, 6 * w, 3, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(6 * w, 4 * w, 3, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(4 * w, 4 * w, 3, padding=1), nn.ReLU(inplace=True),
-            nn.AdaptiveAvgPool2d(3))
-        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(4 * w * 9, 16 * w), nn.ReLU(inplace=True))
+            nn.AdaptiveAvgPool2d(grid))
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(4 * w * grid * grid, 16 * w),
+                                nn.ReLU(inplace=True))
         self.out_features = 16 * w
 
     def forward(self, x):
@@ -93,7 +100,7 @@ class _Block(nn.Module):
 
 
 class ResNet18Like(nn.Module):
-    def __init__(self, width: int = 64):
+    def __init__(self, width: int = 64, grid: int = 4):
         super().__init__()
         w = width
         self.stem = nn.Sequential(nn.Conv2d(3, w, 7, 2, 3, bias=False), nn.BatchNorm2d(w),
@@ -103,8 +110,8 @@ class ResNet18Like(nn.Module):
             layers += [_Block(cin, cout, 1 if i == 0 else 2), _Block(cout, cout, 1)]
             cin = cout
         self.layers = nn.Sequential(*layers)
-        self.pool = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten())
-        self.out_features = cin
+        self.pool = nn.Sequential(nn.AdaptiveAvgPool2d(grid), nn.Flatten())
+        self.out_features = cin * grid * grid
 
     def forward(self, x):
         return self.pool(self.layers(self.stem(x)))
@@ -117,17 +124,22 @@ class Encoder(nn.Module):
     """A backbone and the code head; `param_groups(lr)` applies the per-part rates."""
 
     def __init__(self, layout, mean_code: np.ndarray, backbone: str = "resnet18",
-                 width: int = 64, blendshapes: bool = False):
+                 width: int = 64, blendshapes: bool = False, grid: int = 4,
+                 input_size: int = 0):
         super().__init__()
         if backbone not in BACKBONES:
             from ..errors import ConfigError
 
             raise ConfigError(f"unknown encoder {backbone!r}; choose {', '.join(BACKBONES)}")
-        self.backbone = BACKBONES[backbone](width)
+        self.backbone = BACKBONES[backbone](width, grid)
+        self.input_size = input_size
         self.head = CodeHead(self.backbone.out_features, layout, mean_code, blendshapes)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images (B, 3, H, W) linear RGB in [0, 1] -> codes (B, size)."""
+        s = self.input_size
+        if s and max(images.shape[-2:]) > s:
+            images = nn.functional.interpolate(images, size=(s, s), mode="area")
         return self.head(self.backbone(images))
 
     def param_groups(self, lr: float) -> list[dict]:

@@ -38,10 +38,14 @@ class TrainConfig:
     model: str = ""  # default: the corpus' model
     encoder: str = "resnet18"  # or "alexnet"
     width: int = 32  # backbone width (64 is ResNet-18 / AlexNet size)
+    grid: int = 4  # the last feature map is pooled to grid x grid cells (1: global average)
+    input_size: int = 120  # larger images are shrunk to this for the encoder (0: never)
     batch_size: int = 5  # thesis
     steps: int = 200
     optimizer: str = "adam"  # or "adadelta" (thesis)
     lr: float = 1e-4  # adadelta: 0.1 (thesis)
+    lr_schedule: str = "constant"  # or "cosine" (to zero at `steps`)
+    mirror: bool = False  # mirror a random half of each batch (images and landmarks)
     samples: int = 2000  # vertices per image and step; 0: all
     landmarks: bool = False  # the surrogate landmark loss (eq. 4.9)
     weights: dict = field(default_factory=dict)  # LossWeights fields (thesis defaults)
@@ -59,8 +63,14 @@ class TrainConfig:
             raise ConfigError("config: `data` (a corpus folder) is required")
         if self.optimizer not in ("adam", "adadelta"):
             raise ConfigError(f"config: optimizer must be adam or adadelta, not {self.optimizer}")
-        if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1:
-            raise ConfigError("config: batch_size, steps and checkpoint_every must be >= 1")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(f"config: lr_schedule must be constant or cosine, not "
+                              f"{self.lr_schedule}")
+        if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1 or self.grid < 1:
+            raise ConfigError("config: batch_size, steps, checkpoint_every and grid must be "
+                              ">= 1")
+        if self.input_size < 0 or 0 < self.input_size < 32:
+            raise ConfigError("config: input_size must be 0 (the corpus size) or >= 32")
         bad = set(self.weights) - {f.name for f in dataclasses.fields(LossWeights)}
         if bad:
             raise ConfigError(f"config: unknown loss weight(s) {', '.join(sorted(bad))}")
@@ -90,7 +100,8 @@ def build(cfg: TrainConfig):
     camera = Camera.from_fov(m["size"], m["size"], m["fov_y_deg"])
     torch.manual_seed(cfg.seed)
     encoder = Encoder(layout, layout.join(layout.default()), cfg.encoder, cfg.width,
-                      blendshapes=model.expression_kind == "blendshape")
+                      blendshapes=model.expression_kind == "blendshape", grid=cfg.grid,
+                      input_size=cfg.input_size)
     weights = dataclasses.replace(LossWeights(), **cfg.weights)
     if not cfg.landmarks:
         weights = dataclasses.replace(weights, land=0.0)
@@ -100,9 +111,33 @@ def build(cfg: TrainConfig):
 
 def _optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
     groups = encoder.param_groups(cfg.lr)
+    for g in groups:
+        g["initial_lr"] = g["lr"]
     if cfg.optimizer == "adam":
         return torch.optim.Adam(groups, lr=cfg.lr)
     return torch.optim.Adadelta(groups, lr=cfg.lr)
+
+
+def _set_learning_rate(cfg: TrainConfig, optimizer, step: int) -> None:
+    """The rate of `step` from the schedule: a function of the step alone, so a resumed run
+    continues the schedule exactly."""
+    f = 1.0 if cfg.lr_schedule == "constant" else 0.5 * (1 + np.cos(np.pi * step / cfg.steps))
+    for g in optimizer.param_groups:
+        g["lr"] = g["initial_lr"] * f
+
+
+def _mirror_half(cfg: TrainConfig, step: int, b: dict, width: int) -> dict:
+    """Mirror a random half of the batch (drawn from (seed, step), so resuming repeats it):
+    the mirror image of a face is another face of the same statistics, which doubles the
+    poses and lights a small corpus shows; its landmarks are mirrored and re-ordered."""
+    from ..data.landmarks2d import mirror_landmarks
+
+    flip = np.random.default_rng([cfg.seed, step, 1]).random(len(b["images"])) < 0.5
+    if flip.any():
+        b["images"][flip] = b["images"][flip][:, :, ::-1]
+        b["landmarks"][flip], b["confidence"][flip] = mirror_landmarks(
+            b["landmarks"][flip], b["confidence"][flip], width)
+    return b
 
 
 def batch_indices(cfg: TrainConfig, step: int, n: int) -> np.ndarray:
@@ -129,6 +164,39 @@ def load_checkpoint(path):
         raise ConfigError(f"{p}: not a readable checkpoint ({str(e).splitlines()[0]})") from None
 
 
+def load_encoder_state(encoder, state: dict, path) -> None:
+    try:
+        encoder.load_state_dict(state["encoder"])
+    except RuntimeError:
+        raise ConfigError(f"{path}: its encoder does not match the config (another encoder, "
+                          "width, grid or an older mi_face); retrain it") from None
+
+
+def load_encoder(path):
+    """(encoder in eval mode, model, camera, config) of a `mi-face train` checkpoint."""
+    state = load_checkpoint(path)
+    cfg = TrainConfig(**state["config"])
+    _, model, camera, encoder, _ = build(cfg)
+    load_encoder_state(encoder, state, path)
+    encoder.eval()
+    return encoder, model, camera, cfg
+
+
+def _keep_records_up_to(path: Path, step: int) -> None:
+    """Drop the log records after `step` (a killed run logs steps its checkpoint lacks; the
+    resumed run repeats them); a fresh run (step 0) starts an empty log."""
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines() if step else []:
+        try:
+            if json.loads(line)["step"] <= step:
+                keep.append(line)
+        except (ValueError, KeyError, TypeError):  # a line cut short by the kill
+            pass
+    atomic_write_text(path, "".join(line + "\n" for line in keep))
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
     from .threads import configure
 
@@ -141,7 +209,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
     start = 0
     if resume and ckpt.is_file():
         state = load_checkpoint(ckpt)
-        encoder.load_state_dict(state["encoder"])
+        load_encoder_state(encoder, state, ckpt)
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
         start = state["step"]
@@ -155,9 +223,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
     log = out / "log.jsonl"
-    if rank == 0 and not resume and log.exists():
-        log.unlink()
-        (out / "val.jsonl").unlink(missing_ok=True)
+    if rank == 0:
+        for name in ("log.jsonl", "val.jsonl"):
+            _keep_records_up_to(out / name, start)
     val = None
     if cfg.val_data and rank == 0:
         from ..data.corpus import Corpus
@@ -170,6 +238,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         # Vertex samples from (seed, step, rank) as well: a resumed run repeats them exactly.
         decoder.rng = np.random.default_rng([cfg.seed, step, rank])
         b = corpus.get(idx)
+        if cfg.mirror:
+            b = _mirror_half(cfg, step, b, camera.width)
+        _set_learning_rate(cfg, optimizer, step)
         images = torch.from_numpy(b["images"])
         codes = net(images.permute(0, 3, 1, 2).contiguous())
         lm = (torch.from_numpy(b["landmarks"]), torch.from_numpy(b["confidence"])) \

@@ -89,3 +89,21 @@ def test_encoder_starts_at_the_mean_code(small, backbone):
     groups = {g["name"]: g["lr"] for g in enc.param_groups(0.1)}
     assert groups["translation_z"] == pytest.approx(0.1 * PART_LR["translation_z"])
     assert groups["backbone"] == 0.1
+
+
+def test_encoder_grid_and_input_size(small):
+    lay = small.layout()
+    mean = lay.join(lay.default())
+    torch.manual_seed(0)
+    enc = Encoder(lay, mean, "resnet18", width=8, grid=4, input_size=48)
+    assert enc.backbone.out_features == 8 * 8 * 16
+    assert Encoder(lay, mean, "resnet18", width=8, grid=1).backbone.out_features == 8 * 8
+    for lin in enc.head.parts.values():  # a head that reads its features
+        torch.nn.init.normal_(lin.weight, std=0.1)
+    enc.eval()
+    x = torch.rand(2, 3, 96, 96)
+    # Larger images are area-averaged to input_size first; smaller ones pass as they are.
+    half = torch.nn.functional.avg_pool2d(x, 2)
+    assert torch.allclose(enc(x), enc(half), atol=1e-5)
+    small_in = torch.rand(1, 3, 40, 40)
+    assert enc(small_in).shape == (1, lay.size)

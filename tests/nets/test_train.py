@@ -43,6 +43,23 @@ def test_corpus_is_complete_and_resumable(corpus, tmp_path):
         generate(d, 6, "builtin", size=96, spp=4, shard_size=4, progress=lambda m: None)
 
 
+def test_corpus_cache_keeps_shards_within_its_budget(corpus):
+    whole = Corpus(corpus)
+    whole.get([0, 4])
+    assert len(whole._cache) == 2
+    one = Corpus(corpus, cache_bytes=1)  # below one shard: keeps only the last one
+    b = one.get([0, 4, 1])
+    assert len(one._cache) == 1
+    assert np.array_equal(b["codes"], whole.get([0, 4, 1])["codes"])
+
+
+def test_a_checkpoint_of_another_encoder_is_refused(corpus, tmp_path):
+    train(config(corpus, tmp_path / "g", steps=2, val_data=""), progress=lambda m: None)
+    with pytest.raises(ConfigError, match="does not match"):
+        train(config(corpus, tmp_path / "g", steps=3, val_data="", grid=2), resume=True,
+              progress=lambda m: None)
+
+
 def config(corpus, out, **kw):
     base = dict(data=str(corpus), val_data=str(corpus), out=str(out), width=8, batch_size=2,
                 steps=4, samples=300, checkpoint_every=2, validate_every=4, val_images=2,
@@ -52,10 +69,19 @@ def config(corpus, out, **kw):
 
 
 def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
-    straight = train(config(corpus, tmp_path / "a"), progress=lambda m: None)
+    # With the schedule and the mirroring, which resume must repeat too.
+    kw = dict(lr_schedule="cosine", mirror=True, landmarks=True)
+    straight = train(config(corpus, tmp_path / "a", **kw), progress=lambda m: None)
     assert straight["steps"] == 4
-    train(config(corpus, tmp_path / "b", steps=2), progress=lambda m: None)
-    train(config(corpus, tmp_path / "b"), resume=True, progress=lambda m: None)
+    cut = config(corpus, tmp_path / "b", **kw)
+
+    def killed_in_step_3(message):  # after step 3 is logged, before its checkpoint
+        if "step 3/" in message:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cut, progress=killed_in_step_3)
+    train(cut, resume=True, progress=lambda m: None)
     a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
     b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
     assert a["step"] == b["step"] == 4
@@ -80,6 +106,19 @@ def test_training_lowers_the_loss(corpus, tmp_path):
     assert np.mean(log[-5:]) < np.mean(log[:5])
 
 
+def test_cosine_schedule_scales_every_group():
+    from mi_face.nets.train import _set_learning_rate
+
+    cfg = TrainConfig(data="x", steps=100, lr_schedule="cosine")
+    opt = torch.optim.Adam([{"params": [torch.zeros(1, requires_grad=True)], "lr": 1.0,
+                             "initial_lr": 1.0},
+                            {"params": [torch.zeros(1, requires_grad=True)], "lr": 0.01,
+                             "initial_lr": 0.01}])
+    for step, f in ((0, 1.0), (50, 0.5), (100, 0.0)):
+        _set_learning_rate(cfg, opt, step)
+        assert [g["lr"] for g in opt.param_groups] == pytest.approx([f, 0.01 * f], abs=1e-12)
+
+
 def test_bad_configs(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text('[train]\ndata = "x"\nbatchsize = 3\n')
@@ -90,6 +129,12 @@ def test_bad_configs(tmp_path):
         TrainConfig.load(p)
     p.write_text("[train\n")
     with pytest.raises(ConfigError, match="not a valid config"):
+        TrainConfig.load(p)
+    p.write_text('[train]\ndata = "x"\nlr_schedule = "step"\n')
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        TrainConfig.load(p)
+    p.write_text('[train]\ndata = "x"\ninput_size = 8\n')
+    with pytest.raises(ConfigError, match="input_size"):
         TrainConfig.load(p)
     with pytest.raises(ConfigError, match="not a corpus"):
         train(TrainConfig(data=str(tmp_path), out=str(tmp_path / "o")), progress=lambda m: None)
