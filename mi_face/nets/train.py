@@ -85,28 +85,36 @@ def _dist():
 
 
 def build(cfg: TrainConfig):
-    from ..camera import Camera
+    """(corpus, model, camera, encoder, decoder) of a training run."""
     from ..data.corpus import Corpus
-    from ..model.importers import load_model
     from .decoder import MoFADecoder
-    from .encoders import Encoder
 
     corpus = Corpus(cfg.data)
-    m = corpus.manifest
-    model = load_model(cfg.model or m["model"])
-    layout = model.layout()
-    if corpus.get([0])["codes"].shape[1] != layout.size:
-        raise ConfigError(f"the corpus was made for another model ({m['model']})")
-    camera = Camera.from_fov(m["size"], m["size"], m["fov_y_deg"])
-    torch.manual_seed(cfg.seed)
-    encoder = Encoder(layout, layout.join(layout.default()), cfg.encoder, cfg.width,
-                      blendshapes=model.expression_kind == "blendshape", grid=cfg.grid,
-                      input_size=cfg.input_size)
+    model, camera, encoder = _networks(cfg, corpus.manifest)
+    if corpus.get([0])["codes"].shape[1] != model.layout().size:
+        raise ConfigError(f"the corpus was made for another model ({corpus.manifest['model']})")
     weights = dataclasses.replace(LossWeights(), **cfg.weights)
     if not cfg.landmarks:
         weights = dataclasses.replace(weights, land=0.0)
     decoder = MoFADecoder(model, camera, weights, cfg.samples or None, seed=cfg.seed)
     return corpus, model, camera, encoder, decoder
+
+
+def _networks(cfg: TrainConfig, manifest: dict):
+    """The model, camera and a freshly initialised encoder for a corpus' manifest (the
+    checkpoint keeps the manifest, so a trained encoder loads without its corpus)."""
+    from ..camera import Camera
+    from ..model.importers import load_model
+    from .encoders import Encoder
+
+    model = load_model(cfg.model or manifest["model"])
+    layout = model.layout()
+    camera = Camera.from_fov(manifest["size"], manifest["size"], manifest["fov_y_deg"])
+    torch.manual_seed(cfg.seed)
+    encoder = Encoder(layout, layout.join(layout.default()), cfg.encoder, cfg.width,
+                      blendshapes=model.expression_kind == "blendshape", grid=cfg.grid,
+                      input_size=cfg.input_size)
+    return model, camera, encoder
 
 
 def _optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
@@ -146,9 +154,10 @@ def batch_indices(cfg: TrainConfig, step: int, n: int) -> np.ndarray:
             0, n, cfg.batch_size)
 
 
-def _save(path: Path, encoder, optimizer, step: int, cfg: TrainConfig) -> None:
+def _save(path: Path, encoder, optimizer, step: int, cfg: TrainConfig,
+          manifest: dict) -> None:
     state = {"encoder": encoder.state_dict(), "optimizer": optimizer.state_dict(),
-             "step": step, "config": dataclasses.asdict(cfg),
+             "step": step, "config": dataclasses.asdict(cfg), "manifest": manifest,
              "torch_rng": torch.get_rng_state()}
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
@@ -175,8 +184,11 @@ def load_encoder_state(encoder, state: dict, path) -> None:
 def load_encoder(path):
     """(encoder in eval mode, model, camera, config) of a `mi-face train` checkpoint."""
     state = load_checkpoint(path)
+    if "manifest" not in state:
+        raise ConfigError(f"{path}: a checkpoint of an older mi_face (no corpus manifest); "
+                          "retrain it")
     cfg = TrainConfig(**state["config"])
-    _, model, camera, encoder, _ = build(cfg)
+    model, camera, encoder = _networks(cfg, state["manifest"])
     load_encoder_state(encoder, state, path)
     encoder.eval()
     return encoder, model, camera, cfg
@@ -272,7 +284,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
                 progress(f"  validation at {step + 1}: {res['geometric_mm']:.2f} mm, "
                          f"photometric {res['photometric']:.4f}, {res['landmark_px']:.1f} px")
             if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
-                _save(ckpt, encoder, optimizer, step + 1, cfg)
+                _save(ckpt, encoder, optimizer, step + 1, cfg, corpus.manifest)
     if rank == 0:
         plot_curves(out)
     summary = {"steps": cfg.steps, "seconds": time.perf_counter() - t_start,

@@ -60,6 +60,25 @@ def test_a_checkpoint_of_another_encoder_is_refused(corpus, tmp_path):
               progress=lambda m: None)
 
 
+def test_a_trained_encoder_loads_without_its_corpus(corpus, tmp_path):
+    import shutil
+
+    from mi_face.nets.train import load_encoder
+
+    moved = tmp_path / "corpus"
+    shutil.copytree(corpus, moved)
+    train(config(moved, tmp_path / "e", steps=2, val_data=""), progress=lambda m: None)
+    shutil.rmtree(moved)
+    encoder, model, camera, _ = load_encoder(tmp_path / "e" / "checkpoint.pt")
+    state = load_checkpoint(tmp_path / "e" / "checkpoint.pt")
+    assert camera.width == 64 and not encoder.training
+    assert model.layout().size == state["encoder"]["head.mean"].numel()
+    del state["manifest"]
+    torch.save(state, tmp_path / "old.pt")
+    with pytest.raises(ConfigError, match="older mi_face"):
+        load_encoder(tmp_path / "old.pt")
+
+
 def config(corpus, out, **kw):
     base = dict(data=str(corpus), val_data=str(corpus), out=str(out), width=8, batch_size=2,
                 steps=4, samples=300, checkpoint_every=2, validate_every=4, val_images=2,
