@@ -38,6 +38,28 @@ def _head_slices(layout) -> dict[str, slice]:
     return {k: v for k, v in out.items() if v.stop > v.start}
 
 
+class InwardClamp(torch.autograd.Function):
+    """clamp(x, 0, 1) whose gradient also passes outside [0, 1] where it points back inside.
+
+    A plain clamp's gradient is zero outside the range, and the blendshape weights start at 0,
+    its edge: a weight pushed below 0 once is dead for that image and never comes back
+    (measured on a 10000-step run: 97.5 % of the held-out weights sat below 0). Here a descent
+    step that would move x towards [0, 1] is let through, one that would move it further out
+    is stopped, so a weight the loss wants switched on revives."""
+
+    @staticmethod
+    def forward(ctx, x):
+        ctx.save_for_backward(x)
+        return x.clamp(0.0, 1.0)
+
+    @staticmethod
+    def backward(ctx, g):
+        (x,) = ctx.saved_tensors
+        # Descent moves x by -g: inward below 0 when g < 0, above 1 when g > 0.
+        keep = ((x >= 0) & (x <= 1)) | ((x < 0) & (g < 0)) | ((x > 1) & (g > 0))
+        return g * keep
+
+
 class CodeHead(nn.Module):
     """Features (B, F) -> code (B, size) = mean code + per-part scaled linear maps."""
 
@@ -45,7 +67,7 @@ class CodeHead(nn.Module):
                  blendshapes: bool = False):
         super().__init__()
         self.size = layout.size
-        # Blendshape weights live in [0, 1]: clamped (gradients pass inside the range).
+        # Blendshape weights live in [0, 1]: clamped (see InwardClamp for the gradient).
         self.delta = layout.slices()["delta"] if blendshapes else None
         self.slices = _head_slices(layout)
         self.parts = nn.ModuleDict({k: nn.Linear(features, v.stop - v.start)
@@ -61,7 +83,7 @@ class CodeHead(nn.Module):
         x = self.mean + torch.cat(pieces, dim=1)
         if self.delta is not None and self.delta.stop > self.delta.start:
             d = self.delta
-            x = torch.cat([x[:, :d.start], x[:, d].clamp(0.0, 1.0), x[:, d.stop:]], 1)
+            x = torch.cat([x[:, :d.start], InwardClamp.apply(x[:, d]), x[:, d.stop:]], 1)
         return x
 
 

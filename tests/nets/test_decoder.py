@@ -107,3 +107,23 @@ def test_encoder_grid_and_input_size(small):
     assert torch.allclose(enc(x), enc(half), atol=1e-5)
     small_in = torch.rand(1, 3, 40, 40)
     assert enc(small_in).shape == (1, lay.size)
+
+
+def test_inward_clamp_lets_gradients_back_into_range():
+    from mi_face.nets.encoders import InwardClamp
+
+    x = torch.tensor([-0.5, -0.5, 0.5, 1.5, 1.5], requires_grad=True)
+    y = InwardClamp.apply(x)
+    assert torch.equal(y.detach(), x.detach().clamp(0, 1))
+    g = torch.tensor([-1.0, 1.0, 2.0, 1.0, -1.0])  # dL/dy
+    (y * g).sum().backward()
+    # Below 0: descent (x - g) moves inward only for g < 0; above 1 only for g > 0.
+    assert torch.equal(x.grad, torch.tensor([-1.0, 0.0, 2.0, 1.0, 0.0]))
+    # A weight below 0 that the loss wants switched on reaches the range by descent.
+    w = torch.tensor([-0.3], requires_grad=True)
+    opt = torch.optim.SGD([w], lr=0.1)
+    for _ in range(10):
+        opt.zero_grad()
+        ((InwardClamp.apply(w) - 0.5) ** 2).sum().backward()
+        opt.step()
+    assert w.item() > 0
