@@ -1,9 +1,12 @@
 """Evaluation of an encoder on a corpus with ground truth (`mi-face eval CHECKPOINT DATA`).
 
 Per image: geometric error (mm, per-vertex distance over the face area after a similarity
-alignment), photometric error (mean RGB L2 in [0, 1] between the image and the raster of the
-prediction over the true face mask), landmark error (px, visible landmarks), and the encoder's
-inference time per image; next to the mean-face baseline under the same alignment.
+alignment), split into what the identity and the expression cost (the error of the predicted
+identity under the true expression, and of the true identity under the predicted expression,
+each next to its do-nothing baseline: the mean identity, the neutral expression), photometric
+error (mean RGB L2 in [0, 1] between the image and the raster of the prediction over the true
+face mask), landmark error (px, visible landmarks), and the encoder's inference time per image;
+next to the mean-face baseline under the same alignment.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
     lay = model.layout()
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
     geo, base, photo, lmk, ms = [], [], [], [], []
+    parts = {k: [] for k in ("identity_mm", "identity_baseline_mm", "expression_mm",
+                             "expression_baseline_mm")}
     was_training = encoder.training
     encoder.eval()
     for start in range(0, n, batch):
@@ -37,6 +42,11 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
+            for key, (a, d) in (("identity_mm", (c.alpha, truth.delta)),
+                                ("identity_baseline_mm", (0 * c.alpha, truth.delta)),
+                                ("expression_mm", (truth.alpha, c.delta)),
+                                ("expression_baseline_mm", (truth.alpha, 0 * c.delta))):
+                parts[key].append(geometric_error(model, model.shape(a, d), V_true))
             base.append(geometric_error(model, model.mean_shape.astype(np.float64), V_true))
             photo.append(photometric_error(model, camera, X[j], V, b["images"][j],
                                            b["masks"][j]))
@@ -45,5 +55,6 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
     encoder.train(was_training)
     return {"images": n, "geometric_mm": float(np.mean(geo)),
             "geometric_std_mm": float(np.std(geo)), "baseline_mm": float(np.mean(base)),
+            **{k: float(np.mean(v)) for k, v in parts.items()},
             "photometric": float(np.mean(photo)), "landmark_px": float(np.mean(lmk)),
             "inference_ms": float(np.mean(ms))}
