@@ -6,7 +6,9 @@ identity under the true expression, and of the true identity under the predicted
 each next to its do-nothing baseline: the mean identity, the neutral expression), photometric
 error (mean RGB L2 in [0, 1] between the image and the raster of the prediction over the true
 face mask), landmark error (px, visible landmarks), and the encoder's inference time per image;
-next to the mean-face baseline under the same alignment.
+next to the mean-face baseline under the same alignment. For blendshape models also the share
+of predicted weights at 0 next to the true codes' share (a head whose weights all sit at 0
+predicts no expression).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
     geo, base, photo, lmk, ms = [], [], [], [], []
     parts = {k: [] for k in ("identity_mm", "identity_baseline_mm", "expression_mm",
                              "expression_baseline_mm")}
+    off, off_true = [], []
     was_training = encoder.training
     encoder.eval()
     for start in range(0, n, batch):
@@ -42,6 +45,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
+            off.append(np.mean(c.delta == 0))
+            off_true.append(np.mean(truth.delta == 0))
             for key, (a, d) in (("identity_mm", (c.alpha, truth.delta)),
                                 ("identity_baseline_mm", (0 * c.alpha, truth.delta)),
                                 ("expression_mm", (truth.alpha, c.delta)),
@@ -53,6 +58,9 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             lmk.append(landmark_error(model, camera, X[j], V, b["landmarks"][j],
                                       b["confidence"][j]))
     encoder.train(was_training)
+    if model.expression_kind == "blendshape":
+        parts["blendshapes_off"] = off
+        parts["blendshapes_off_true"] = off_true
     return {"images": n, "geometric_mm": float(np.mean(geo)),
             "geometric_std_mm": float(np.std(geo)), "baseline_mm": float(np.mean(base)),
             **{k: float(np.mean(v)) for k, v in parts.items()},

@@ -115,7 +115,8 @@ def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
     assert [r["step"] for r in log] == [1, 2, 3, 4]
     val = json.loads((tmp_path / "a" / "val.jsonl").read_text().splitlines()[-1])
     assert {"geometric_mm", "photometric", "landmark_px", "inference_ms", "identity_mm",
-            "expression_mm", "identity_baseline_mm", "expression_baseline_mm"} <= set(val)
+            "expression_mm", "identity_baseline_mm", "expression_baseline_mm",
+            "blendshapes_off", "blendshapes_off_true"} <= set(val)
     assert (tmp_path / "a" / "curves.png").stat().st_size > 1000
 
 
