@@ -4,7 +4,8 @@
                                         [-o benchmarks/results/mofa]
 
 Renders a training and a held-out corpus (path traced, `mi-face corpus`), trains the encoder
-self-supervised (photometric + regulariser, no landmarks, thesis weights) and evaluates the
+self-supervised (photometric + regulariser at the thesis weights; `--landmarks` adds the
+surrogate landmark loss) and evaluates the
 held-out set before training (the zero-initialised encoder predicts the mean face: the
 do-nothing baseline) and after. Every stage resumes after an interruption. Writes
 mofa_<model>_<run>.json and prints a table next to the thesis' 21.6 -> 4.5 mm, 0.33 -> 0.05,
@@ -29,9 +30,18 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--encoder", default="resnet18")
     ap.add_argument("--width", type=int, default=32)
+    ap.add_argument("--grid", type=int, default=4,
+                    help="cells of the encoder's last pooling (1: global average)")
+    ap.add_argument("--input-size", type=int, default=120,
+                    help="the encoder's input size (0: the corpus size)")
     ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
+    ap.add_argument("--mirror", action="store_true",
+                    help="mirror a random half of each batch (augmentation)")
     ap.add_argument("--landmarks", action="store_true", help="add the surrogate landmark loss")
     ap.add_argument("--reg", type=float, default=2.9e-5, help="w_reg (thesis 2.9e-5)")
+    ap.add_argument("--land", type=float, default=1.0,
+                    help="w_land of the landmark surrogate (thesis: 1, a switch)")
     ap.add_argument("--samples", type=int, default=2000,
                     help="vertices per image and step (thesis ch. 4.6); 0: all")
     ap.add_argument("--run", default="run", help="name of the training folder under -o")
@@ -50,9 +60,11 @@ def main() -> int:
              workers=args.workers)
     cfg = TrainConfig(data=str(out / "train"), val_data=str(out / "val"),
                       out=str(out / args.run), encoder=args.encoder, width=args.width,
+                      grid=args.grid, input_size=args.input_size,
                       steps=args.steps, lr=args.lr, landmarks=args.landmarks,
+                      lr_schedule=args.lr_schedule, mirror=args.mirror,
                       samples=args.samples,
-                      weights={"reg": args.reg}, checkpoint_every=100,
+                      weights={"reg": args.reg, "land": args.land}, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
     _, model, camera, encoder, _ = build(cfg)
     before = evaluate(encoder, model, camera, Corpus(out / "val"))
@@ -62,8 +74,11 @@ def main() -> int:
     after = evaluate(encoder, model, camera, Corpus(out / "val"))
     result = {"model": model.name, "train_images": args.train, "val_images": args.val,
               "steps": args.steps, "size": args.size, "spp": args.spp,
-              "encoder": f"{args.encoder} width {args.width}", "landmarks": args.landmarks,
-              "reg": args.reg, "lr": args.lr, "samples": args.samples, "before": before,
+              "encoder": f"{args.encoder} width {args.width}",
+              "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
+              "reg": args.reg, "land": args.land, "lr": args.lr,
+              "lr_schedule": args.lr_schedule, "mirror": args.mirror, "samples": args.samples,
+              "before": before,
               "after": after,
               # From the step log, so that a resumed (or already finished) run reports the
               # time its steps took, not the time of the last call.

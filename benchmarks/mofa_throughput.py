@@ -1,12 +1,15 @@
 """MoFA training throughput and where a step's time goes (data, encoder, decoder + loss), for
-500 / 2000 / all sampled vertices (thesis Fig. 4.3).
+500 / 2000 / all sampled vertices (thesis Fig. 4.3) and two encoder settings.
 
     python benchmarks/mofa_throughput.py [--corpus benchmarks/results/mofa/train] [--repeats 20]
 
 One training step of `mi-face train` split into its parts, measured side by side in one
-process (medians of `--repeats` steps after a warm-up): reading the batch from the corpus,
-the encoder's forward and backward, the Dr.Jit decoder + loss's forward and backward through
-dr.wrap. Writes results/mofa_throughput.json and prints the table.
+process (medians of `--repeats` steps after a warm-up): reading the batch from the corpus
+(held in memory, as in training once each shard has been read), the encoder's forward and
+backward, the Dr.Jit decoder + loss's forward and backward through dr.wrap, Adam's update.
+The encoder runs at its defaults (4 x 4 grid, 120 px input) and, at 2000 vertices, as it was
+before them (global average, the corpus' 240 px). Writes results/mofa_throughput.json and
+prints the table.
 """
 
 from __future__ import annotations
@@ -33,16 +36,19 @@ def main() -> int:
 
     from mi_face.fileio import atomic_write_text
     from mi_face.nets.threads import configure
-    from mi_face.nets.train import TrainConfig, build
+    from mi_face.nets.train import TrainConfig, _optimizer, build
 
     configure()
     rows = []
-    for samples in (500, 2000, 0):
+    settings = [(2000, 1, 0), (500, 4, 120), (2000, 4, 120), (0, 4, 120)]
+    for samples, grid, input_size in settings:
         cfg = TrainConfig(data=str(args.corpus), batch_size=args.batch, width=args.width,
-                          samples=samples, landmarks=True)
+                          samples=samples, landmarks=True, grid=grid, input_size=input_size)
         corpus, model, _, encoder, decoder = build(cfg)
+        optimizer = _optimizer(cfg, encoder)
+        corpus.get(range(0, len(corpus), corpus.shard))  # every shard into memory
         rng = np.random.default_rng(0)
-        times = {"data": [], "encoder": [], "decoder": []}
+        times = {"data": [], "encoder": [], "decoder": [], "optimizer": []}
         for it in range(args.repeats + 3):
             t0 = time.perf_counter()
             b = corpus.get(rng.choice(len(corpus), args.batch, replace=False))
@@ -57,27 +63,33 @@ def main() -> int:
             t3 = time.perf_counter()
             codes.backward(leaf.grad)
             t4 = time.perf_counter()
+            optimizer.step()
+            optimizer.zero_grad()
+            t5 = time.perf_counter()
             if it >= 3:
+                times["optimizer"].append(t5 - t4)
                 times["data"].append(t1 - t0)
                 times["decoder"].append(t3 - t2)
                 times["encoder"].append((t2 - t1) + (t4 - t3))
         med = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
         step = sum(med.values())
         n = len(decoder.candidates) if not samples else samples
-        rows.append({"samples": samples or "all", "vertices": n, **{f"{k}_ms": v for k, v in
+        rows.append({"samples": samples or "all", "vertices": n, "grid": grid,
+                     "input_px": input_size or corpus.manifest["size"], **{f"{k}_ms": v for k, v in
                                                                     med.items()},
                      "step_ms": step, "images_per_s": args.batch / step * 1e3})
     result = {"model": model.name, "batch": args.batch, "encoder_width": args.width,
               "repeats": args.repeats, "rows": rows}
     atomic_write_text(args.output, json.dumps(result, indent=1))
-    print(f"{model.name}, batch {args.batch}, ResNet-18-like encoder at width {args.width}, "
-          "240x240")
-    print("\n| vertices per image | data (ms) | encoder fwd+bwd (ms) | decoder + loss fwd+bwd "
-          "(ms) | step (ms) | images / s |")
-    print("|---|---|---|---|---|---|")
+    print(f"{model.name}, batch {args.batch}, ResNet-18-like encoder at width {args.width}")
+    print("\n| vertices per image | encoder grid, input | data (ms) | encoder fwd+bwd (ms) "
+          "| decoder + loss fwd+bwd (ms) | Adam (ms) | step (ms) | images / s |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['samples']} ({r['vertices']}) | {r['data_ms']:.1f} | {r['encoder_ms']:.1f} "
-              f"| {r['decoder_ms']:.1f} | {r['step_ms']:.1f} | {r['images_per_s']:.1f} |")
+        print(f"| {r['samples']} ({r['vertices']}) | {r['grid']}, {r['input_px']} px "
+              f"| {r['data_ms']:.1f} | {r['encoder_ms']:.1f} "
+              f"| {r['decoder_ms']:.1f} | {r['optimizer_ms']:.1f} | {r['step_ms']:.1f} "
+              f"| {r['images_per_s']:.1f} |")
     return 0
 
 

@@ -1,0 +1,112 @@
+"""MoFA + Opt against Opt from landmarks on held-out synthetic images (issue: "encoder + Opt is
+at least as good as Opt from landmarks, in a fraction of its time").
+
+    python benchmarks/mofa_opt.py [--checkpoint benchmarks/results/mofa/run_g/checkpoint.pt]
+                                  [--val benchmarks/results/mofa/val] [--images 20]
+
+On the first `--images` images of a held-out corpus (path traced, with their exact 2D
+landmarks), one after another in one process: the encoder alone; the encoder's prediction as
+the start of Opt (`mi-face fit --init CHECKPOINT --stages opt`) at the default 5 and at 2
+Gauss-Newton iterations; and the landmark stage followed by Opt (`--stages landmarks opt`,
+the pipeline's default start). Scored as `mi-face bench fit` scores (geometric error after
+similarity alignment, photometric error over the true mask, landmark error) next to the
+mean-face baseline; time per image is the median (the first image also compiles). Writes
+results/mofa_opt_<model>.json and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", type=Path,
+                    default=Path("benchmarks/results/mofa/run_g/checkpoint.pt"))
+    ap.add_argument("--val", type=Path, default=Path("benchmarks/results/mofa/val"))
+    ap.add_argument("--images", type=int, default=20)
+    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
+    args = ap.parse_args()
+
+    import torch
+
+    from mi_face.data.corpus import Corpus
+    from mi_face.fileio import atomic_write_text
+    from mi_face.fitting.benchmark import geometric_error, landmark_error, photometric_error
+    from mi_face.fitting.gauss_newton import Observation
+    from mi_face.fitting.pipeline import FitSettings, fit
+    from mi_face.nets.train import load_encoder
+
+    encoder, model, camera, _ = load_encoder(args.checkpoint)
+    lay = model.layout()
+    corpus = Corpus(args.val)
+    n = min(args.images, len(corpus))
+    methods = {"encoder alone": None,
+               "encoder + Opt (5 iterations)": FitSettings(stages=("opt",)),
+               "encoder + Opt (2 iterations)": FitSettings(stages=("opt",), opt_iterations=2),
+               "landmarks + Opt (5 iterations)": FitSettings(stages=("landmarks", "opt"))}
+    rows = {k: [] for k in ("baseline", *methods)}
+    for i in range(n):
+        b = corpus.get([i])
+        image, pts, conf, mask = b["images"][0], b["landmarks"][0], b["confidence"][0], \
+            b["masks"][0]
+        truth = lay.split(b["codes"][0].astype(np.float64))
+        V_true = model.shape(truth.alpha, truth.delta)
+        rows["baseline"].append({"geometric_mm": geometric_error(
+            model, model.mean_shape.astype(np.float64), V_true)})
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            x_enc = encoder(torch.from_numpy(image).permute(2, 0, 1)[None].contiguous())
+        x_enc = x_enc.double().numpy()
+        encoder_s = time.perf_counter() - t0
+        for name, settings in methods.items():
+            if settings is None:
+                x, seconds = x_enc[0], encoder_s
+            else:
+                init = x_enc if name.startswith("encoder") else None
+                r = fit(model, camera, [Observation(image, pts, conf.copy())],
+                        settings, init=init, progress=lambda m: None)
+                x = r.x[0]
+                seconds = r.log[-1]["seconds"] + (encoder_s if init is not None else 0.0)
+            c = lay.split(x)
+            V = model.shape(c.alpha, c.delta)
+            rows[name].append({
+                "geometric_mm": geometric_error(model, V, V_true),
+                "photometric": photometric_error(model, camera, x, V, image, mask),
+                "landmark_px": landmark_error(model, camera, x, V, pts, conf),
+                "seconds": seconds})
+        print(f"  image {i + 1}/{n}: " + ", ".join(
+            f"{k} {v[-1]['geometric_mm']:.2f} mm" for k, v in rows.items()), flush=True)
+    base = float(np.mean([r["geometric_mm"] for r in rows["baseline"]]))
+    summary = {"baseline_mm": base}
+    for name in methods:
+        R = rows[name]
+        g = float(np.mean([r["geometric_mm"] for r in R]))
+        summary[name] = {"geometric_mm": g, "removed_share": 1 - g / base,
+                         "photometric": float(np.mean([r["photometric"] for r in R])),
+                         "landmark_px": float(np.mean([r["landmark_px"] for r in R])),
+                         "seconds": float(np.median([r["seconds"] for r in R]))}
+    result = {"model": model.name, "checkpoint": str(args.checkpoint), "images": n,
+              "summary": summary, "rows": rows}
+    atomic_write_text(args.output / f"mofa_opt_{corpus.manifest['model']}.json",
+                      json.dumps(result, indent=1))
+    print(f"\n{model.name}, {n} held-out images of {args.val}\n")
+    print("| start, method | geometric (mm) | removed vs mean face | photometric | "
+          "landmarks (px) | time / image (median) |")
+    print("|---|---|---|---|---|---|")
+    print(f"| mean face (baseline) | {base:.2f} | - | - | - | - |")
+    for name in methods:
+        s = summary[name]
+        print(f"| {name} | {s['geometric_mm']:.2f} | {100 * s['removed_share']:.0f} % | "
+              f"{s['photometric']:.3f} | {s['landmark_px']:.1f} | "
+              f"{1e3 * s['seconds']:.0f} ms |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
