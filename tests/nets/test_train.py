@@ -140,23 +140,21 @@ def test_cosine_schedule_scales_every_group():
         assert [g["lr"] for g in opt.param_groups] == pytest.approx([f, 0.01 * f], abs=1e-12)
 
 
-def test_bad_configs(tmp_path):
+@pytest.mark.parametrize("text, message", [
+    ('[train]\ndata = "x"\nbatchsize = 3\n', "unknown setting"),
+    ('[train]\noptimizer = "sgd"\ndata = "x"\n', "adam or adadelta"),
+    ("[train\n", "not a valid config"),
+    ('[train]\ndata = "x"\nlr_schedule = "step"\n', "lr_schedule"),
+    ('[train]\ndata = "x"\ninput_size = 8\n', "input_size"),
+])
+def test_bad_configs(tmp_path, text, message):
     p = tmp_path / "c.toml"
-    p.write_text('[train]\ndata = "x"\nbatchsize = 3\n')
-    with pytest.raises(ConfigError, match="unknown setting"):
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=message):
         TrainConfig.load(p)
-    p.write_text('[train]\noptimizer = "sgd"\ndata = "x"\n')
-    with pytest.raises(ConfigError, match="adam or adadelta"):
-        TrainConfig.load(p)
-    p.write_text("[train\n")
-    with pytest.raises(ConfigError, match="not a valid config"):
-        TrainConfig.load(p)
-    p.write_text('[train]\ndata = "x"\nlr_schedule = "step"\n')
-    with pytest.raises(ConfigError, match="lr_schedule"):
-        TrainConfig.load(p)
-    p.write_text('[train]\ndata = "x"\ninput_size = 8\n')
-    with pytest.raises(ConfigError, match="input_size"):
-        TrainConfig.load(p)
+
+
+def test_a_folder_without_a_corpus_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="not a corpus"):
         train(TrainConfig(data=str(tmp_path), out=str(tmp_path / "o")), progress=lambda m: None)
 
