@@ -51,7 +51,7 @@ def main() -> int:
     from mi_face.data.corpus import Corpus, generate
     from mi_face.fileio import atomic_write_text
     from mi_face.nets.evaluate import evaluate
-    from mi_face.nets.train import TrainConfig, build, load_checkpoint, train
+    from mi_face.nets.train import TrainConfig, build, load_encoder, train
 
     out = args.output
     generate(out / "train", args.train, args.model, args.size, args.spp, seed=1,
@@ -69,9 +69,8 @@ def main() -> int:
     _, model, camera, encoder, _ = build(cfg)
     before = evaluate(encoder, model, camera, Corpus(out / "val"))
     train(cfg, resume=True)
-    state = load_checkpoint(out / args.run / "checkpoint.pt")
-    encoder.load_state_dict(state["encoder"])
-    after = evaluate(encoder, model, camera, Corpus(out / "val"))
+    trained, _, _, _ = load_encoder(out / args.run / "checkpoint.pt")
+    after = evaluate(trained, model, camera, Corpus(out / "val"))
     result = {"model": model.name, "train_images": args.train, "val_images": args.val,
               "steps": args.steps, "size": args.size, "spp": args.spp,
               "encoder": f"{args.encoder} width {args.width}",

@@ -26,9 +26,10 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
     lay = model.layout()
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
     geo, base, photo, lmk, ms = [], [], [], [], []
+    blendshapes = model.expression_kind == "blendshape"
     parts = {k: [] for k in ("identity_mm", "identity_baseline_mm", "expression_mm",
-                             "expression_baseline_mm")}
-    off, off_true = [], []
+                             "expression_baseline_mm")
+             + (("blendshapes_off", "blendshapes_off_true") if blendshapes else ())}
     was_training = encoder.training
     encoder.eval()
     for start in range(0, n, batch):
@@ -45,22 +46,21 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
-            off.append(np.mean(c.delta == 0))
-            off_true.append(np.mean(truth.delta == 0))
+            mean_id, neutral = np.zeros_like(c.alpha), np.zeros_like(c.delta)
             for key, (a, d) in (("identity_mm", (c.alpha, truth.delta)),
-                                ("identity_baseline_mm", (0 * c.alpha, truth.delta)),
+                                ("identity_baseline_mm", (mean_id, truth.delta)),
                                 ("expression_mm", (truth.alpha, c.delta)),
-                                ("expression_baseline_mm", (truth.alpha, 0 * c.delta))):
+                                ("expression_baseline_mm", (truth.alpha, neutral))):
                 parts[key].append(geometric_error(model, model.shape(a, d), V_true))
+            if blendshapes:
+                parts["blendshapes_off"].append(np.mean(c.delta == 0))
+                parts["blendshapes_off_true"].append(np.mean(truth.delta == 0))
             base.append(geometric_error(model, model.mean_shape.astype(np.float64), V_true))
             photo.append(photometric_error(model, camera, X[j], V, b["images"][j],
                                            b["masks"][j]))
             lmk.append(landmark_error(model, camera, X[j], V, b["landmarks"][j],
                                       b["confidence"][j]))
     encoder.train(was_training)
-    if model.expression_kind == "blendshape":
-        parts["blendshapes_off"] = off
-        parts["blendshapes_off_true"] = off_true
     return {"images": n, "geometric_mm": float(np.mean(geo)),
             "geometric_std_mm": float(np.std(geo)), "baseline_mm": float(np.mean(base)),
             **{k: float(np.mean(v)) for k, v in parts.items()},
