@@ -4,7 +4,8 @@ Each image is a `fitting.synthetic` case (random face from the prior, pose, real
 light, random background). Images are grouped in shards of `shard_size`; shard k is rendered
 from its own seed (seed, k), so generation is deterministic, parallel over processes, and
 resumable: an interrupted run leaves complete shards (written atomically) and continues with
-the missing ones. Layout of a corpus folder:
+the missing ones. The same settings with more images grow a corpus: its complete shards are
+kept, and the result is the corpus a fresh run of the larger size renders. Layout of a corpus folder:
 
     manifest.json          model, image size, spp, counts, camera, seed
     shard_00000.npz        images (n, H, W, 3) float16 linear RGB, codes (n, size) float32,
@@ -69,14 +70,16 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
     mpath = root / "manifest.json"
     if mpath.is_file():
         old = json.loads(mpath.read_text())
-        if {k: old.get(k) for k in manifest} != manifest:
+        # Everything but the count must agree: a larger count grows the corpus.
+        if {k: old.get(k) for k in manifest if k != "images"} != \
+                {k: v for k, v in manifest.items() if k != "images"}:
             raise ConfigError(f"{root} holds a corpus with other settings ({mpath}); choose "
                               "another folder or the same settings to resume")
     atomic_write_text(mpath, json.dumps(manifest, indent=1))
     n_shards = -(-n_images // shard_size)
-    todo = [k for k in range(n_shards) if not _valid_shard(shard_path(root, k))]
-    jobs = [(str(root), k, min(shard_size, n_images - k * shard_size), model_spec, size, spp,
-             seed, envmaps) for k in todo]
+    count = [min(shard_size, n_images - k * shard_size) for k in range(n_shards)]
+    todo = [k for k in range(n_shards) if not _valid_shard(shard_path(root, k), count[k])]
+    jobs = [(str(root), k, count[k], model_spec, size, spp, seed, envmaps) for k in todo]
     done = n_shards - len(todo)
     progress(f"corpus {root}: {n_shards} shards, {done} already complete")
     if workers == 1:
@@ -94,12 +97,14 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
     return manifest
 
 
-def _valid_shard(p: Path) -> bool:
+def _valid_shard(p: Path, n: int) -> bool:
+    """A complete shard of n images (the last shard of a smaller corpus holds fewer)."""
     if not p.is_file():
         return False
     try:
         with np.load(p) as z:
-            return {"images", "codes", "landmarks", "confidence", "masks"} <= set(z.files)
+            return {"images", "codes", "landmarks", "confidence", "masks"} <= set(z.files) \
+                and len(z["codes"]) == n
     except (OSError, ValueError, EOFError):
         return False
 

@@ -43,6 +43,19 @@ def test_corpus_is_complete_and_resumable(corpus, tmp_path):
         generate(d, 6, "builtin", size=96, spp=4, shard_size=4, progress=lambda m: None)
 
 
+def test_a_corpus_grows_to_the_corpus_of_its_larger_size(corpus, tmp_path):
+    d = tmp_path / "g"
+    generate(d, 5, "builtin", size=64, spp=4, shard_size=4, progress=lambda m: None)
+    assert len(Corpus(d)) == 5
+    kept = shard_path(d, 0).stat().st_mtime_ns
+    generate(d, 6, "builtin", size=64, spp=4, shard_size=4, progress=lambda m: None)
+    grown, fresh = Corpus(d), Corpus(corpus)
+    assert len(grown) == 6 and shard_path(d, 0).stat().st_mtime_ns == kept
+    # The short last shard was re-rendered in full: the same images as a fresh run of 6.
+    for key in ("codes", "images"):
+        assert np.array_equal(grown.get(range(6))[key], fresh.get(range(6))[key])
+
+
 def test_corpus_cache_keeps_shards_within_its_budget(corpus):
     whole = Corpus(corpus)
     whole.get([0, 4])
