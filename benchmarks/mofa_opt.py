@@ -7,8 +7,10 @@ at least as good as Opt from landmarks, in a fraction of its time").
 On the first `--images` images of a held-out corpus (path traced, with their exact 2D
 landmarks), one after another in one process: the encoder alone; the encoder's prediction as
 the start of Opt (`mi-face fit --init CHECKPOINT --stages opt`) at the default 5 and at 2
-Gauss-Newton iterations; and the landmark stage followed by Opt (`--stages landmarks opt`,
-the pipeline's default start). Scored as `mi-face bench fit` scores (geometric error after
+Gauss-Newton iterations; the encoder's prediction as the start of the landmark stage (warm:
+no pose search) and Opt (`fit --init CHECKPOINT --stages landmarks,opt`); and the landmark
+stage from the mean face followed by Opt (`--stages landmarks,opt`, the pipeline without an
+encoder). Scored as `mi-face bench fit` scores (geometric error after
 similarity alignment, photometric error over the true mask, landmark error) next to the
 mean-face baseline; time per image is the median (the first image also compiles). Writes
 results/mofa_opt_<model>.json and prints the table.
@@ -49,6 +51,8 @@ def main() -> int:
     methods = {"encoder alone": None,
                "encoder + Opt (5 iterations)": FitSettings(stages=("opt",)),
                "encoder + Opt (2 iterations)": FitSettings(stages=("opt",), opt_iterations=2),
+               "encoder + landmarks + Opt (5 iterations)":
+                   FitSettings(stages=("landmarks", "opt")),
                "landmarks + Opt (5 iterations)": FitSettings(stages=("landmarks", "opt"))}
     rows = {k: [] for k in ("baseline", *methods)}
     for i in range(n):

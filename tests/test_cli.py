@@ -241,7 +241,8 @@ def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):
     res = json.loads(r.stdout)
     assert res["images"] == 4 and res["geometric_mm"] > 0 and res["inference_ms"] > 0
     r = run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts", "--init",
-            ckpt, "--stages", "opt", "--iterations", 1, "--samples", 300, "-o", tmp_path / "f")
+            ckpt, "--stages", "landmarks,opt", "--iterations", 1, "--samples", 300,
+            "-o", tmp_path / "f")
     assert r.returncode == 0, r.stderr
     r = run("eval", tmp_path / "nope.pt", corpus)
     assert r.returncode == 2 and "no such checkpoint" in r.stderr

@@ -5,7 +5,8 @@ light, random background). Images are grouped in shards of `shard_size`; shard k
 from its own seed (seed, k), so generation is deterministic, parallel over processes, and
 resumable: an interrupted run leaves complete shards (written atomically) and continues with
 the missing ones. The same settings with more images grow a corpus: its complete shards are
-kept, and the result is the corpus a fresh run of the larger size renders. Layout of a corpus folder:
+kept, and the result is the corpus a fresh run of the larger size renders. Layout of a corpus
+folder:
 
     manifest.json          model, image size, spp, counts, camera, seed
     shard_00000.npz        images (n, H, W, 3) float16 linear RGB, codes (n, size) float32,

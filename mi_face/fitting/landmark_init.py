@@ -7,9 +7,12 @@ squares (MAP under a Gaussian detection noise of `sigma_px` and the model's unit
     min  sum_j c_j ||u_kj(x) - s_j||^2 / sigma_px^2 + ||alpha||^2 + ||delta||^2,
 
 first over the pose alone from a few yaw starts (the best one wins), then over pose, identity
-and expression together. The 17 jaw landmarks slide (thesis ch. 5.5.1): between solves, each
-takes whichever of its contour-candidate vertices projects closest to the detection under the
-current pose. Blendshape expressions are kept in [0, 1].
+and expression together. With `warm=True` the given code's pose, identity and expression are the
+start instead (an encoder's prediction, MoFA + Opt): the pose search is skipped unless the warm
+fit is poor (reprojection RMS above WARM_FALLBACK of the landmarks' spread), when the cold fit
+is tried too and the better one wins. The 17 jaw landmarks slide (thesis ch. 5.5.1): between
+solves, each takes whichever of its contour-candidate vertices projects closest to the detection
+under the current pose. Blendshape expressions are kept in [0, 1].
 """
 
 from __future__ import annotations
@@ -23,6 +26,9 @@ from ..camera import Camera, pose_to_camera
 from ..errors import LandmarkError
 
 N_CONTOUR = 17
+# A warm start whose fit leaves a reprojection RMS above this share of the landmarks' spread
+# (their mean distance from their centroid, ~40 px for a face 240 px tall) is retried cold.
+WARM_FALLBACK = 0.05
 
 
 @dataclass
@@ -51,9 +57,18 @@ def slide_contour(model, camera: Camera, V: np.ndarray, rotation, translation,
 
 def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
                   sigma_px: float = 2.0, iterations: int = 3, shape: bool = True,
-                  code=None) -> LandmarkFit:
-    """Pose (and identity + expression) from 68 detected landmarks; see the module docstring."""
+                  code=None, warm: bool = False) -> LandmarkFit:
+    """Pose (and identity + expression) from 68 detected landmarks; see the module docstring.
+
+    `code` carries the other parts (albedo, light) through; with `warm` its pose, identity and
+    expression start the solve."""
     layout = model.layout()
+    if warm and code is None:
+        raise ValueError("a warm start needs the code to start from")
+    if warm:
+        import copy
+
+        start = copy.deepcopy(code)
     code = code or layout.default()
     vertices = np.where(confidence > 0, model.landmarks, -1)
     used = vertices >= 0
@@ -67,15 +82,32 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     if model.expression_kind == "blendshape":
         lo[6 + k_id:], hi[6 + k_id:] = 0.0, 1.0
 
-    def shape_of(p, ids):
+    rows: dict = {}
+
+    def basis_rows(ids):
+        """Mean and basis rows of the landmark vertices, gathered once per vertex set (the
+        solver evaluates the same set a few hundred times between contour updates)."""
+        key = ids.tobytes()
+        if key not in rows:
+            rows.clear()
+            rows[key] = (model.mean_shape[ids].astype(np.float64),
+                         model.id_basis[:k_id, ids].astype(np.float64),
+                         model.exp_basis[:k_exp, ids].astype(np.float64))
+        return rows[key]
+
+    def coefficients(p):
         alpha = np.zeros(model.n_id)
         delta = np.zeros(model.n_exp)
         alpha[:k_id], delta[:k_exp] = p[6:6 + k_id], p[6 + k_id:]
-        V = model.mean_shape[ids].astype(np.float64)
+        return alpha, delta
+
+    def shape_of(p, ids):
+        alpha, delta = coefficients(p)
+        V, Bid, Bexp = basis_rows(ids)
         if k_id:
-            V = V + np.tensordot(alpha, model.id_basis[:, ids], 1)
+            V = V + np.tensordot(alpha[:k_id], Bid, 1)
         if k_exp:
-            V = V + np.tensordot(delta, model.exp_basis[:, ids], 1)
+            V = V + np.tensordot(delta[:k_exp], Bexp, 1)
         return V, alpha, delta
 
     def residuals(p, ids):
@@ -98,13 +130,8 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         dudP *= w[used, None, None]
         J = np.zeros((2 * n + len(p) - 6, len(p)))
         J[: 2 * n, 3:6] = dudP.reshape(2 * n, 3)
-        basis = []
-        if k_id:
-            basis.append(model.id_basis[:k_id, ids])
-        if k_exp:
-            basis.append(model.exp_basis[:k_exp, ids])
-        if basis:
-            Bk = np.concatenate(basis).astype(np.float64) @ R.T  # (K, n, 3) rotated modes
+        if k_id + k_exp:
+            Bk = np.concatenate(basis_rows(ids)[1:]) @ R.T  # (K, n, 3) rotated modes
             J[: 2 * n, 6:] = np.einsum("nij,knj->nik", dudP, Bk).reshape(2 * n, -1)
             J[2 * n:, 6:] = np.eye(len(p) - 6)
         for a in range(3):
@@ -119,27 +146,14 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         uv = camera.project_posed(V, p[:3], p[3:6])
         return ((uv - pts[used]) * w[used, None]).ravel()
 
-    # Pose from the mean face: a few yaw starts, translation from the landmarks' spread.
     ids = vertices[used]
-    V0 = model.mean_shape[ids].astype(np.float64)
-    spread_3d = np.linalg.norm(V0[:, :2] - V0[:, :2].mean(0), axis=1).mean()
-    spread_2d = np.linalg.norm(pts[used] - pts[used].mean(0), axis=1).mean()
-    z = camera.fx * spread_3d / max(spread_2d, 1e-6)
-    c2 = pts[used].mean(0)
-    xy = (c2 - [camera.cx, camera.cy]) * z / camera.fx
-    best = None
-    for yaw in np.radians([-50.0, 0.0, 50.0]):
-        p0 = np.zeros(6 + k_id + k_exp)
-        p0[:6] = [0.0, yaw, 0.0, xy[0], xy[1], z]
-        sol = least_squares(pose_residuals, p0[:6], args=(p0[6:], ids), method="lm")
-        if best is None or sol.cost < best.cost:
-            best = sol
-    p = np.zeros(6 + k_id + k_exp)
-    p[:6] = best.x
-    if model.expression_kind == "blendshape":
-        p[6 + k_id:] = 0.0
+    if warm:
+        p = np.concatenate([code.rotation, code.translation, code.alpha[:k_id],
+                            code.delta[:k_exp]]).astype(np.float64)
+    else:
+        p = _pose_search(model, camera, pts, used, ids, pose_residuals, 6 + k_id + k_exp)
     for _ in range(max(1, iterations)):
-        Vall = model.shape(*shape_of(p, slice(None))[1:])
+        Vall = model.shape(*coefficients(p))
         vertices = slide_contour(model, camera, Vall, p[:3], p[3:6], pts, vertices)
         ids = vertices[used]
         if shape:
@@ -155,5 +169,34 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     code.alpha, code.delta = alpha, delta
     V, _, _ = shape_of(p, ids)
     err = np.linalg.norm(camera.project_posed(V, p[:3], p[3:6]) - pts[used], axis=1)
-    return LandmarkFit(code=code, vertices=np.where(used, vertices, -1),
-                       rms_px=float(np.sqrt(np.mean(err ** 2))), used=used)
+    fit = LandmarkFit(code=code, vertices=np.where(used, vertices, -1),
+                      rms_px=float(np.sqrt(np.mean(err ** 2))), used=used)
+    if warm and fit.rms_px > WARM_FALLBACK * _spread(pts[used]):
+        # A start in the wrong basin (an encoder off its training distribution): the cold
+        # search from the mean face, and the better of the two fits.
+        cold = fit_landmarks(model, camera, pts, confidence, sigma_px, iterations, shape, start)
+        fit = min(fit, cold, key=lambda f: f.rms_px)
+    return fit
+
+
+def _pose_search(model, camera: Camera, pts, used, ids, pose_residuals, size: int):
+    """Pose of the mean face from a few yaw starts (translation from the landmarks' spread);
+    the parameter vector (size) with the best pose and zero shape."""
+    V0 = model.mean_shape[ids].astype(np.float64)
+    spread_3d = _spread(V0[:, :2])
+    z = camera.fx * spread_3d / max(_spread(pts[used]), 1e-6)
+    xy = (pts[used].mean(0) - [camera.cx, camera.cy]) * z / camera.fx
+    best = None
+    for yaw in np.radians([-50.0, 0.0, 50.0]):
+        sol = least_squares(pose_residuals, [0.0, yaw, 0.0, xy[0], xy[1], z],
+                            args=(np.zeros(size - 6), ids), method="lm")
+        if best is None or sol.cost < best.cost:
+            best = sol
+    p = np.zeros(size)
+    p[:6] = best.x
+    return p
+
+
+def _spread(points: np.ndarray) -> float:
+    """Mean distance of points from their centroid (the size of a landmark set)."""
+    return float(np.linalg.norm(points - points.mean(0), axis=1).mean())

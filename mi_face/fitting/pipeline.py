@@ -85,8 +85,10 @@ def fit(model, camera: Camera, observations: list[Observation],
             if obs.landmarks is None:
                 raise LandmarkError("the landmarks stage needs landmarks for every image "
                                     "(--landmarks FILE ...), or leave it out of --stages")
+            # From an encoder's prediction (init) the landmark solve starts at its pose and
+            # shape instead of searching the pose of the mean face.
             f = fit_landmarks(model, camera, obs.landmarks, obs.confidence, settings.sigma_px,
-                              code=lay.split(X[b]))
+                              code=lay.split(X[b]), warm=init is not None)
             X[b] = lay.join(f.code)
             obs.landmark_vertices = f.vertices
             rms.append(f.rms_px)

@@ -47,6 +47,56 @@ def test_landmark_initialisation_recovers_pose_and_reduces_shape_error(small, ca
     assert geometric_error(small, V, case.vertices) < 0.8 * base
 
 
+def test_warm_landmark_fit_starts_from_the_given_code(small, case):
+    """From a start near the truth (an encoder's prediction) the solve fits as well as the
+    cold start from the mean face."""
+    import copy
+
+    cold = fit_landmarks(small, CAM, case.landmarks, case.confidence)
+    start = copy.deepcopy(case.code)
+    start.rotation = start.rotation + np.radians([3.0, -4.0, 2.0])
+    start.alpha = 0.7 * start.alpha
+    warm = fit_landmarks(small, CAM, case.landmarks, case.confidence, code=start, warm=True)
+    assert warm.rms_px < max(1.0, 1.1 * cold.rms_px)
+    V = small.shape(warm.code.alpha, warm.code.delta)
+    assert geometric_error(small, V, case.vertices) < \
+        1.1 * geometric_error(small, small.shape(cold.code.alpha, cold.code.delta), case.vertices)
+    with pytest.raises(ValueError, match="warm start needs"):
+        fit_landmarks(small, CAM, case.landmarks, case.confidence, warm=True)
+
+
+def test_warm_landmark_fit_skips_the_pose_search(small, case, monkeypatch):
+    import copy
+
+    from mi_face.fitting import landmark_init
+
+    def no_search(*a, **k):
+        raise AssertionError("the warm start searched the pose")
+
+    monkeypatch.setattr(landmark_init, "_pose_search", no_search)
+    fit_landmarks(small, CAM, case.landmarks, case.confidence, code=copy.deepcopy(case.code),
+                  warm=True)
+    with pytest.raises(AssertionError, match="searched"):
+        fit_landmarks(small, CAM, case.landmarks, case.confidence)
+
+
+def test_a_warm_start_in_the_wrong_basin_falls_back_to_the_cold_fit(small, case, monkeypatch):
+    import copy
+
+    from mi_face.fitting import landmark_init
+
+    searched = []
+    real = landmark_init._pose_search
+    monkeypatch.setattr(landmark_init, "_pose_search",
+                        lambda *a, **k: searched.append(1) or real(*a, **k))
+    cold = fit_landmarks(small, CAM, case.landmarks, case.confidence)
+    bad = copy.deepcopy(case.code)
+    bad.rotation = np.array([0.0, np.pi, 0.0])  # the face turned away
+    f = fit_landmarks(small, CAM, case.landmarks, case.confidence, code=bad, warm=True)
+    assert len(searched) == 2  # the cold fit, then the fallback of the warm one
+    assert f.rms_px == pytest.approx(cold.rms_px, rel=1e-6)
+
+
 def test_jacobian_is_consistent_with_the_energy_gradient(small, case):
     """2 J^T F of the IRLS sum of squares equals the AD gradient of the l2,1 energy at x."""
     gn = GaussNewton(small, CAM, samples=None)
