@@ -5,9 +5,10 @@
 
 Renders a training and a held-out corpus (path traced, `mi-face corpus`), trains the encoder
 self-supervised (photometric + regulariser at the thesis weights; `--landmarks` adds the
-surrogate landmark loss) and evaluates the
-held-out set before training (the zero-initialised encoder predicts the mean face: the
-do-nothing baseline) and after. Every stage resumes after an interruption. Writes
+surrogate landmark loss) and evaluates the held-out set before training (the zero-initialised encoder predicts the mean face: the
+do-nothing baseline) and after, and after on as many training images (the gap between the
+two is the overfitting). Every stage resumes after an interruption, and a larger `--train`
+grows the training corpus already rendered (its images are kept). Writes
 mofa_<model>_<run>.json and prints a table next to the thesis' 21.6 -> 4.5 mm, 0.33 -> 0.05,
 31.6 -> 3.9 px.
 """
@@ -71,6 +72,8 @@ def main() -> int:
     train(cfg, resume=True)
     trained, _, _, _ = load_encoder(out / args.run / "checkpoint.pt")
     after = evaluate(trained, model, camera, Corpus(out / "val"))
+    # The same number of training images: the gap to the held-out set is the overfitting.
+    seen = evaluate(trained, model, camera, Corpus(out / "train"), args.val)
     result = {"model": model.name, "train_images": args.train, "val_images": args.val,
               "steps": args.steps, "size": args.size, "spp": args.spp,
               "encoder": f"{args.encoder} width {args.width}",
@@ -79,6 +82,7 @@ def main() -> int:
               "lr_schedule": args.lr_schedule, "mirror": args.mirror, "samples": args.samples,
               "before": before,
               "after": after,
+              "after_training_images": seen,
               # From the step log, so that a resumed (or already finished) run reports the
               # time its steps took, not the time of the last call.
               "training_seconds": sum(json.loads(line)["seconds"] for line in
@@ -87,7 +91,8 @@ def main() -> int:
                       json.dumps(result, indent=1))
     print("\n| | geometric (mm) | photometric | landmarks (px) | inference |")
     print("|---|---|---|---|---|")
-    for name, r in (("before training (mean face)", before), ("after training", after)):
+    for name, r in (("before training (mean face)", before), ("after training", after),
+                    (f"after training, on {args.val} training images", seen)):
         print(f"| {name} | {r['geometric_mm']:.2f} | {r['photometric']:.3f} | "
               f"{r['landmark_px']:.1f} | {r['inference_ms']:.1f} ms |")
     print("| thesis (Fig. 4.15) | 21.6 -> 4.5 | 0.33 -> 0.05 | 31.6 -> 3.9 | |")
