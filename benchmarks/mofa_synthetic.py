@@ -5,12 +5,12 @@
 
 Renders a training and a held-out corpus (path traced, `mi-face corpus`), trains the encoder
 self-supervised (photometric + regulariser at the thesis weights; `--landmarks` adds the
-surrogate landmark loss) and evaluates the held-out set before training (the zero-initialised encoder predicts the mean face: the
-do-nothing baseline) and after, and after on as many training images (the gap between the
-two is the overfitting). Every stage resumes after an interruption, and a larger `--train`
-grows the training corpus already rendered (its images are kept). Writes
-mofa_<model>_<run>.json and prints a table next to the thesis' 21.6 -> 4.5 mm, 0.33 -> 0.05,
-31.6 -> 3.9 px.
+surrogate landmark loss) and evaluates the held-out set before training (the zero-initialised
+encoder predicts the mean face: the do-nothing baseline) and after, and after on as many
+training images (the gap between the two is the overfitting). Every stage resumes after an
+interruption, and a larger `--train` grows the training corpus already rendered (its images
+are kept). Writes mofa_<model>_<run>.json and prints a table next to the thesis' 21.6 -> 4.5 mm,
+0.33 -> 0.05, 31.6 -> 3.9 px.
 """
 
 from __future__ import annotations
