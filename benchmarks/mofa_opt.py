@@ -1,7 +1,7 @@
 """MoFA + Opt against Opt from landmarks on held-out synthetic images (issue: "encoder + Opt is
 at least as good as Opt from landmarks, in a fraction of its time").
 
-    python benchmarks/mofa_opt.py [--checkpoint benchmarks/results/mofa/run_k/checkpoint.pt]
+    python benchmarks/mofa_opt.py [--checkpoint benchmarks/results/mofa/run_m/checkpoint.pt]
                                   [--val benchmarks/results/mofa/val] [--images 20]
 
 On the first `--images` images of a held-out corpus (path traced, with their exact 2D
@@ -11,8 +11,9 @@ Gauss-Newton iterations; the encoder's prediction as the start of the landmark s
 no pose search) and Opt (`fit --init CHECKPOINT --stages landmarks,opt`); and the landmark
 stage from the mean face followed by Opt (`--stages landmarks,opt`, the pipeline without an
 encoder). Scored as `mi-face bench fit` scores (geometric error after
-similarity alignment, photometric error over the true mask, landmark error) next to the
-mean-face baseline; time per image is the median (the first image also compiles). Writes
+similarity alignment, split into the identity's and the expression's part as `mi-face eval`
+splits it, photometric error over the true mask, landmark error) next to the mean-face
+baseline; time per image is the median (the first image also compiles). Writes
 results/mofa_opt_<model>.json and prints the table.
 """
 
@@ -29,7 +30,7 @@ import numpy as np
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path,
-                    default=Path("benchmarks/results/mofa/run_k/checkpoint.pt"))
+                    default=Path("benchmarks/results/mofa/run_m/checkpoint.pt"))
     ap.add_argument("--val", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=20)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
@@ -61,8 +62,12 @@ def main() -> int:
             b["masks"][0]
         truth = lay.split(b["codes"][0].astype(np.float64))
         V_true = model.shape(truth.alpha, truth.delta)
-        rows["baseline"].append({"geometric_mm": geometric_error(
-            model, model.mean_shape.astype(np.float64), V_true)})
+        rows["baseline"].append({
+            "geometric_mm": geometric_error(model, model.mean_shape.astype(np.float64), V_true),
+            "identity_mm": geometric_error(model, model.shape(0 * truth.alpha, truth.delta),
+                                           V_true),
+            "expression_mm": geometric_error(model, model.shape(truth.alpha, 0 * truth.delta),
+                                             V_true)})
         t0 = time.perf_counter()
         with torch.no_grad():
             x_enc = encoder(torch.from_numpy(image).permute(2, 0, 1)[None].contiguous())
@@ -81,17 +86,28 @@ def main() -> int:
             V = model.shape(c.alpha, c.delta)
             rows[name].append({
                 "geometric_mm": geometric_error(model, V, V_true),
+                # What the identity and the expression cost (as `mi-face eval` splits it).
+                "identity_mm": geometric_error(model, model.shape(c.alpha, truth.delta),
+                                               V_true),
+                "expression_mm": geometric_error(model, model.shape(truth.alpha, c.delta),
+                                                 V_true),
                 "photometric": photometric_error(model, camera, x, V, image, mask),
                 "landmark_px": landmark_error(model, camera, x, V, pts, conf),
                 "seconds": seconds})
         print(f"  image {i + 1}/{n}: " + ", ".join(
             f"{k} {v[-1]['geometric_mm']:.2f} mm" for k, v in rows.items()), flush=True)
-    base = float(np.mean([r["geometric_mm"] for r in rows["baseline"]]))
-    summary = {"baseline_mm": base}
+    def mean(name, key):
+        return float(np.mean([r[key] for r in rows[name]]))
+
+    base = mean("baseline", "geometric_mm")
+    summary = {"baseline_mm": base, "baseline_identity_mm": mean("baseline", "identity_mm"),
+               "baseline_expression_mm": mean("baseline", "expression_mm")}
     for name in methods:
         R = rows[name]
-        g = float(np.mean([r["geometric_mm"] for r in R]))
+        g = mean(name, "geometric_mm")
         summary[name] = {"geometric_mm": g, "removed_share": 1 - g / base,
+                         "identity_mm": mean(name, "identity_mm"),
+                         "expression_mm": mean(name, "expression_mm"),
                          "photometric": float(np.mean([r["photometric"] for r in R])),
                          "landmark_px": float(np.mean([r["landmark_px"] for r in R])),
                          "seconds": float(np.median([r["seconds"] for r in R]))}
@@ -100,13 +116,15 @@ def main() -> int:
     atomic_write_text(args.output / f"mofa_opt_{corpus.manifest['model']}.json",
                       json.dumps(result, indent=1))
     print(f"\n{model.name}, {n} held-out images of {args.val}\n")
-    print("| start, method | geometric (mm) | removed vs mean face | photometric | "
-          "landmarks (px) | time / image (median) |")
-    print("|---|---|---|---|---|---|")
-    print(f"| mean face (baseline) | {base:.2f} | - | - | - | - |")
+    print("| start, method | geometric (mm) | removed vs mean face | identity (mm) | "
+          "expression (mm) | photometric | landmarks (px) | time / image (median) |")
+    print("|---|---|---|---|---|---|---|---|")
+    print(f"| mean face (baseline) | {base:.2f} | - | {summary['baseline_identity_mm']:.2f} | "
+          f"{summary['baseline_expression_mm']:.2f} | - | - | - |")
     for name in methods:
         s = summary[name]
         print(f"| {name} | {s['geometric_mm']:.2f} | {100 * s['removed_share']:.0f} % | "
+              f"{s['identity_mm']:.2f} | {s['expression_mm']:.2f} | "
               f"{s['photometric']:.3f} | {s['landmark_px']:.1f} | "
               f"{1e3 * s['seconds']:.0f} ms |")
     return 0
