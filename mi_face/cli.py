@@ -388,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--refine-iterations", type=int, default=100)
     f.add_argument("--fov", type=float, default=25.0, help="vertical field of view (degrees)")
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction "
-                   "starts the fit (MoFA + Opt)")
+                   "starts the fit (MoFA + Opt; the landmark stage starts from it too)")
     f.add_argument("-o", "--output", required=True, help="output folder")
     f.add_argument("--json", action="store_true", help="print fit.json to stdout")
     f.set_defaults(func=cmd_fit)

@@ -17,6 +17,7 @@ under the current pose. Blendshape expressions are kept in [0, 1].
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,10 +66,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     layout = model.layout()
     if warm and code is None:
         raise ValueError("a warm start needs the code to start from")
-    if warm:
-        import copy
-
-        start = copy.deepcopy(code)
+    start = copy.deepcopy(code) if warm else None  # for the cold fallback
     code = code or layout.default()
     vertices = np.where(confidence > 0, model.landmarks, -1)
     used = vertices >= 0
