@@ -16,7 +16,7 @@ folder:
 from __future__ import annotations
 
 import json
-from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -91,11 +91,34 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            for k in pool.map(_render_shard, jobs):
+        # A Pool, not an executor: leaving its block by an exception (Ctrl-C, or SIGTERM from a
+        # batch system, see _sigterm_interrupts) terminates the workers, where an executor
+        # waits for every queued shard and a killed parent leaves its workers rendering on.
+        with _sigterm_interrupts(), mp.get_context("spawn").Pool(workers) as pool:
+            for k in pool.imap_unordered(_render_shard, jobs):
                 done += 1
                 progress(f"  shard {k} done ({done}/{n_shards})")
     return manifest
+
+
+@contextmanager
+def _sigterm_interrupts():
+    """SIGTERM raises KeyboardInterrupt (in the main thread) while the block runs."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _valid_shard(p: Path, n: int) -> bool:
