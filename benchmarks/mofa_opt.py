@@ -43,6 +43,7 @@ def main() -> int:
     from mi_face.fitting.benchmark import geometric_error, landmark_error, photometric_error
     from mi_face.fitting.gauss_newton import Observation
     from mi_face.fitting.pipeline import FitSettings, fit
+    from mi_face.nets.evaluate import geometry_parts
     from mi_face.nets.train import load_encoder
 
     encoder, model, camera, _ = load_encoder(args.checkpoint)
@@ -62,12 +63,11 @@ def main() -> int:
             b["masks"][0]
         truth = lay.split(b["codes"][0].astype(np.float64))
         V_true = model.shape(truth.alpha, truth.delta)
+        base_parts = geometry_parts(model, truth, truth, V_true)
         rows["baseline"].append({
             "geometric_mm": geometric_error(model, model.mean_shape.astype(np.float64), V_true),
-            "identity_mm": geometric_error(model, model.shape(0 * truth.alpha, truth.delta),
-                                           V_true),
-            "expression_mm": geometric_error(model, model.shape(truth.alpha, 0 * truth.delta),
-                                             V_true)})
+            "identity_mm": base_parts["identity_baseline_mm"],
+            "expression_mm": base_parts["expression_baseline_mm"]})
         t0 = time.perf_counter()
         with torch.no_grad():
             x_enc = encoder(torch.from_numpy(image).permute(2, 0, 1)[None].contiguous())
@@ -84,13 +84,10 @@ def main() -> int:
                 seconds = r.log[-1]["seconds"] + (encoder_s if init is not None else 0.0)
             c = lay.split(x)
             V = model.shape(c.alpha, c.delta)
+            parts = geometry_parts(model, c, truth, V_true)  # as `mi-face eval` splits it
             rows[name].append({
                 "geometric_mm": geometric_error(model, V, V_true),
-                # What the identity and the expression cost (as `mi-face eval` splits it).
-                "identity_mm": geometric_error(model, model.shape(c.alpha, truth.delta),
-                                               V_true),
-                "expression_mm": geometric_error(model, model.shape(truth.alpha, c.delta),
-                                                 V_true),
+                "identity_mm": parts["identity_mm"], "expression_mm": parts["expression_mm"],
                 "photometric": photometric_error(model, camera, x, V, image, mask),
                 "landmark_px": landmark_error(model, camera, x, V, pts, conf),
                 "seconds": seconds})

@@ -34,12 +34,12 @@ RUNS = (("landmark loss", "grid 1, 240 px", {"grid": 1, "input_size": 0}),
 def run(corpus_dir: str, val, mode: str, encoder_settings: dict, steps: int) -> dict:
     import torch
 
-    from mi_face.nets.train import TrainConfig, _optimizer, batch_indices, build
+    from mi_face.nets.train import TrainConfig, batch_indices, build, make_optimizer
 
     cfg = TrainConfig(data=corpus_dir, lr=3e-4, landmarks=True,
                       weights={"photo": 0.0, "reg": 0.0}, **encoder_settings)
     corpus, model, _, encoder, decoder = build(cfg)
-    optimizer = _optimizer(cfg, encoder)
+    optimizer = make_optimizer(cfg, encoder)
     s = model.layout().slices()
     pose = np.r_[s["rotation"], s["translation"]]
     shape = slice(s["alpha"].start, s["delta"].stop)

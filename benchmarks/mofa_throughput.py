@@ -36,7 +36,7 @@ def main() -> int:
 
     from mi_face.fileio import atomic_write_text
     from mi_face.nets.threads import configure
-    from mi_face.nets.train import TrainConfig, _optimizer, build
+    from mi_face.nets.train import TrainConfig, build, make_optimizer
 
     configure()
     rows = []
@@ -45,7 +45,7 @@ def main() -> int:
         cfg = TrainConfig(data=str(args.corpus), batch_size=args.batch, width=args.width,
                           samples=samples, landmarks=True, grid=grid, input_size=input_size)
         corpus, model, _, encoder, decoder = build(cfg)
-        optimizer = _optimizer(cfg, encoder)
+        optimizer = make_optimizer(cfg, encoder)
         corpus.get(range(0, len(corpus), corpus.shard))  # every shard into memory
         rng = np.random.default_rng(0)
         times = {"data": [], "encoder": [], "decoder": [], "optimizer": []}
@@ -75,8 +75,8 @@ def main() -> int:
         step = sum(med.values())
         n = len(decoder.candidates) if not samples else samples
         rows.append({"samples": samples or "all", "vertices": n, "grid": grid,
-                     "input_px": input_size or corpus.manifest["size"], **{f"{k}_ms": v for k, v in
-                                                                    med.items()},
+                     "input_px": input_size or corpus.manifest["size"],
+                     **{f"{k}_ms": v for k, v in med.items()},
                      "step_ms": step, "images_per_s": args.batch / step * 1e3})
     result = {"model": model.name, "batch": args.batch, "encoder_width": args.width,
               "repeats": args.repeats, "rows": rows}

@@ -18,11 +18,23 @@ import time
 import numpy as np
 import torch
 
+from ..fitting.benchmark import geometric_error, landmark_error, photometric_error
+
+
+def geometry_parts(model, code, truth, V_true: np.ndarray) -> dict:
+    """What the identity and the expression of a predicted code cost (mm): the predicted
+    identity under the true expression and the true identity under the predicted expression,
+    each next to its do-nothing baseline (the mean identity, the neutral expression)."""
+    mean_id, neutral = np.zeros_like(truth.alpha), np.zeros_like(truth.delta)
+    return {key: geometric_error(model, model.shape(a, d), V_true) for key, (a, d) in (
+        ("identity_mm", (code.alpha, truth.delta)),
+        ("identity_baseline_mm", (mean_id, truth.delta)),
+        ("expression_mm", (truth.alpha, code.delta)),
+        ("expression_baseline_mm", (truth.alpha, neutral)))}
+
 
 def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
              batch: int = 8) -> dict:
-    from ..fitting.benchmark import geometric_error, landmark_error, photometric_error
-
     lay = model.layout()
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
     geo, base, photo, lmk, ms = [], [], [], [], []
@@ -46,12 +58,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
-            mean_id, neutral = np.zeros_like(c.alpha), np.zeros_like(c.delta)
-            for key, (a, d) in (("identity_mm", (c.alpha, truth.delta)),
-                                ("identity_baseline_mm", (mean_id, truth.delta)),
-                                ("expression_mm", (truth.alpha, c.delta)),
-                                ("expression_baseline_mm", (truth.alpha, neutral))):
-                parts[key].append(geometric_error(model, model.shape(a, d), V_true))
+            for key, value in geometry_parts(model, c, truth, V_true).items():
+                parts[key].append(value)
             if blendshapes:
                 parts["blendshapes_off"].append(np.mean(c.delta == 0))
                 parts["blendshapes_off_true"].append(np.mean(truth.delta == 0))

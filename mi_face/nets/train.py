@@ -117,7 +117,8 @@ def _networks(cfg: TrainConfig, manifest: dict):
     return model, camera, encoder
 
 
-def _optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
+def make_optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
+    """Adam or AdaDelta over the encoder's per-part groups, as training builds it."""
     groups = encoder.param_groups(cfg.lr)
     for g in groups:
         g["initial_lr"] = g["lr"]
@@ -217,7 +218,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
     corpus, model, camera, encoder, decoder = build(cfg)
     out = Path(cfg.out)
     ckpt = out / "checkpoint.pt"
-    optimizer = _optimizer(cfg, encoder)
+    optimizer = make_optimizer(cfg, encoder)
     start = 0
     if resume and ckpt.is_file():
         state = load_checkpoint(ckpt)
