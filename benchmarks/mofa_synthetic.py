@@ -43,6 +43,10 @@ def main() -> int:
     ap.add_argument("--reg", type=float, default=2.9e-5, help="w_reg (thesis 2.9e-5)")
     ap.add_argument("--land", type=float, default=1.0,
                     help="w_land of the landmark surrogate (thesis: 1, a switch)")
+    ap.add_argument("--photo", type=float, default=1.92,
+                    help="w_photo of the photometric term (thesis 1.92)")
+    ap.add_argument("--init", default="",
+                    help="fine-tune: start from this checkpoint's encoder (fresh optimizer)")
     ap.add_argument("--samples", type=int, default=2000,
                     help="vertices per image and step (thesis ch. 4.6); 0: all")
     ap.add_argument("--run", default="run", help="name of the training folder under -o")
@@ -65,7 +69,8 @@ def main() -> int:
                       steps=args.steps, lr=args.lr, landmarks=args.landmarks,
                       lr_schedule=args.lr_schedule, mirror=args.mirror,
                       samples=args.samples,
-                      weights={"reg": args.reg, "land": args.land}, checkpoint_every=100,
+                      weights={"reg": args.reg, "land": args.land, "photo": args.photo},
+                      init=args.init, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
     _, model, camera, encoder, _ = build(cfg)
     before = evaluate(encoder, model, camera, Corpus(out / "val"))
@@ -78,7 +83,8 @@ def main() -> int:
               "steps": args.steps, "size": args.size, "spp": args.spp,
               "encoder": f"{args.encoder} width {args.width}",
               "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
-              "reg": args.reg, "land": args.land, "lr": args.lr,
+              "reg": args.reg, "land": args.land, "photo": args.photo, "init": args.init,
+              "lr": args.lr,
               "lr_schedule": args.lr_schedule, "mirror": args.mirror, "samples": args.samples,
               "before": before,
               "after": after,

@@ -53,6 +53,7 @@ class TrainConfig:
     validate_every: int = 50
     val_images: int = 16
     seed: int = 0
+    init: str = ""  # a checkpoint whose encoder weights start the run (fine-tuning)
 
     @classmethod
     def load(cls, path) -> TrainConfig:
@@ -178,8 +179,8 @@ def load_encoder_state(encoder, state: dict, path) -> None:
     try:
         encoder.load_state_dict(state["encoder"])
     except RuntimeError:
-        raise ConfigError(f"{path}: its encoder does not match the config (another encoder, "
-                          "width, grid or an older mi_face); retrain it") from None
+        raise ConfigError(f"{path}: its encoder does not match the config (another model, "
+                          "encoder, width, grid or an older mi_face)") from None
 
 
 def load_encoder(path):
@@ -229,6 +230,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         progress(f"resumed from {ckpt} at step {start}")
     elif resume:
         progress(f"no checkpoint in {out}; starting from step 0")
+    if cfg.init and start == 0:
+        # Fine-tuning: the weights come from the other run, the optimizer and the schedule
+        # start afresh (a resumed fine-tune continues from its own checkpoint instead).
+        load_encoder_state(encoder, load_checkpoint(cfg.init), cfg.init)
+        progress(f"encoder initialised from {cfg.init}")
     net = encoder
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(encoder)

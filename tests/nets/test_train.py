@@ -133,6 +133,25 @@ def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
     assert (tmp_path / "a" / "curves.png").stat().st_size > 1000
 
 
+def test_fine_tuning_starts_from_another_runs_encoder(corpus, tmp_path):
+    train(config(corpus, tmp_path / "a", steps=2, val_data=""), progress=lambda m: None)
+    start = tmp_path / "a" / "checkpoint.pt"
+    # At a zero rate the fine-tune keeps the weights it started from (the batch-norm
+    # statistics still move), so its head is the first run's head.
+    train(config(corpus, tmp_path / "f", steps=1, val_data="", lr=0.0, init=str(start)),
+          progress=lambda m: None)
+    a, f = load_checkpoint(start), load_checkpoint(tmp_path / "f" / "checkpoint.pt")
+    head = [k for k in a["encoder"] if k.startswith("head.parts")]
+    assert head and all(torch.equal(a["encoder"][k], f["encoder"][k]) for k in head)
+    assert any(a["encoder"][k].abs().sum() > 0 for k in head)
+    with pytest.raises(ConfigError, match="no such checkpoint"):
+        train(config(corpus, tmp_path / "m", steps=1, val_data="", init=str(tmp_path / "x")),
+              progress=lambda m: None)
+    with pytest.raises(ConfigError, match="does not match"):
+        train(config(corpus, tmp_path / "g", steps=1, val_data="", grid=2, init=str(start)),
+              progress=lambda m: None)
+
+
 def test_training_lowers_the_loss(corpus, tmp_path):
     train(config(corpus, tmp_path / "t", steps=30, lr=3e-3, val_data="", batch_size=3),
           progress=lambda m: None)
