@@ -8,13 +8,13 @@ On the first `--images` images of a held-out corpus (path traced, with their exa
 landmarks), one after another in one process: the encoder alone; the encoder's prediction as
 the start of Opt (`mi-face fit --init CHECKPOINT --stages opt`) at the default 5 and at 2
 Gauss-Newton iterations; the encoder's prediction as the start of the landmark stage (warm:
-no pose search) and Opt (`fit --init CHECKPOINT --stages landmarks,opt`); and the landmark
-stage from the mean face followed by Opt (`--stages landmarks,opt`, the pipeline without an
-encoder). Scored as `mi-face bench fit` scores (geometric error after
-similarity alignment, split into the identity's and the expression's part as `mi-face eval`
-splits it, photometric error over the true mask, landmark error) next to the mean-face
-baseline; time per image is the median (the first image also compiles). Writes
-results/mofa_opt_<model>.json and prints the table.
+no pose search) alone and followed by Opt at 2 and 5 iterations (`fit --init CHECKPOINT
+--stages landmarks,opt`); and the landmark stage from the mean face alone and followed by Opt
+(`--stages landmarks,opt`, the pipeline without an encoder). Scored as `mi-face bench fit`
+scores (geometric error after similarity alignment, split into the identity's and the
+expression's part as `mi-face eval` splits it, photometric error over the true mask, landmark
+error) next to the mean-face baseline; time per image is the median (the first image also
+compiles). Writes results/mofa_opt_<model>.json and prints the table.
 """
 
 from __future__ import annotations
@@ -53,8 +53,12 @@ def main() -> int:
     methods = {"encoder alone": None,
                "encoder + Opt (5 iterations)": FitSettings(stages=("opt",)),
                "encoder + Opt (2 iterations)": FitSettings(stages=("opt",), opt_iterations=2),
+               "encoder + landmarks": FitSettings(stages=("landmarks",)),
+               "encoder + landmarks + Opt (2 iterations)":
+                   FitSettings(stages=("landmarks", "opt"), opt_iterations=2),
                "encoder + landmarks + Opt (5 iterations)":
                    FitSettings(stages=("landmarks", "opt")),
+               "landmarks": FitSettings(stages=("landmarks",)),
                "landmarks + Opt (5 iterations)": FitSettings(stages=("landmarks", "opt"))}
     rows = {k: [] for k in ("baseline", *methods)}
     for i in range(n):

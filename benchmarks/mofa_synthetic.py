@@ -3,7 +3,8 @@
     python benchmarks/mofa_synthetic.py [--model ict] [--train 800] [--val 100] [--steps 1500]
                                         [-o benchmarks/results/mofa]
 
-Renders a training and a held-out corpus (path traced, `mi-face corpus`), trains the encoder
+Renders a training and a held-out corpus (path traced, `mi-face corpus`; `--renderer raster`:
+mi_face's own image formation, as in the thesis' experiment), trains the encoder
 self-supervised (photometric + regulariser at the thesis weights; `--landmarks` adds the
 surrogate landmark loss) and evaluates the held-out set before training (the zero-initialised
 encoder predicts the mean face: the do-nothing baseline) and after, and after on as many
@@ -47,6 +48,9 @@ def main() -> int:
                     help="w_photo of the photometric term (thesis 1.92)")
     ap.add_argument("--init", default="",
                     help="fine-tune: start from this checkpoint's encoder (fresh optimizer)")
+    ap.add_argument("--renderer", default="path", choices=("path", "raster"),
+                    help="raster: corpora of mi_face's own image formation (the thesis' "
+                         "synthetic experiment, no model error), in train_raster/, val_raster/")
     ap.add_argument("--samples", type=int, default=2000,
                     help="vertices per image and step (thesis ch. 4.6); 0: all")
     ap.add_argument("--run", default="run", help="name of the training folder under -o")
@@ -59,11 +63,14 @@ def main() -> int:
     from mi_face.nets.train import TrainConfig, build, load_encoder, train
 
     out = args.output
-    generate(out / "train", args.train, args.model, args.size, args.spp, seed=1,
-             workers=args.workers)
-    generate(out / "val", args.val, args.model, args.size, args.spp, seed=2,
-             workers=args.workers)
-    cfg = TrainConfig(data=str(out / "train"), val_data=str(out / "val"),
+    suffix = "" if args.renderer == "path" else f"_{args.renderer}"
+    train_dir, val_dir = out / f"train{suffix}", out / f"val{suffix}"
+    # The same seeds for either renderer: the same faces, poses and lights.
+    generate(train_dir, args.train, args.model, args.size, args.spp, seed=1,
+             workers=args.workers, renderer=args.renderer)
+    generate(val_dir, args.val, args.model, args.size, args.spp, seed=2,
+             workers=args.workers, renderer=args.renderer)
+    cfg = TrainConfig(data=str(train_dir), val_data=str(val_dir),
                       out=str(out / args.run), encoder=args.encoder, width=args.width,
                       grid=args.grid, input_size=args.input_size,
                       steps=args.steps, lr=args.lr, landmarks=args.landmarks,
@@ -73,14 +80,15 @@ def main() -> int:
                       init=args.init, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
     _, model, camera, encoder, _ = build(cfg)
-    before = evaluate(encoder, model, camera, Corpus(out / "val"))
+    before = evaluate(encoder, model, camera, Corpus(val_dir))
     train(cfg, resume=True)
     trained, _, _, _ = load_encoder(out / args.run / "checkpoint.pt")
-    after = evaluate(trained, model, camera, Corpus(out / "val"))
+    after = evaluate(trained, model, camera, Corpus(val_dir))
     # The same number of training images: the gap to the held-out set is the overfitting.
-    seen = evaluate(trained, model, camera, Corpus(out / "train"), args.val)
+    seen = evaluate(trained, model, camera, Corpus(train_dir), args.val)
     result = {"model": model.name, "train_images": args.train, "val_images": args.val,
               "steps": args.steps, "size": args.size, "spp": args.spp,
+              "renderer": args.renderer,
               "encoder": f"{args.encoder} width {args.width}",
               "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
               "reg": args.reg, "land": args.land, "photo": args.photo, "init": args.init,

@@ -213,7 +213,7 @@ def cmd_corpus(args) -> int:
     from .data.corpus import generate
 
     m = generate(args.output, args.images, args.model, args.size, args.spp, args.shard_size,
-                 args.seed, args.workers, envmaps=not args.sh_only)
+                 args.seed, args.workers, envmaps=not args.sh_only, renderer=args.renderer)
     print(f"corpus of {m['images']} images in {args.output}")
     return 0
 
@@ -424,6 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=1, help="rendering processes")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--sh-only", action="store_true", help="random SH light only")
+    c.add_argument("--renderer", default="path", choices=("path", "raster"),
+                   help="raster: mi_face's own SH-Lambertian image formation, no model error "
+                        "(the thesis' synthetic experiment); path: Mitsuba path tracing")
     c.set_defaults(func=cmd_corpus)
 
     t = sub.add_parser("train", help="self-supervised MoFA training from a config")

@@ -1,14 +1,17 @@
 """A synthetic training corpus: path-traced faces with ground-truth codes, landmarks and masks.
 
 Each image is a `fitting.synthetic` case (random face from the prior, pose, real or random SH
-light, random background). Images are grouped in shards of `shard_size`; shard k is rendered
+light, random background). `renderer="raster"` renders the faces with mi_face's own image
+formation instead (the SH-Lambertian raster reference under the SH of the light), as the
+thesis' synthetic experiment does: a corpus without the model error of the simplification,
+and much faster to render. Images are grouped in shards of `shard_size`; shard k is rendered
 from its own seed (seed, k), so generation is deterministic, parallel over processes, and
 resumable: an interrupted run leaves complete shards (written atomically) and continues with
 the missing ones. The same settings with more images grow a corpus: its complete shards are
 kept, and the result is the corpus a fresh run of the larger size renders. Layout of a corpus
 folder:
 
-    manifest.json          model, image size, spp, counts, camera, seed
+    manifest.json          model, renderer, image size, spp, counts, camera, seed
     shard_00000.npz        images (n, H, W, 3) float16 linear RGB, codes (n, size) float32,
                            landmarks (n, 68, 2), confidence (n, 68), masks (n, H, W) bool
 """
@@ -32,7 +35,7 @@ def shard_path(root: Path, k: int) -> Path:
 
 
 def _render_shard(args) -> int:
-    root, k, n, model_spec, size, spp, seed, use_envmaps = args
+    root, k, n, model_spec, size, spp, seed, use_envmaps, renderer = args
     from ..camera import Camera
     from ..fitting.synthetic import make_case
     from ..model.importers import load_model
@@ -44,7 +47,7 @@ def _render_shard(args) -> int:
     envmaps = sorted((data / "envmaps").glob("*.hdr")) if data and use_envmaps else []
     rng = np.random.default_rng([seed, k])
     lay = model.layout()
-    cases = [make_case(model, camera, rng, envmaps, spp=spp) for _ in range(n)]
+    cases = [make_case(model, camera, rng, envmaps, kind=renderer, spp=spp) for _ in range(n)]
     out = shard_path(Path(root), k)
     with atomic_path(out) as tmp:
         with open(tmp, "wb") as f:
@@ -58,19 +61,21 @@ def _render_shard(args) -> int:
 
 def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 240,
              spp: int = 64, shard_size: int = 32, seed: int = 0, workers: int = 1,
-             envmaps: bool = True, progress=print) -> dict:
+             envmaps: bool = True, renderer: str = "path", progress=print) -> dict:
     """Render (or complete) a corpus; returns its manifest."""
     if n_images < 1 or size < 16 or spp < 1 or shard_size < 1 or workers < 1:
         raise ConfigError("--images, --spp, --shard-size and --workers must be >= 1, "
                           "--size >= 16")
+    if renderer not in ("path", "raster"):
+        raise ConfigError(f"--renderer must be path or raster, not {renderer!r}")
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     manifest = {"format": FORMAT, "model": model_spec, "size": size, "spp": spp,
                 "images": n_images, "shard_size": shard_size, "seed": seed,
-                "fov_y_deg": 25.0, "envmaps": envmaps}
+                "fov_y_deg": 25.0, "envmaps": envmaps, "renderer": renderer}
     mpath = root / "manifest.json"
     if mpath.is_file():
-        old = json.loads(mpath.read_text())
+        old = {"renderer": "path", **json.loads(mpath.read_text())}  # older: path traced
         # Everything but the count must agree: a larger count grows the corpus.
         if {k: old.get(k) for k in manifest if k != "images"} != \
                 {k: v for k, v in manifest.items() if k != "images"}:
@@ -80,7 +85,8 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
     n_shards = -(-n_images // shard_size)
     count = [min(shard_size, n_images - k * shard_size) for k in range(n_shards)]
     todo = [k for k in range(n_shards) if not _valid_shard(shard_path(root, k), count[k])]
-    jobs = [(str(root), k, count[k], model_spec, size, spp, seed, envmaps) for k in todo]
+    jobs = [(str(root), k, count[k], model_spec, size, spp, seed, envmaps, renderer)
+            for k in todo]
     done = n_shards - len(todo)
     progress(f"corpus {root}: {n_shards} shards, {done} already complete")
     if workers == 1:

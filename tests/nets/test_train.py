@@ -56,6 +56,35 @@ def test_a_corpus_grows_to_the_corpus_of_its_larger_size(corpus, tmp_path):
         assert np.array_equal(grown.get(range(6))[key], fresh.get(range(6))[key])
 
 
+def test_a_raster_corpus_shows_the_faces_of_the_path_traced_one(corpus, tmp_path):
+    d = tmp_path / "r"
+    generate(d, 6, "builtin", size=64, spp=4, shard_size=4, renderer="raster",
+             progress=lambda m: None)
+    raster, path = Corpus(d).get(range(6)), Corpus(corpus).get(range(6))
+    # The same draws (faces, poses, lights, backgrounds), only the image formation differs.
+    for key in ("codes", "landmarks", "confidence"):
+        assert np.array_equal(raster[key], path[key]), key
+    both = raster["masks"] & path["masks"]
+    assert both.sum() > 0.8 * path["masks"].sum()
+    diff = np.abs(raster["images"].astype(float) - path["images"])
+    assert np.all(diff[~raster["masks"] & ~path["masks"]] == 0)  # the same background
+    for i in range(6):  # the same light: the faces' mean colours agree (4 spp path noise)
+        m = both[i]
+        r, p = raster["images"][i][m].astype(float), path["images"][i][m].astype(float)
+        assert np.allclose(r.mean(0), p.mean(0), rtol=0.1) and not np.array_equal(r, p)
+    with pytest.raises(ConfigError, match="other settings"):
+        generate(d, 6, "builtin", size=64, spp=4, shard_size=4, progress=lambda m: None)
+    with pytest.raises(ConfigError, match="renderer"):
+        generate(tmp_path / "x", 1, "builtin", renderer="mitsuba", progress=lambda m: None)
+    # A manifest of an older mi_face (no renderer) is a path-traced corpus and resumes.
+    m = json.loads((corpus / "manifest.json").read_text())
+    del m["renderer"]
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "manifest.json").write_text(json.dumps(m))
+    generate(old, 1, "builtin", size=64, spp=4, shard_size=4, progress=lambda m: None)
+
+
 def test_corpus_cache_keeps_shards_within_its_budget(corpus):
     whole = Corpus(corpus)
     whole.get([0, 4])
