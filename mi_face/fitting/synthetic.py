@@ -85,7 +85,9 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
         env = path.Environment.from_gamma(random_sh(rng))
         light = "random SH"
     c = code_under(c, env)  # the SH of the light: what a perfect fit can reach
-    face = render_image(model, c, camera, kind, env, spp=spp,
+    # Point and raster images shade with the code's gamma, already the light's SH: passing
+    # the light again would project it onto SH a second time.
+    face = render_image(model, c, camera, kind, env if kind == "path" else None, spp=spp,
                         seed=int(rng.integers(1 << 30)))
     mask = face.sum(-1) > 0
     bg = background(rng, camera.height, camera.width)
