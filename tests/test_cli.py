@@ -246,6 +246,16 @@ def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):
     assert r.returncode == 0, r.stderr
     r = run("eval", tmp_path / "nope.pt", corpus)
     assert r.returncode == 2 and "no such checkpoint" in r.stderr
+    # Fine-tuning the trained encoder on a raster corpus (the thesis' synthetic setting).
+    raster = tmp_path / "raster"
+    r = run("corpus", "-o", raster, "--images", 2, "--size", 96, "--renderer", "raster")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((raster / "manifest.json").read_text())["renderer"] == "raster"
+    tune = tmp_path / "tune.toml"
+    tune.write_text(f'[train]\ndata = "{raster}"\nout = "{tmp_path / "tuned"}"\nwidth = 8\n'
+                    f'batch_size = 2\nsteps = 1\nsamples = 300\ninit = "{ckpt}"\n')
+    r = run("train", "--config", tune)
+    assert r.returncode == 0 and "initialised from" in r.stdout, r.stdout + r.stderr
 
 
 def test_mesh_ae_data_train_resume_eval_sample_interpolate(tmp_path):
