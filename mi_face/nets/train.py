@@ -6,7 +6,8 @@ run resumed from a checkpoint sees exactly the batches it would have seen (the p
 agree with an uninterrupted run up to the rounding of parallel float reductions).
 Checkpoints (encoder, optimizer, step, config) are written atomically every
 `checkpoint_every` steps and at the end; `log.jsonl` has one line per step, `val.jsonl` one
-per validation; `curves.png` plots both.
+per validation; `curves.png` plots both. `init = CHECKPOINT` fine-tunes another run's encoder
+(its weights; the optimizer and the schedule start afresh).
 
 Distributed data-parallel: run under `torchrun --nproc_per_node N -m mi_face.cli train ...`;
 each process takes its share of every batch, gradients are averaged over gloo, rank 0 writes.
