@@ -9,7 +9,7 @@ error (a mode the alignment removes, such as overall size, costs the metric noth
 checkpoint, the correlation between the predicted and the true coefficient over the images and
 the slope of the prediction on the truth (1: the mode is predicted in full, 0: the prediction
 does not follow it), plus the RMS of the predicted and of the true coefficients. Writes
-results/mofa_identity_<model>.json and prints the table.
+results/mofa_identity_<model>[_raster].json and prints the table.
 """
 
 from __future__ import annotations
@@ -78,7 +78,8 @@ def main() -> int:
                       "moves_after_alignment_mm": geometric_error(model, V0, V)})
     result = {"model": model.name, "data": str(args.data), "images": n, "modes": modes,
               "runs": runs}
-    atomic_write_text(args.output / f"mofa_identity_{corpus.manifest['model']}.json",
+    raster = "_raster" if corpus.manifest.get("renderer") == "raster" else ""
+    atomic_write_text(args.output / f"mofa_identity_{corpus.manifest['model']}{raster}.json",
                       json.dumps(result, indent=1))
     names = list(runs)
     print(f"\n{model.name}, {n} images of {args.data}; per run: correlation / slope\n")
