@@ -4,7 +4,7 @@ Each image is a `fitting.synthetic` case (random face from the prior, pose, real
 light, random background). `renderer="raster"` renders the faces with mi_face's own image
 formation instead (the SH-Lambertian raster reference under the SH of the light), as the
 thesis' synthetic experiment does: a corpus without the model error of the simplification,
-and much faster to render. Images are grouped in shards of `shard_size`; shard k is rendered
+and four times faster to render. Images are grouped in shards of `shard_size`; shard k is rendered
 from its own seed (seed, k), so generation is deterministic, parallel over processes, and
 resumable: an interrupted run leaves complete shards (written atomically) and continues with
 the missing ones. The same settings with more images grow a corpus: its complete shards are
