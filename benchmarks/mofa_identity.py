@@ -63,9 +63,7 @@ def main() -> int:
             "slope": [float(np.polyfit(T[:, k], P[:, k], 1)[0]) for k in range(P.shape[1])],
             "predicted_rms": float(np.sqrt(np.mean(P ** 2))),
             "true_rms": float(np.sqrt(np.mean(T ** 2)))}
-    lay = model.layout()
-    n_id = lay.slices()["alpha"].stop - lay.slices()["alpha"].start
-    n_exp = lay.slices()["delta"].stop - lay.slices()["delta"].start
+    n_id, n_exp = model.n_id, model.n_exp
     face = model.regions.get("face", np.ones(model.n_vertices, bool))
     V0 = model.shape(np.zeros(n_id), np.zeros(n_exp))
     modes = []

@@ -97,6 +97,7 @@ def main() -> int:
                 "seconds": seconds})
         print(f"  image {i + 1}/{n}: " + ", ".join(
             f"{k} {v[-1]['geometric_mm']:.2f} mm" for k, v in rows.items()), flush=True)
+
     def mean(name, key):
         return float(np.mean([r[key] for r in rows[name]]))
 
@@ -104,14 +105,13 @@ def main() -> int:
     summary = {"baseline_mm": base, "baseline_identity_mm": mean("baseline", "identity_mm"),
                "baseline_expression_mm": mean("baseline", "expression_mm")}
     for name in methods:
-        R = rows[name]
         g = mean(name, "geometric_mm")
         summary[name] = {"geometric_mm": g, "removed_share": 1 - g / base,
                          "identity_mm": mean(name, "identity_mm"),
                          "expression_mm": mean(name, "expression_mm"),
-                         "photometric": float(np.mean([r["photometric"] for r in R])),
-                         "landmark_px": float(np.mean([r["landmark_px"] for r in R])),
-                         "seconds": float(np.median([r["seconds"] for r in R]))}
+                         "photometric": mean(name, "photometric"),
+                         "landmark_px": mean(name, "landmark_px"),
+                         "seconds": float(np.median([r["seconds"] for r in rows[name]]))}
     result = {"model": model.name, "checkpoint": str(args.checkpoint), "images": n,
               "summary": summary, "rows": rows}
     atomic_write_text(args.output / f"mofa_opt_{corpus.manifest['model']}.json",

@@ -22,6 +22,8 @@ from pathlib import Path
 
 
 def main() -> int:
+    from mi_face.data.corpus import RENDERERS, Corpus, generate
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="ict")
     ap.add_argument("--train", type=int, default=800)
@@ -48,7 +50,7 @@ def main() -> int:
                     help="w_photo of the photometric term (thesis 1.92)")
     ap.add_argument("--init", default="",
                     help="fine-tune: start from this checkpoint's encoder (fresh optimizer)")
-    ap.add_argument("--renderer", default="path", choices=("path", "raster"),
+    ap.add_argument("--renderer", default="path", choices=RENDERERS,
                     help="raster: corpora of mi_face's own image formation (the thesis' "
                          "synthetic experiment, no model error), in train_raster/, val_raster/")
     ap.add_argument("--samples", type=int, default=2000,
@@ -57,7 +59,6 @@ def main() -> int:
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mofa"))
     args = ap.parse_args()
 
-    from mi_face.data.corpus import Corpus, generate
     from mi_face.fileio import atomic_write_text
     from mi_face.nets.evaluate import evaluate
     from mi_face.nets.train import TrainConfig, build, load_encoder, train

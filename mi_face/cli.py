@@ -414,6 +414,8 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--json", action="store_true")
     bf.set_defaults(func=cmd_bench_fit)
 
+    from .data.corpus import RENDERERS
+
     c = sub.add_parser("corpus", help="render a synthetic training corpus (resumable)")
     c.add_argument("-o", "--output", required=True)
     c.add_argument("--images", type=int, default=256)
@@ -424,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=1, help="rendering processes")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--sh-only", action="store_true", help="random SH light only")
-    c.add_argument("--renderer", default="path", choices=("path", "raster"),
+    c.add_argument("--renderer", default="path", choices=RENDERERS,
                    help="raster: mi_face's own SH-Lambertian image formation, no model error "
                         "(the thesis' synthetic experiment); path: Mitsuba path tracing")
     c.set_defaults(func=cmd_corpus)

@@ -28,6 +28,7 @@ from ..errors import ConfigError
 from ..fileio import atomic_path, atomic_write_text
 
 FORMAT = "mi_face.corpus"
+RENDERERS = ("path", "raster")  # the `fitting.synthetic.make_case` kinds a corpus renders with
 
 
 def shard_path(root: Path, k: int) -> Path:
@@ -66,8 +67,8 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
     if n_images < 1 or size < 16 or spp < 1 or shard_size < 1 or workers < 1:
         raise ConfigError("--images, --spp, --shard-size and --workers must be >= 1, "
                           "--size >= 16")
-    if renderer not in ("path", "raster"):
-        raise ConfigError(f"--renderer must be path or raster, not {renderer!r}")
+    if renderer not in RENDERERS:
+        raise ConfigError(f"--renderer must be one of {', '.join(RENDERERS)}, not {renderer!r}")
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     manifest = {"format": FORMAT, "model": model_spec, "size": size, "spp": spp,
