@@ -42,6 +42,10 @@ def main() -> int:
     ap.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"))
     ap.add_argument("--mirror", action="store_true",
                     help="mirror a random half of each batch (augmentation)")
+    ap.add_argument("--shift", type=int, default=0,
+                    help="shift each image by up to this many pixels (augmentation)")
+    ap.add_argument("--gain", type=float, default=0.0,
+                    help="scale each image's channels by [1 - gain, 1 + gain] (augmentation)")
     ap.add_argument("--landmarks", action="store_true", help="add the surrogate landmark loss")
     ap.add_argument("--reg", type=float, default=2.9e-5, help="w_reg (thesis 2.9e-5)")
     ap.add_argument("--land", type=float, default=1.0,
@@ -76,7 +80,7 @@ def main() -> int:
                       grid=args.grid, input_size=args.input_size,
                       steps=args.steps, lr=args.lr, landmarks=args.landmarks,
                       lr_schedule=args.lr_schedule, mirror=args.mirror,
-                      samples=args.samples,
+                      shift=args.shift, gain=args.gain, samples=args.samples,
                       weights={"reg": args.reg, "land": args.land, "photo": args.photo},
                       init=args.init, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
@@ -93,8 +97,8 @@ def main() -> int:
               "encoder": f"{args.encoder} width {args.width}",
               "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
               "reg": args.reg, "land": args.land, "photo": args.photo, "init": args.init,
-              "lr": args.lr,
-              "lr_schedule": args.lr_schedule, "mirror": args.mirror, "samples": args.samples,
+              "lr": args.lr, "lr_schedule": args.lr_schedule, "mirror": args.mirror,
+              "shift": args.shift, "gain": args.gain, "samples": args.samples,
               "before": before,
               "after": after,
               "after_training_images": seen,

@@ -28,6 +28,7 @@ import torch
 from ..errors import ConfigError
 from ..fileio import atomic_path, atomic_write_text
 from ..losses import LossWeights
+from .augment import augment
 from .config import load_config
 
 
@@ -47,6 +48,8 @@ class TrainConfig:
     lr: float = 1e-4  # adadelta: 0.1 (thesis)
     lr_schedule: str = "constant"  # or "cosine" (to zero at `steps`)
     mirror: bool = False  # mirror a random half of each batch (images and landmarks)
+    shift: int = 0  # shift each image (and its landmarks) by up to this many pixels
+    gain: float = 0.0  # scale each image's channels by gains in [1 - gain, 1 + gain]
     samples: int = 2000  # vertices per image and step; 0: all
     landmarks: bool = False  # the surrogate landmark loss (eq. 4.9)
     weights: dict = field(default_factory=dict)  # LossWeights fields (thesis defaults)
@@ -71,6 +74,8 @@ class TrainConfig:
         if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1 or self.grid < 1:
             raise ConfigError("config: batch_size, steps, checkpoint_every and grid must be "
                               ">= 1")
+        if self.shift < 0 or not 0 <= self.gain < 1:
+            raise ConfigError("config: shift must be >= 0 and gain in [0, 1)")
         if self.input_size < 0 or 0 < self.input_size < 32:
             raise ConfigError("config: input_size must be 0 (the corpus size) or >= 32")
         bad = set(self.weights) - {f.name for f in dataclasses.fields(LossWeights)}
@@ -135,20 +140,6 @@ def _set_learning_rate(cfg: TrainConfig, optimizer, step: int) -> None:
     f = 1.0 if cfg.lr_schedule == "constant" else 0.5 * (1 + np.cos(np.pi * step / cfg.steps))
     for g in optimizer.param_groups:
         g["lr"] = g["initial_lr"] * f
-
-
-def _mirror_half(cfg: TrainConfig, step: int, b: dict, width: int) -> dict:
-    """Mirror a random half of the batch (drawn from (seed, step), so resuming repeats it):
-    the mirror image of a face is another face of the same statistics, which doubles the
-    poses and lights a small corpus shows; its landmarks are mirrored and re-ordered."""
-    from ..data.landmarks2d import mirror_landmarks
-
-    flip = np.random.default_rng([cfg.seed, step, 1]).random(len(b["images"])) < 0.5
-    if flip.any():
-        b["images"][flip] = b["images"][flip][:, :, ::-1]
-        b["landmarks"][flip], b["confidence"][flip] = mirror_landmarks(
-            b["landmarks"][flip], b["confidence"][flip], width)
-    return b
 
 
 def batch_indices(cfg: TrainConfig, step: int, n: int) -> np.ndarray:
@@ -258,8 +249,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         # Vertex samples from (seed, step, rank) as well: a resumed run repeats them exactly.
         decoder.rng = np.random.default_rng([cfg.seed, step, rank])
         b = corpus.get(idx)
-        if cfg.mirror:
-            b = _mirror_half(cfg, step, b, camera.width)
+        augment(b, cfg.seed, step, camera.width, cfg.mirror, cfg.shift, cfg.gain)
         _set_learning_rate(cfg, optimizer, step)
         images = torch.from_numpy(b["images"])
         codes = net(images.permute(0, 3, 1, 2).contiguous())

@@ -130,8 +130,8 @@ def config(corpus, out, **kw):
 
 
 def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
-    # With the schedule and the mirroring, which resume must repeat too.
-    kw = dict(lr_schedule="cosine", mirror=True, landmarks=True)
+    # With the schedule and the augmentations, which resume must repeat too.
+    kw = dict(lr_schedule="cosine", mirror=True, shift=3, gain=0.2, landmarks=True)
     straight = train(config(corpus, tmp_path / "a", **kw), progress=lambda m: None)
     assert straight["steps"] == 4
     cut = config(corpus, tmp_path / "b", **kw)
@@ -207,6 +207,8 @@ def test_cosine_schedule_scales_every_group():
     ("[train\n", "not a valid config"),
     ('[train]\ndata = "x"\nlr_schedule = "step"\n', "lr_schedule"),
     ('[train]\ndata = "x"\ninput_size = 8\n', "input_size"),
+    ('[train]\ndata = "x"\nshift = -2\n', "shift"),
+    ('[train]\ndata = "x"\ngain = 1.5\n', "gain"),
 ])
 def test_bad_configs(tmp_path, text, message):
     p = tmp_path / "c.toml"
