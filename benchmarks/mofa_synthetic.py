@@ -57,6 +57,9 @@ def main() -> int:
     ap.add_argument("--renderer", default="path", choices=RENDERERS,
                     help="raster: corpora of mi_face's own image formation (the thesis' "
                          "synthetic experiment, no model error), in train_raster/, val_raster/")
+    ap.add_argument("--also", type=Path, action="append", default=[],
+                    help="another training corpus read with the rendered one (repeatable; "
+                         "same model, size and field of view), e.g. one of other faces")
     ap.add_argument("--samples", type=int, default=2000,
                     help="vertices per image and step (thesis ch. 4.6); 0: all")
     ap.add_argument("--run", default="run", help="name of the training folder under -o")
@@ -75,7 +78,8 @@ def main() -> int:
              workers=args.workers, renderer=args.renderer)
     generate(val_dir, args.val, args.model, args.size, args.spp, seed=2,
              workers=args.workers, renderer=args.renderer)
-    cfg = TrainConfig(data=str(train_dir), val_data=str(val_dir),
+    data = [str(d) for d in [train_dir, *args.also]]
+    cfg = TrainConfig(data=data if args.also else data[0], val_data=str(val_dir),
                       out=str(out / args.run), encoder=args.encoder, width=args.width,
                       grid=args.grid, input_size=args.input_size,
                       steps=args.steps, lr=args.lr, landmarks=args.landmarks,
@@ -97,6 +101,7 @@ def main() -> int:
               "encoder": f"{args.encoder} width {args.width}",
               "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
               "reg": args.reg, "land": args.land, "photo": args.photo, "init": args.init,
+              "also": [str(d) for d in args.also],
               "lr": args.lr, "lr_schedule": args.lr_schedule, "mirror": args.mirror,
               "shift": args.shift, "gain": args.gain, "samples": args.samples,
               "before": before,

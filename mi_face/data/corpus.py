@@ -156,7 +156,7 @@ class Corpus:
     `cache_bytes` (then drops the oldest), so that training on a corpus that fits reads each
     shard once (random batches otherwise reload a shard almost every step)."""
 
-    def __init__(self, root, cache_bytes: int = 2 << 30):
+    def __init__(self, root, cache_bytes: int = 4 << 30):
         self.root = Path(root)
         self.manifest = load_manifest(root)
         self.n = self.manifest["images"]
@@ -192,3 +192,35 @@ class Corpus:
         out["images"] = out["images"].astype(np.float32)
         return out
 
+
+
+class Corpora:
+    """Several corpora of one model, image size and field of view read as one (for example
+    path-traced and raster images, or corpora rendered with other seeds): index i runs through
+    the first corpus, then the next."""
+
+    SAME = ("model", "size", "fov_y_deg")  # what a batch of them must share
+
+    def __init__(self, roots, cache_bytes: int = 4 << 30):
+        self.parts = [Corpus(r, cache_bytes) for r in roots]
+        if not self.parts:
+            raise ConfigError("no corpus given")
+        self.manifest = self.parts[0].manifest
+        for c in self.parts[1:]:
+            other = [k for k in self.SAME if c.manifest[k] != self.manifest[k]]
+            if other:
+                raise ConfigError(f"{c.root}: another {', '.join(other)} than "
+                                  f"{self.parts[0].root}; corpora trained on together must "
+                                  "share the model, image size and field of view")
+        self.offsets = np.cumsum([0] + [len(c) for c in self.parts])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def get(self, indices) -> dict:
+        """The batch `Corpus.get` returns, its items taken from whichever corpus holds them."""
+        items = []
+        for i in indices:
+            k = int(np.searchsorted(self.offsets, i, side="right")) - 1
+            items.append(self.parts[k].get([i - int(self.offsets[k])]))
+        return {key: np.concatenate([it[key] for it in items]) for key in items[0]}

@@ -34,7 +34,7 @@ from .config import load_config
 
 @dataclass
 class TrainConfig:
-    data: str = ""  # corpus folder (mi-face corpus)
+    data: str | list = ""  # corpus folder (mi-face corpus), or a list of them read as one
     val_data: str = ""  # optional held-out corpus
     out: str = "train_out"
     model: str = ""  # default: the corpus' model
@@ -93,10 +93,10 @@ def _dist():
 
 def build(cfg: TrainConfig):
     """(corpus, model, camera, encoder, decoder) of a training run."""
-    from ..data.corpus import Corpus
+    from ..data.corpus import Corpora
     from .decoder import MoFADecoder
 
-    corpus = Corpus(cfg.data)
+    corpus = Corpora([cfg.data] if isinstance(cfg.data, str) else cfg.data)
     model, camera, encoder = _networks(cfg, corpus.manifest)
     if corpus.get([0])["codes"].shape[1] != model.layout().size:
         raise ConfigError(f"the corpus was made for another model ({corpus.manifest['model']})")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from mi_face.data.corpus import Corpus, generate, shard_path
+from mi_face.data.corpus import Corpora, Corpus, generate, shard_path
 from mi_face.errors import ConfigError
 from mi_face.nets.train import TrainConfig, load_checkpoint, train
 
@@ -119,6 +119,26 @@ def test_a_trained_encoder_loads_without_its_corpus(corpus, tmp_path):
     torch.save(state, tmp_path / "old.pt")
     with pytest.raises(ConfigError, match="older mi_face"):
         load_encoder(tmp_path / "old.pt")
+
+
+def test_corpora_read_as_one_and_train_together(corpus, tmp_path):
+    other = tmp_path / "other"
+    generate(other, 3, "builtin", size=64, spp=4, shard_size=2, seed=7, progress=lambda m: None)
+    both = Corpora([corpus, other])
+    assert len(both) == 9
+    got = both.get([7, 0, 5, 6])  # any order, across the two
+    a, b = Corpus(corpus), Corpus(other)
+    for key in ("images", "codes", "landmarks", "confidence", "masks"):
+        want = np.concatenate([b.get([1])[key], a.get([0])[key], a.get([5])[key],
+                               b.get([0])[key]])
+        assert np.array_equal(got[key], want), key
+    out = train(config(corpus, tmp_path / "t", data=[str(corpus), str(other)], steps=2,
+                       val_data=""), progress=lambda m: None)
+    assert out["steps"] == 2
+    small = tmp_path / "small"
+    generate(small, 1, "builtin", size=48, spp=4, progress=lambda m: None)
+    with pytest.raises(ConfigError, match="another size"):
+        Corpora([corpus, small])
 
 
 def config(corpus, out, **kw):
