@@ -21,16 +21,13 @@ from pathlib import Path
 import numpy as np
 
 
-def predictions(encoder, lay, corpus, n: int, batch: int = 8):
+def predictions(encoder, lay, corpus, n: int):
     """(predicted, true) identity coefficients (n, n_id) of the first n corpus images."""
-    import torch
+    from mi_face.nets.evaluate import predicted_batches
 
     P, T = [], []
-    for start in range(0, n, batch):
-        b = corpus.get(list(range(start, min(n, start + batch))))
-        with torch.no_grad():
-            X = encoder(torch.from_numpy(b["images"]).permute(0, 3, 1, 2).contiguous())
-        P += [lay.split(x).alpha for x in X.double().numpy()]
+    for b, X, _ in predicted_batches(encoder, corpus, n):
+        P += [lay.split(x).alpha for x in X]
         T += [lay.split(c.astype(np.float64)).alpha for c in b["codes"]]
     return np.array(P), np.array(T)
 

@@ -33,6 +33,18 @@ def geometry_parts(model, code, truth, V_true: np.ndarray) -> dict:
         ("expression_baseline_mm", (truth.alpha, neutral)))}
 
 
+def predicted_batches(encoder, corpus, n: int, batch: int = 8):
+    """(batch of corpus items, predicted codes (B, size) float64, encoder seconds) for the
+    first n images, `batch` at a time, without gradients."""
+    for start in range(0, n, batch):
+        b = corpus.get(list(range(start, min(n, start + batch))))
+        images = torch.from_numpy(b["images"]).permute(0, 3, 1, 2).contiguous()
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            X = encoder(images).double().numpy()
+        yield b, X, time.perf_counter() - t0
+
+
 def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
              batch: int = 8) -> dict:
     lay = model.layout()
@@ -44,15 +56,9 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
              + (("blendshapes_off", "blendshapes_off_true") if blendshapes else ())}
     was_training = encoder.training
     encoder.eval()
-    for start in range(0, n, batch):
-        idx = list(range(start, min(n, start + batch)))
-        b = corpus.get(idx)
-        images = torch.from_numpy(b["images"]).permute(0, 3, 1, 2).contiguous()
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            X = encoder(images).double().numpy()
-        ms.append(1e3 * (time.perf_counter() - t0) / len(idx))
-        for j in range(len(idx)):
+    for b, X, seconds in predicted_batches(encoder, corpus, n, batch):
+        ms.append(1e3 * seconds / len(X))
+        for j in range(len(X)):
             truth = lay.split(b["codes"][j].astype(np.float64))
             V_true = model.shape(truth.alpha, truth.delta)
             c = lay.split(X[j])
