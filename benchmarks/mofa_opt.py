@@ -43,7 +43,7 @@ def main() -> int:
     from mi_face.fitting.benchmark import geometric_error, landmark_error, photometric_error
     from mi_face.fitting.gauss_newton import Observation
     from mi_face.fitting.pipeline import FitSettings, fit
-    from mi_face.nets.evaluate import geometry_parts
+    from mi_face.nets.evaluate import geometry_parts, mean_face_errors
     from mi_face.nets.train import load_encoder
 
     encoder, model, camera, _ = load_encoder(args.checkpoint)
@@ -67,11 +67,7 @@ def main() -> int:
             b["masks"][0]
         truth = lay.split(b["codes"][0].astype(np.float64))
         V_true = model.shape(truth.alpha, truth.delta)
-        base_parts = geometry_parts(model, truth, truth, V_true)
-        rows["baseline"].append({
-            "geometric_mm": geometric_error(model, model.mean_shape.astype(np.float64), V_true),
-            "identity_mm": base_parts["identity_baseline_mm"],
-            "expression_mm": base_parts["expression_baseline_mm"]})
+        rows["baseline"].append(mean_face_errors(model, truth, V_true))
         t0 = time.perf_counter()
         with torch.no_grad():
             x_enc = encoder(torch.from_numpy(image).permute(2, 0, 1)[None].contiguous())

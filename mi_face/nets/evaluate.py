@@ -33,6 +33,15 @@ def geometry_parts(model, code, truth, V_true: np.ndarray) -> dict:
         ("expression_baseline_mm", (truth.alpha, neutral)))}
 
 
+def mean_face_errors(model, truth, V_true: np.ndarray) -> dict:
+    """The do-nothing baseline of one image (mm): the mean face's geometric error and its
+    identity's and expression's parts as `geometry_parts` splits a prediction's."""
+    parts = geometry_parts(model, truth, truth, V_true)
+    return {"geometric_mm": geometric_error(model, model.mean_shape.astype(np.float64), V_true),
+            "identity_mm": parts["identity_baseline_mm"],
+            "expression_mm": parts["expression_baseline_mm"]}
+
+
 def predicted_batches(encoder, corpus, n: int, batch: int = 8):
     """(batch of corpus items, predicted codes (B, size) float64, encoder seconds) for the
     first n images, `batch` at a time, without gradients."""
