@@ -132,7 +132,8 @@ def cmd_fit(args) -> int:
     settings = FitSettings(stages=stages, opt_iterations=args.iterations,
                            optimizer=args.optimizer,
                            samples=None if args.samples <= 0 else args.samples,
-                           refine=RefineSettings(iterations=args.refine_iterations))
+                           refine=RefineSettings(iterations=args.refine_iterations),
+                           sigma_px=args.landmark_noise)
     model = load_model(args.model)
     observations, camera = [], None
     for i, path in enumerate(args.images):
@@ -386,6 +387,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
+    f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
+                   help="the landmarks' detection noise that the landmark stage assumes, which "
+                   "balances them against the model's prior: 2 for exact or sub-pixel "
+                   "landmarks, 4 for detections 2-4 px off (benchmarks/landmark_precision.py)")
     f.add_argument("--fov", type=float, default=25.0, help="vertical field of view (degrees)")
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction "
                    "starts the fit (MoFA + Opt; the landmark stage starts from it too)")

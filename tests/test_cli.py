@@ -172,6 +172,7 @@ def test_fit_end_to_end(tmp_path, fit_inputs):
     summary = json.loads(r.stdout)
     assert [e["stage"] for e in summary["log"]] == ["landmarks", "opt", "refine", "total"]
     assert summary["log"][0]["landmark_rms_px"][0] < 2.0
+    assert summary["landmark_noise_px"] == 2.0
     for f in summary["files"] + ["fit.json"]:
         assert (tmp_path / "out" / f).stat().st_size > 0, f
     from mi_face.data.images import read_image
@@ -182,8 +183,9 @@ def test_fit_end_to_end(tmp_path, fit_inputs):
 def test_fit_two_images_with_json_landmarks(tmp_path, fit_inputs):
     r = run("fit", fit_inputs / "face.exr", fit_inputs / "face.png", "--landmarks",
             fit_inputs / "face.json", fit_inputs / "face.pts", "--stages", "landmarks,opt",
-            "--iterations", 1, "--samples", 300, "-o", tmp_path / "out")
+            "--iterations", 1, "--samples", 300, "--landmark-noise", 4, "-o", tmp_path / "out")
     assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "out" / "fit.json").read_text())["landmark_noise_px"] == 4.0
     assert (tmp_path / "out" / "face_0.code.json").is_file()
     assert (tmp_path / "out" / "face_1.code.json").is_file()
 
@@ -191,13 +193,15 @@ def test_fit_two_images_with_json_landmarks(tmp_path, fit_inputs):
 @pytest.mark.parametrize("extra, message", [
     (["--landmarks"], "one landmark file per image"),
     (["--stages", "landmarks,fly"], "unknown stage"),
+    (["--landmark-noise", "0"], "landmark noise must be a positive"),
+    (["--landmark-noise", "nan"], "landmark noise must be a positive"),
     ([], "needs landmarks"),
 ])
 def test_fit_bad_input(tmp_path, fit_inputs, extra, message):
     args = ["fit", fit_inputs / "face.png", "-o", tmp_path / "o"]
     if extra[:1] == ["--landmarks"]:
         extra = ["--landmarks", fit_inputs / "face.pts", fit_inputs / "face.pts"]
-    elif extra[:1] == ["--stages"]:
+    elif extra:
         extra = [*extra, "--landmarks", fit_inputs / "face.pts"]
     r = run(*args, *extra)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr

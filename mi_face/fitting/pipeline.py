@@ -46,6 +46,9 @@ class FitSettings:
             raise ConfigError(f"optimizer must be 'gn' or 'adam', got {self.optimizer!r}")
         if self.opt_iterations < 0 or self.pose_iterations < 0:
             raise ConfigError("iteration counts must be >= 0")
+        if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
+            raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
+                              f"{self.sigma_px}")
 
 
 @dataclass
@@ -204,7 +207,8 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                 files.append(f"{name}_overlay.png")
     summary = {"images": names, "model": model.name, "vertices": model.n_vertices,
                "camera": dataclasses.asdict(camera), "stages": list(settings.stages),
-               "optimizer": settings.optimizer, "log": result.log, "files": files}
+               "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
+               "log": result.log, "files": files}
     atomic_write_text(out / "fit.json", json.dumps(summary, indent=1, default=_jsonable))
     return summary
 
