@@ -193,7 +193,6 @@ class Corpus:
         return out
 
 
-
 class Corpora:
     """Several corpora of one model, image size and field of view read as one (for example
     path-traced and raster images, or corpora rendered with other seeds): index i runs through
