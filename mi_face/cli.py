@@ -244,6 +244,14 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_export_encoder(args) -> int:
+    from .nets.train import export_encoder
+
+    out = export_encoder(args.checkpoint, args.output)
+    print(f"encoder of {args.checkpoint} -> {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
 def cmd_mesh_ae_data(args) -> int:
     from .model.importers import load_model
     from .nets.mesh.data import generate
@@ -449,6 +457,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--images", type=int, help="first N images only")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_eval)
+
+    x = sub.add_parser("export-encoder", help="write a checkpoint's encoder alone (weights, "
+                       "config, corpus manifest; no optimizer state) for eval, fit --init, init")
+    x.add_argument("checkpoint")
+    x.add_argument("-o", "--output", required=True, help="the encoder file (.pt)")
+    x.set_defaults(func=cmd_export_encoder)
 
     ma = sub.add_parser("mesh-ae", help="mesh autoencoders: CoMA, FeaStNet AE/VAE, LWAE, PCA")
     masub = ma.add_subparsers(dest="mesh_ae_command", required=True)

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -250,7 +251,17 @@ def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):
     assert r.returncode == 0, r.stderr
     r = run("eval", tmp_path / "nope.pt", corpus)
     assert r.returncode == 2 and "no such checkpoint" in r.stderr
-    # Fine-tuning the trained encoder on a raster corpus (the thesis' synthetic setting).
+    # The encoder alone: the same predictions, a fraction of the size, no resuming from it.
+    enc = tmp_path / "encoder.pt"
+    r = run("export-encoder", ckpt, "-o", enc)
+    assert r.returncode == 0 and enc.stat().st_size < 0.5 * ckpt.stat().st_size, r.stderr
+    r = run("eval", enc, corpus, "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["geometric_mm"] == res["geometric_mm"]
+    shutil.copy(enc, tmp_path / "run" / "checkpoint.pt")
+    r = run("train", "--config", cfg, "--resume")
+    assert r.returncode == 2 and "cannot resume" in r.stderr and "Traceback" not in r.stderr
+    # Fine-tuning the trained encoder on a raster corpus (the thesis' synthetic setting), from
+    # the exported encoder that now stands in the run's checkpoint.
     raster = tmp_path / "raster"
     r = run("corpus", "-o", raster, "--images", 2, "--size", 96, "--renderer", "raster")
     assert r.returncode == 0, r.stderr

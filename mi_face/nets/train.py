@@ -175,17 +175,35 @@ def load_encoder_state(encoder, state: dict, path) -> None:
                           "encoder, width, grid or an older mi_face)") from None
 
 
-def load_encoder(path):
-    """(encoder in eval mode, model, camera, config) of a `mi-face train` checkpoint."""
+def _trained_state(path) -> dict:
+    """A checkpoint or exported encoder that names its corpus (the model and camera)."""
     state = load_checkpoint(path)
     if "manifest" not in state:
         raise ConfigError(f"{path}: a checkpoint of an older mi_face (no corpus manifest); "
                           "retrain it")
+    return state
+
+
+def load_encoder(path):
+    """(encoder in eval mode, model, camera, config) of a `mi-face train` checkpoint or an
+    exported encoder."""
+    state = _trained_state(path)
     cfg = TrainConfig(**state["config"])
     model, camera, encoder = _networks(cfg, state["manifest"])
     load_encoder_state(encoder, state, path)
     encoder.eval()
     return encoder, model, camera, cfg
+
+
+def export_encoder(checkpoint, out) -> Path:
+    """Write a checkpoint's encoder alone: its weights, step, config and corpus manifest,
+    without the optimizer state and RNG that resuming needs (a third of the size). `mi-face
+    eval`, `fit --init` and a config's `init` read it as they read the checkpoint."""
+    state = _trained_state(checkpoint)
+    out = Path(out)
+    with atomic_path(out) as tmp:
+        torch.save({k: state[k] for k in ("encoder", "step", "config", "manifest")}, tmp)
+    return out
 
 
 def _keep_records_up_to(path: Path, step: int) -> None:
@@ -215,6 +233,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
     start = 0
     if resume and ckpt.is_file():
         state = load_checkpoint(ckpt)
+        if "optimizer" not in state:
+            raise ConfigError(f"{ckpt}: an exported encoder, which cannot resume a run; start "
+                              "a run from it with init instead")
         load_encoder_state(encoder, state, ckpt)
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
