@@ -60,6 +60,7 @@ def main() -> int:
         for k, s in enumerate(args.noise):
             # One draw per image and noise level, shared by the priors it is fitted under.
             noisy = pts + np.random.default_rng([i, k]).normal(0.0, s, pts.shape)
+            noise_px = float(np.linalg.norm(noisy - pts, axis=1)[conf > 0].mean())
             for p in args.prior:
                 f = fit_landmarks(model, camera, noisy, conf, sigma_px=p, code=lay.default())
                 V = model.shape(f.code.alpha, f.code.delta)
@@ -67,7 +68,7 @@ def main() -> int:
                 rows[s, p].append({
                     "geometric_mm": geometric_error(model, V, V_true),
                     "identity_mm": parts["identity_mm"], "expression_mm": parts["expression_mm"],
-                    "noise_px": float(np.linalg.norm(noisy - pts, axis=1)[conf > 0].mean()),
+                    "noise_px": noise_px,
                     "landmark_px": landmark_error(model, camera, lay.join(f.code), V, pts,
                                                   conf)})
         print(f"  image {i + 1}/{n}: mean face {rows['mean face'][-1]['geometric_mm']:.2f} mm, "

@@ -23,23 +23,20 @@ from ..fitting.benchmark import geometric_error, landmark_error, photometric_err
 
 def geometry_parts(model, code, truth, V_true: np.ndarray) -> dict:
     """What the identity and the expression of a predicted code cost (mm): the predicted
-    identity under the true expression and the true identity under the predicted expression,
-    each next to its do-nothing baseline (the mean identity, the neutral expression)."""
-    mean_id, neutral = np.zeros_like(truth.alpha), np.zeros_like(truth.delta)
-    return {key: geometric_error(model, model.shape(a, d), V_true) for key, (a, d) in (
-        ("identity_mm", (code.alpha, truth.delta)),
-        ("identity_baseline_mm", (mean_id, truth.delta)),
-        ("expression_mm", (truth.alpha, code.delta)),
-        ("expression_baseline_mm", (truth.alpha, neutral)))}
+    identity under the true expression and the true identity under the predicted expression
+    (their do-nothing counterparts are `mean_face_errors`)."""
+    return {"identity_mm": geometric_error(model, model.shape(code.alpha, truth.delta), V_true),
+            "expression_mm": geometric_error(model, model.shape(truth.alpha, code.delta), V_true)}
 
 
 def mean_face_errors(model, truth, V_true: np.ndarray) -> dict:
-    """The do-nothing baseline of one image (mm): the mean face's geometric error and its
-    identity's and expression's parts as `geometry_parts` splits a prediction's."""
-    parts = geometry_parts(model, truth, truth, V_true)
+    """The do-nothing baseline of one image (mm): the mean face, and split as
+    `geometry_parts` splits a prediction, the mean identity under the true expression and the
+    true identity under the neutral expression."""
+    mean_id, neutral = np.zeros_like(truth.alpha), np.zeros_like(truth.delta)
     return {"geometric_mm": geometric_error(model, model.mean_shape.astype(np.float64), V_true),
-            "identity_mm": parts["identity_baseline_mm"],
-            "expression_mm": parts["expression_baseline_mm"]}
+            "identity_mm": geometric_error(model, model.shape(mean_id, truth.delta), V_true),
+            "expression_mm": geometric_error(model, model.shape(truth.alpha, neutral), V_true)}
 
 
 def predicted_batches(encoder, corpus, n: int, batch: int = 8):
@@ -75,10 +72,13 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             geo.append(geometric_error(model, V, V_true))
             for key, value in geometry_parts(model, c, truth, V_true).items():
                 parts[key].append(value)
+            mean_face = mean_face_errors(model, truth, V_true)
+            base.append(mean_face["geometric_mm"])
+            for key in ("identity", "expression"):
+                parts[f"{key}_baseline_mm"].append(mean_face[f"{key}_mm"])
             if blendshapes:
                 parts["blendshapes_off"].append(np.mean(c.delta == 0))
                 parts["blendshapes_off_true"].append(np.mean(truth.delta == 0))
-            base.append(geometric_error(model, model.mean_shape.astype(np.float64), V_true))
             photo.append(photometric_error(model, camera, X[j], V, b["images"][j],
                                            b["masks"][j]))
             lmk.append(landmark_error(model, camera, X[j], V, b["landmarks"][j],

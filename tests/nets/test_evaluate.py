@@ -24,23 +24,26 @@ def test_geometry_parts_charge_each_part_only_its_own_error(builtin, truth):
     V_true = builtin.shape(truth.alpha, truth.delta)
     exact = geometry_parts(builtin, truth, truth, V_true)
     assert exact["identity_mm"] < 1e-6 and exact["expression_mm"] < 1e-6
-    assert exact["identity_baseline_mm"] > 0.1 and exact["expression_baseline_mm"] > 0.1
+    base = mean_face_errors(builtin, truth, V_true)
+    assert base["identity_mm"] > 0.1 and base["expression_mm"] > 0.1
     # A prediction with the mean identity and the true expression: only the identity errs,
     # by exactly its baseline.
     wrong_id = dataclasses.replace(truth, alpha=np.zeros_like(truth.alpha))
     parts = geometry_parts(builtin, wrong_id, truth, V_true)
     assert parts["expression_mm"] < 1e-6
-    assert parts["identity_mm"] == pytest.approx(exact["identity_baseline_mm"])
+    assert parts["identity_mm"] == pytest.approx(base["identity_mm"])
 
 
 def test_mean_face_errors_are_the_baselines(builtin, truth):
     V_true = builtin.shape(truth.alpha, truth.delta)
     base = mean_face_errors(builtin, truth, V_true)
-    parts = geometry_parts(builtin, truth, truth, V_true)
     assert base["geometric_mm"] == pytest.approx(
         geometric_error(builtin, builtin.mean_shape.astype(np.float64), V_true))
-    assert base["identity_mm"] == parts["identity_baseline_mm"]
-    assert base["expression_mm"] == parts["expression_baseline_mm"]
+    # The baselines are what a prediction of the mean identity / the neutral expression costs.
     mean = builtin.layout().default()
+    assert base["identity_mm"] == geometry_parts(
+        builtin, dataclasses.replace(truth, alpha=mean.alpha), truth, V_true)["identity_mm"]
+    assert base["expression_mm"] == geometry_parts(
+        builtin, dataclasses.replace(truth, delta=mean.delta), truth, V_true)["expression_mm"]
     assert all(v < 1e-6 for v in mean_face_errors(
         builtin, mean, builtin.shape(mean.alpha, mean.delta)).values())
