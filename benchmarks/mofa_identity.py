@@ -35,7 +35,7 @@ def predictions(encoder, lay, corpus, n: int):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, nargs="+",
-                    default=[Path("benchmarks/results/mofa/run_m/checkpoint.pt")])
+                    default=[Path("benchmarks/results/mofa_ict_encoder_run_y.pt")])
     ap.add_argument("--data", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=80)
     ap.add_argument("--modes", type=int, default=8)
@@ -52,10 +52,10 @@ def main() -> int:
     runs = {}
     model = None
     for path in args.checkpoint:
-        encoder, model, _, _ = load_encoder(path)
+        encoder, model, _, cfg = load_encoder(path)
         lay = model.layout()
         P, T = predictions(encoder, lay, corpus, n)
-        runs[path.parent.name] = {
+        runs[Path(cfg.out).name] = {
             "correlation": [float(np.corrcoef(P[:, k], T[:, k])[0, 1]) for k in range(P.shape[1])],
             "slope": [float(np.polyfit(T[:, k], P[:, k], 1)[0]) for k in range(P.shape[1])],
             "predicted_rms": float(np.sqrt(np.mean(P ** 2))),
@@ -95,4 +95,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from mi_face.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, Path(__file__).name))

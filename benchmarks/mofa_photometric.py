@@ -53,7 +53,7 @@ def swapped_errors(model, camera, corpus, encoder, n: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, nargs="+",
-                    default=[Path("benchmarks/results/mofa/run_q/checkpoint.pt")])
+                    default=[Path("benchmarks/results/mofa_ict_encoder_run_y.pt")])
     ap.add_argument("--data", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=40)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
@@ -67,8 +67,8 @@ def main() -> int:
     n = min(args.images, len(corpus))
     runs = {}
     for path in args.checkpoint:
-        encoder, model, camera, _ = load_encoder(path)
-        runs[path.parent.name] = swapped_errors(model, camera, corpus, encoder, n)
+        encoder, model, camera, cfg = load_encoder(path)
+        runs[Path(cfg.out).name] = swapped_errors(model, camera, corpus, encoder, n)
     manifest = corpus.manifest
     raster = "_raster" if manifest.get("renderer") == "raster" else ""
     atomic_write_text(args.output / f"mofa_photometric_{manifest['model']}{raster}.json",
@@ -83,4 +83,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from mi_face.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, Path(__file__).name))

@@ -116,4 +116,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from mi_face.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, Path(__file__).name))

@@ -528,19 +528,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def run_reporting_errors(func, prog: str = "mi-face") -> int:
+    """func()'s exit code, with a user's mistake (`MiFaceError`) or Ctrl-C printed as one
+    line under the program's name instead of a traceback: for `mi-face` and the scripts in
+    benchmarks/ alike."""
     try:
-        return args.func(args)
+        return func()
     except MiFaceError as e:
-        print(f"mi-face: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
-        print("mi-face: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into a reader that stopped (e.g. `| head`)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_reporting_errors(lambda: args.func(args))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,39 @@
+"""The scripts in benchmarks/: each parses its options, and a missing input is one line under
+the script's name with exit code 2, as in `mi-face` (their measurements are not tests)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
+
+
+def _run(script: str, *args):
+    return subprocess.run([sys.executable, str(BENCHMARKS / script), *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in BENCHMARKS.glob("*.py")))
+def test_help(script):
+    r = _run(script, "--help")
+    assert r.returncode == 0, r.stderr
+    assert "usage:" in r.stdout
+
+
+@pytest.mark.parametrize("script, args", [
+    ("mofa_identity.py", ["--checkpoint", "{missing}"]),
+    ("mofa_photometric.py", ["--checkpoint", "{missing}"]),
+    ("mofa_opt.py", ["--checkpoint", "{missing}"]),
+    ("landmark_precision.py", ["--val", "{missing}"]),
+])
+def test_missing_input_is_one_line(tmp_path, script, args):
+    missing = tmp_path / "missing"
+    r = _run(script, *[a.format(missing=missing) for a in args], "-o", tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{script}: error: "), r.stderr
+    assert str(missing) in lines[0]
