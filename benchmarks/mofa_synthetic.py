@@ -52,6 +52,10 @@ def main() -> int:
                     help="w_land of the landmark surrogate (thesis: 1, a switch)")
     ap.add_argument("--photo", type=float, default=1.92,
                     help="w_photo of the photometric term (thesis 1.92)")
+    ap.add_argument("--schedule", nargs=3, action="append", default=[],
+                    metavar=("WEIGHT", "STEP", "VALUE"),
+                    help="a staged loss: from STEP on, the weight (photo, land, reg, ...) is "
+                         "VALUE (repeatable), e.g. --schedule photo 8000 0.15")
     ap.add_argument("--init", default="",
                     help="fine-tune: start from this checkpoint's encoder (fresh optimizer)")
     ap.add_argument("--renderer", default="path", choices=RENDERERS,
@@ -65,6 +69,12 @@ def main() -> int:
     ap.add_argument("--run", default="run", help="name of the training folder under -o")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mofa"))
     args = ap.parse_args()
+    schedule = {}
+    for name, step, value in args.schedule:
+        try:
+            schedule.setdefault(name, []).append([int(step), float(value)])
+        except ValueError:
+            ap.error(f"--schedule {name} {step} {value}: STEP must be an integer, VALUE a number")
 
     from mi_face.fileio import atomic_write_text
     from mi_face.nets.evaluate import evaluate
@@ -86,6 +96,7 @@ def main() -> int:
                       lr_schedule=args.lr_schedule, mirror=args.mirror,
                       shift=args.shift, gain=args.gain, samples=args.samples,
                       weights={"reg": args.reg, "land": args.land, "photo": args.photo},
+                      weight_schedule=schedule,
                       init=args.init, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
     _, model, camera, encoder, _ = build(cfg)
@@ -100,7 +111,8 @@ def main() -> int:
               "renderer": args.renderer,
               "encoder": f"{args.encoder} width {args.width}",
               "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
-              "reg": args.reg, "land": args.land, "photo": args.photo, "init": args.init,
+              "reg": args.reg, "land": args.land, "photo": args.photo,
+              "weight_schedule": schedule, "init": args.init,
               "also": [str(d) for d in args.also],
               "lr": args.lr, "lr_schedule": args.lr_schedule, "mirror": args.mirror,
               "shift": args.shift, "gain": args.gain, "samples": args.samples,

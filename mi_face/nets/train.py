@@ -53,6 +53,9 @@ class TrainConfig:
     samples: int = 2000  # vertices per image and step; 0: all
     landmarks: bool = False  # the surrogate landmark loss (eq. 4.9)
     weights: dict = field(default_factory=dict)  # LossWeights fields (thesis defaults)
+    # A staged loss: weight -> [[step, value], ...], the weight is `value` from `step` on
+    # (before the first step, `weights` holds), e.g. {"photo": [[8000, 0.15]]}.
+    weight_schedule: dict = field(default_factory=dict)
     checkpoint_every: int = 50
     validate_every: int = 50
     val_images: int = 16
@@ -78,9 +81,36 @@ class TrainConfig:
             raise ConfigError("config: shift must be >= 0 and gain in [0, 1)")
         if self.input_size < 0 or 0 < self.input_size < 32:
             raise ConfigError("config: input_size must be 0 (the corpus size) or >= 32")
-        bad = set(self.weights) - {f.name for f in dataclasses.fields(LossWeights)}
+        names = {f.name for f in dataclasses.fields(LossWeights)}
+        bad = (set(self.weights) | set(self.weight_schedule)) - names
         if bad:
             raise ConfigError(f"config: unknown loss weight(s) {', '.join(sorted(bad))}")
+        for name, stages in self.weight_schedule.items():
+            if not _is_schedule(stages):
+                raise ConfigError(f"config: weight_schedule.{name} must be [[step, value], ...] "
+                                  "with steps >= 0 in increasing order and finite values")
+
+
+def _is_schedule(stages) -> bool:
+    """[[step, value], ...] with integer steps >= 0 in increasing order and finite values."""
+    try:
+        pairs = [(s, float(v)) for s, v in stages]
+    except (TypeError, ValueError):
+        return False
+    steps = [s for s, _ in pairs]
+    return (bool(pairs) and all(type(s) is int and s >= 0 for s in steps)
+            and steps == sorted(set(steps)) and all(np.isfinite(v) for _, v in pairs))
+
+
+def loss_weights(cfg: TrainConfig, step: int) -> LossWeights:
+    """The loss weights of a step: `weights` over the thesis defaults, then the stages of
+    `weight_schedule` reached by `step`; no landmark term without `landmarks`."""
+    w = dataclasses.replace(LossWeights(), **cfg.weights)
+    for name, stages in cfg.weight_schedule.items():
+        for at, value in stages:
+            if step >= at:
+                w = dataclasses.replace(w, **{name: float(value)})
+    return w if cfg.landmarks else dataclasses.replace(w, land=0.0)
 
 
 def _dist():
@@ -100,10 +130,8 @@ def build(cfg: TrainConfig):
     model, camera, encoder = _networks(cfg, corpus.manifest)
     if corpus.get([0])["codes"].shape[1] != model.layout().size:
         raise ConfigError(f"the corpus was made for another model ({corpus.manifest['model']})")
-    weights = dataclasses.replace(LossWeights(), **cfg.weights)
-    if not cfg.landmarks:
-        weights = dataclasses.replace(weights, land=0.0)
-    decoder = MoFADecoder(model, camera, weights, cfg.samples or None, seed=cfg.seed)
+    decoder = MoFADecoder(model, camera, loss_weights(cfg, 0), cfg.samples or None,
+                          seed=cfg.seed)
     return corpus, model, camera, encoder, decoder
 
 
@@ -224,6 +252,7 @@ def _keep_records_up_to(path: Path, step: int) -> None:
 def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
     from .threads import configure
 
+    cfg.check()
     configure()
     rank, world = _dist()
     corpus, model, camera, encoder, decoder = build(cfg)
@@ -272,6 +301,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         b = corpus.get(idx)
         augment(b, cfg.seed, step, camera.width, cfg.mirror, cfg.shift, cfg.gain)
         _set_learning_rate(cfg, optimizer, step)
+        weights = loss_weights(cfg, step)
+        if weights != decoder.w:
+            progress(f"  step {step + 1}: loss weights {dataclasses.asdict(weights)}")
+            decoder.w = weights
         images = torch.from_numpy(b["images"])
         codes = net(images.permute(0, 3, 1, 2).contiguous())
         lm = (torch.from_numpy(b["landmarks"]), torch.from_numpy(b["confidence"])) \

@@ -1,5 +1,6 @@
 """Corpus generation, training, exact resume, evaluation, bad configs, and 2-process DDP."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -150,10 +151,15 @@ def config(corpus, out, **kw):
 
 
 def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
-    # With the schedule and the augmentations, which resume must repeat too.
-    kw = dict(lr_schedule="cosine", mirror=True, shift=3, gain=0.2, landmarks=True)
-    straight = train(config(corpus, tmp_path / "a", **kw), progress=lambda m: None)
+    # With the schedules and the augmentations, which resume must repeat too (the kill falls
+    # after the photometric weight's stage).
+    kw = dict(lr_schedule="cosine", mirror=True, shift=3, gain=0.2, landmarks=True,
+              weight_schedule={"photo": [[2, 0.5]]})
+    messages = []
+    straight = train(config(corpus, tmp_path / "a", **kw), progress=messages.append)
     assert straight["steps"] == 4
+    staged = [m for m in messages if "loss weights" in m]
+    assert len(staged) == 1 and "step 3:" in staged[0] and "'photo': 0.5" in staged[0]
     cut = config(corpus, tmp_path / "b", **kw)
 
     def killed_in_step_3(message):  # after step 3 is logged, before its checkpoint
@@ -221,7 +227,25 @@ def test_cosine_schedule_scales_every_group():
         assert [g["lr"] for g in opt.param_groups] == pytest.approx([f, 0.01 * f], abs=1e-12)
 
 
+def test_loss_weights_follow_the_weight_schedule():
+    from mi_face.nets.train import loss_weights
+
+    cfg = TrainConfig(data="x", landmarks=True, weights={"photo": 1.0, "land": 10.0},
+                      weight_schedule={"photo": [[10, 0.5], [20, 0.1]], "reg": [[0, 1e-3]]})
+    photo = [loss_weights(cfg, t).photo for t in (0, 9, 10, 19, 20, 1000)]
+    assert photo == [1.0, 1.0, 0.5, 0.5, 0.1, 0.1]
+    assert loss_weights(cfg, 0).reg == 1e-3 and loss_weights(cfg, 0).land == 10.0
+    no_landmarks = dataclasses.replace(cfg, landmarks=False)
+    assert loss_weights(no_landmarks, 30).land == 0.0
+
+
 @pytest.mark.parametrize("text, message", [
+    ('[train]\ndata = "x"\nweight_schedule = { photo = [[10, 0.5], [5, 0.1]] }\n',
+     "weight_schedule.photo"),
+    ('[train]\ndata = "x"\nweight_schedule = { photo = [[1.5, 0.5]] }\n', "weight_schedule"),
+    ('[train]\ndata = "x"\nweight_schedule = { photo = 3 }\n', "weight_schedule"),
+    ('[train]\ndata = "x"\nweight_schedule = { photo = [[1, nan]] }\n', "finite"),
+    ('[train]\ndata = "x"\nweight_schedule = { shading = [[1, 0.5]] }\n', "unknown loss"),
     ('[train]\ndata = "x"\nbatchsize = 3\n', "unknown setting"),
     ('[train]\noptimizer = "sgd"\ndata = "x"\n', "adam or adadelta"),
     ("[train\n", "not a valid config"),
