@@ -56,6 +56,9 @@ def main() -> int:
                     metavar=("WEIGHT", "STEP", "VALUE"),
                     help="a staged loss: from STEP on, the weight (photo, land, reg, ...) is "
                          "VALUE (repeatable), e.g. --schedule photo 8000 0.15")
+    ap.add_argument("--supervised-identity", type=float, default=0.0,
+                    help="not MoFA: weight of a supervised term on the true identity "
+                         "coefficients, the reference of what the encoder can learn")
     ap.add_argument("--init", default="",
                     help="fine-tune: start from this checkpoint's encoder (fresh optimizer)")
     ap.add_argument("--renderer", default="path", choices=RENDERERS,
@@ -96,7 +99,7 @@ def main() -> int:
                       lr_schedule=args.lr_schedule, mirror=args.mirror,
                       shift=args.shift, gain=args.gain, samples=args.samples,
                       weights={"reg": args.reg, "land": args.land, "photo": args.photo},
-                      weight_schedule=schedule,
+                      weight_schedule=schedule, supervised_identity=args.supervised_identity,
                       init=args.init, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
     _, model, camera, encoder, _ = build(cfg)
@@ -112,7 +115,8 @@ def main() -> int:
               "encoder": f"{args.encoder} width {args.width}",
               "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
               "reg": args.reg, "land": args.land, "photo": args.photo,
-              "weight_schedule": schedule, "init": args.init,
+              "weight_schedule": schedule, "supervised_identity": args.supervised_identity,
+              "init": args.init,
               "also": [str(d) for d in args.also],
               "lr": args.lr, "lr_schedule": args.lr_schedule, "mirror": args.mirror,
               "shift": args.shift, "gain": args.gain, "samples": args.samples,

@@ -20,8 +20,8 @@ import numpy as np
 def augment(b: dict, seed: int, step: int, width: int, mirror: bool = False,
             shift: int = 0, gain: float = 0.0) -> dict:
     """The batch `b` (images (B, H, W, 3), landmarks (B, 68, 2) px, confidence (B, 68))
-    mirrored (a random half), shifted by up to `shift` px and scaled per channel by a gain in
-    [1 - gain, 1 + gain], in place."""
+    mirrored (a random half; `b["mirrored"]` (B,) says which), shifted by up to `shift` px and
+    scaled per channel by a gain in [1 - gain, 1 + gain], in place."""
     if mirror:
         mirror_half(b, np.random.default_rng([seed, step, 1]), width)
     if shift:
@@ -37,6 +37,7 @@ def mirror_half(b: dict, rng: np.random.Generator, width: int) -> None:
     from ..data.landmarks2d import mirror_landmarks
 
     flip = rng.random(len(b["images"])) < 0.5
+    b["mirrored"] = flip
     if flip.any():
         b["images"][flip] = b["images"][flip][:, :, ::-1]
         b["landmarks"][flip], b["confidence"][flip] = mirror_landmarks(

@@ -56,6 +56,9 @@ class TrainConfig:
     # A staged loss: weight -> [[step, value], ...], the weight is `value` from `step` on
     # (before the first step, `weights` holds), e.g. {"photo": [[8000, 0.15]]}.
     weight_schedule: dict = field(default_factory=dict)
+    # Not MoFA: a supervised term on the corpus' true identity coefficients (the supervision
+    # of Richardson et al. 2016 on synthetic faces), a reference for what the encoder can learn.
+    supervised_identity: float = 0.0
     checkpoint_every: int = 50
     validate_every: int = 50
     val_images: int = 16
@@ -77,6 +80,8 @@ class TrainConfig:
         if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1 or self.grid < 1:
             raise ConfigError("config: batch_size, steps, checkpoint_every and grid must be "
                               ">= 1")
+        if not (np.isfinite(self.supervised_identity) and self.supervised_identity >= 0):
+            raise ConfigError("config: supervised_identity must be a finite weight >= 0")
         if self.shift < 0 or not 0 <= self.gain < 1:
             raise ConfigError("config: shift must be >= 0 and gain in [0, 1)")
         if self.input_size < 0 or 0 < self.input_size < 32:
@@ -111,6 +116,15 @@ def loss_weights(cfg: TrainConfig, step: int) -> LossWeights:
             if step >= at:
                 w = dataclasses.replace(w, **{name: float(value)})
     return w if cfg.landmarks else dataclasses.replace(w, land=0.0)
+
+
+def supervised_identity_loss(codes: torch.Tensor, b: dict, alpha: slice) -> torch.Tensor:
+    """Per-image mean squared error of the predicted identity against the batch's true one, in
+    prior units, averaged over the batch; mirrored images count 0 (a mirrored face has another
+    identity than its code's)."""
+    truth = torch.from_numpy(b["codes"][:, alpha]).to(codes.dtype)
+    keep = torch.from_numpy(~b.get("mirrored", np.zeros(len(codes), bool))).to(codes.dtype)
+    return (((codes[:, alpha] - truth) ** 2).mean(1) * keep).mean()
 
 
 def _dist():
@@ -292,6 +306,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         from ..data.corpus import Corpus
 
         val = Corpus(cfg.val_data)
+    alpha = model.layout().slices()["alpha"]
     t_start = time.perf_counter()
     for step in range(start, cfg.steps):
         t0 = time.perf_counter()
@@ -310,6 +325,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         lm = (torch.from_numpy(b["landmarks"]), torch.from_numpy(b["confidence"])) \
             if cfg.landmarks else (None, None)
         loss = decoder(codes, images, *lm).mean()
+        if cfg.supervised_identity:
+            loss = loss + cfg.supervised_identity * supervised_identity_loss(codes, b, alpha)
         if not torch.isfinite(loss):
             raise ConfigError(f"step {step}: the loss is not finite; lower the learning rate")
         optimizer.zero_grad()

@@ -68,3 +68,13 @@ def test_no_augmentation_leaves_the_batch_alone():
     b = batch()
     augment(b, seed=0, step=0, width=32)
     assert all(np.array_equal(v, batch()[k]) for k, v in b.items())
+
+
+def test_mirroring_says_which_images_it_mirrored():
+    b = batch(B=16)
+    augment(b, seed=0, step=5, width=32, mirror=True)
+    flip = b["mirrored"]
+    assert flip.dtype == bool and 0 < flip.sum() < 16
+    original = batch(B=16)["images"]
+    assert np.array_equal(b["images"][flip], original[flip][:, :, ::-1])
+    assert np.array_equal(b["images"][~flip], original[~flip])

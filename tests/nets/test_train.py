@@ -154,7 +154,7 @@ def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
     # With the schedules and the augmentations, which resume must repeat too (the kill falls
     # after the photometric weight's stage).
     kw = dict(lr_schedule="cosine", mirror=True, shift=3, gain=0.2, landmarks=True,
-              weight_schedule={"photo": [[2, 0.5]]})
+              weight_schedule={"photo": [[2, 0.5]]}, supervised_identity=0.5)
     messages = []
     straight = train(config(corpus, tmp_path / "a", **kw), progress=messages.append)
     assert straight["steps"] == 4
@@ -227,6 +227,25 @@ def test_cosine_schedule_scales_every_group():
         assert [g["lr"] for g in opt.param_groups] == pytest.approx([f, 0.01 * f], abs=1e-12)
 
 
+def test_supervised_identity_loss_skips_mirrored_images():
+    from mi_face.nets.train import supervised_identity_loss
+
+    alpha = slice(1, 4)
+    truth = np.arange(12, dtype=np.float32).reshape(2, 6)
+    codes = torch.from_numpy(truth.copy()).requires_grad_()
+    codes.data[0, 1:4] += 2.0  # image 0 off by 2 in each identity coefficient
+    codes.data[1, 1:4] += 1.0
+    b = {"codes": truth}
+    assert float(supervised_identity_loss(codes, b, alpha).detach()) == pytest.approx(2.5)
+    b["mirrored"] = np.array([False, True])
+    loss = supervised_identity_loss(codes, b, alpha)
+    assert float(loss.detach()) == pytest.approx(4 / 2)
+    loss.backward()  # d/dx of (x - t)^2 / 3 / 2 over image 0's identity only
+    expected = np.zeros((2, 6), np.float32)
+    expected[0, 1:4] = 2 * 2.0 / 3 / 2
+    assert np.allclose(codes.grad.numpy(), expected)
+
+
 def test_loss_weights_follow_the_weight_schedule():
     from mi_face.nets.train import loss_weights
 
@@ -246,6 +265,7 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\nweight_schedule = { photo = 3 }\n', "weight_schedule"),
     ('[train]\ndata = "x"\nweight_schedule = { photo = [[1, nan]] }\n', "finite"),
     ('[train]\ndata = "x"\nweight_schedule = { shading = [[1, 0.5]] }\n', "unknown loss"),
+    ('[train]\ndata = "x"\nsupervised_identity = -1.0\n', "supervised_identity"),
     ('[train]\ndata = "x"\nbatchsize = 3\n', "unknown setting"),
     ('[train]\noptimizer = "sgd"\ndata = "x"\n', "adam or adadelta"),
     ("[train\n", "not a valid config"),
