@@ -80,7 +80,8 @@ class TrainConfig:
         if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1 or self.grid < 1:
             raise ConfigError("config: batch_size, steps, checkpoint_every and grid must be "
                               ">= 1")
-        if not (np.isfinite(self.supervised_identity) and self.supervised_identity >= 0):
+        w = self.supervised_identity
+        if not (isinstance(w, (int, float)) and np.isfinite(w) and w >= 0):
             raise ConfigError("config: supervised_identity must be a finite weight >= 0")
         if self.shift < 0 or not 0 <= self.gain < 1:
             raise ConfigError("config: shift must be >= 0 and gain in [0, 1)")

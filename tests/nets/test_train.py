@@ -266,6 +266,7 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\nweight_schedule = { photo = [[1, nan]] }\n', "finite"),
     ('[train]\ndata = "x"\nweight_schedule = { shading = [[1, 0.5]] }\n', "unknown loss"),
     ('[train]\ndata = "x"\nsupervised_identity = -1.0\n', "supervised_identity"),
+    ('[train]\ndata = "x"\nsupervised_identity = "a lot"\n', "supervised_identity"),
     ('[train]\ndata = "x"\nbatchsize = 3\n', "unknown setting"),
     ('[train]\noptimizer = "sgd"\ndata = "x"\n', "adam or adadelta"),
     ("[train\n", "not a valid config"),
