@@ -25,8 +25,8 @@ def test_help(script):
 
 
 @pytest.mark.parametrize("script, args", [
-    ("mofa_identity.py", ["--checkpoint", "{missing}"]),
-    ("mofa_photometric.py", ["--checkpoint", "{missing}"]),
+    ("mofa_identity.py", ["--data", "{missing}"]),
+    ("mofa_photometric.py", ["--data", "{missing}"]),
     ("mofa_opt.py", ["--checkpoint", "{missing}"]),
     ("landmark_precision.py", ["--val", "{missing}"]),
 ])
