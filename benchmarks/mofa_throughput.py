@@ -46,8 +46,7 @@ def main() -> int:
                           samples=samples, landmarks=True, grid=grid, input_size=input_size)
         corpus, model, _, encoder, decoder = build(cfg)
         optimizer = make_optimizer(cfg, encoder)
-        for part in corpus.parts:  # every shard into memory
-            part.get(range(0, len(part), part.shard))
+        corpus.preload()  # every shard into memory
         rng = np.random.default_rng(0)
         times = {"data": [], "encoder": [], "decoder": [], "optimizer": []}
         for it in range(args.repeats + 3):

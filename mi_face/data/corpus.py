@@ -182,6 +182,12 @@ class Corpus:
             self._cache[k] = shard
         return self._cache[k]
 
+    def preload(self) -> None:
+        """Read every shard into the cache (as far as its budget holds them), so that the
+        first batches cost no disk reads."""
+        for k in range(-(-self.n // self.shard)):
+            self._load(k)
+
     def get(self, indices) -> dict:
         """Batch of items: images (B, H, W, 3) float32, codes, landmarks, confidence, masks."""
         items = [self._load(i // self.shard) for i in indices]
@@ -215,6 +221,10 @@ class Corpora:
 
     def __len__(self) -> int:
         return int(self.offsets[-1])
+
+    def preload(self) -> None:
+        for c in self.parts:
+            c.preload()
 
     def get(self, indices) -> dict:
         """The batch `Corpus.get` returns, its items taken from whichever corpus holds them."""

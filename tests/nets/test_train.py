@@ -94,6 +94,10 @@ def test_corpus_cache_keeps_shards_within_its_budget(corpus):
     b = one.get([0, 4, 1])
     assert len(one._cache) == 1
     assert np.array_equal(b["codes"], whole.get([0, 4, 1])["codes"])
+    several = Corpora([corpus, corpus])
+    several.preload()  # every shard of every part, as far as the budget holds them
+    shards = -(-len(whole) // whole.shard)
+    assert [len(c._cache) for c in several.parts] == [shards, shards]
 
 
 def test_a_checkpoint_of_another_encoder_is_refused(corpus, tmp_path):
