@@ -191,6 +191,17 @@ def batch_indices(cfg: TrainConfig, step: int, n: int) -> np.ndarray:
             0, n, cfg.batch_size)
 
 
+def training_batch(cfg: TrainConfig, corpus, step: int, width: int, rank: int = 0,
+                   world: int = 1) -> dict:
+    """Process `rank`'s share of step `step`'s augmented batch. The augmentation is drawn for
+    the whole batch before it is shared out, so the processes of a distributed run see the
+    batch one process would (each its own images with their own shifts and gains), not
+    copies of one share's draws."""
+    b = augment(corpus.get(batch_indices(cfg, step, len(corpus))), cfg.seed, step, width,
+                cfg.mirror, cfg.shift, cfg.gain)
+    return {k: v[rank::world] for k, v in b.items()}
+
+
 def _save(path: Path, encoder, optimizer, step: int, cfg: TrainConfig,
           manifest: dict) -> None:
     state = {"encoder": encoder.state_dict(), "optimizer": optimizer.state_dict(),
@@ -311,11 +322,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
     t_start = time.perf_counter()
     for step in range(start, cfg.steps):
         t0 = time.perf_counter()
-        idx = batch_indices(cfg, step, len(corpus))[rank::world]
+        b = training_batch(cfg, corpus, step, camera.width, rank, world)
         # Vertex samples from (seed, step, rank) as well: a resumed run repeats them exactly.
         decoder.rng = np.random.default_rng([cfg.seed, step, rank])
-        b = corpus.get(idx)
-        augment(b, cfg.seed, step, camera.width, cfg.mirror, cfg.shift, cfg.gain)
         _set_learning_rate(cfg, optimizer, step)
         weights = loss_weights(cfg, step)
         if weights != decoder.w:

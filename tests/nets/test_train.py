@@ -13,7 +13,7 @@ import torch
 
 from mi_face.data.corpus import Corpora, Corpus, generate, shard_path
 from mi_face.errors import ConfigError
-from mi_face.nets.train import TrainConfig, load_checkpoint, train
+from mi_face.nets.train import TrainConfig, load_checkpoint, train, training_batch
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -289,6 +289,21 @@ def test_bad_configs(tmp_path, text, message):
 def test_a_folder_without_a_corpus_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="not a corpus"):
         train(TrainConfig(data=str(tmp_path), out=str(tmp_path / "o")), progress=lambda m: None)
+
+
+def test_the_shares_of_a_distributed_batch_make_up_the_one_process_batch(corpus):
+    # The augmentation is drawn for the whole batch before it is shared out, so two
+    # processes together train on exactly the batch one process would.
+    cfg = TrainConfig(data=str(corpus), batch_size=5, mirror=True, shift=3, gain=0.2, seed=4)
+    c = Corpus(corpus)
+    for step in (0, 7):
+        whole = training_batch(cfg, c, step, 64)
+        shares = [training_batch(cfg, c, step, 64, rank, 2) for rank in (0, 1)]
+        assert len(shares[0]["images"]) == 3 and len(shares[1]["images"]) == 2
+        for key, v in whole.items():
+            assert np.array_equal(shares[0][key], v[0::2]), key
+            assert np.array_equal(shares[1][key], v[1::2]), key
+        assert whole["mirrored"].dtype == bool
 
 
 @pytest.mark.slow
