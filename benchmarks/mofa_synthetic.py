@@ -59,6 +59,10 @@ def main() -> int:
     ap.add_argument("--supervised-identity", type=float, default=0.0,
                     help="not MoFA: weight of a supervised term on the true identity "
                          "coefficients, the reference of what the encoder can learn")
+    ap.add_argument("--part-lr", nargs=2, action="append", default=[],
+                    metavar=("PART", "MULTIPLIER"),
+                    help="a head part's learning-rate multiplier over the thesis' "
+                         "(repeatable), e.g. --part-lr translation_z 1")
     ap.add_argument("--init", default="",
                     help="fine-tune: start from this checkpoint's encoder (fresh optimizer)")
     ap.add_argument("--renderer", default="path", choices=RENDERERS,
@@ -78,6 +82,12 @@ def main() -> int:
             schedule.setdefault(name, []).append([int(step), float(value)])
         except ValueError:
             ap.error(f"--schedule {name} {step} {value}: STEP must be an integer, VALUE a number")
+    part_lr = {}
+    for name, value in args.part_lr:
+        try:
+            part_lr[name] = float(value)
+        except ValueError:
+            ap.error(f"--part-lr {name} {value}: MULTIPLIER must be a number")
 
     from mi_face.fileio import atomic_write_text
     from mi_face.nets.evaluate import evaluate
@@ -100,6 +110,7 @@ def main() -> int:
                       shift=args.shift, gain=args.gain, samples=args.samples,
                       weights={"reg": args.reg, "land": args.land, "photo": args.photo},
                       weight_schedule=schedule, supervised_identity=args.supervised_identity,
+                      part_lr=part_lr,
                       init=args.init, checkpoint_every=100,
                       validate_every=max(100, args.steps // 4), val_images=32)
     _, model, camera, encoder, _ = build(cfg)
@@ -116,7 +127,7 @@ def main() -> int:
               "grid": args.grid, "input_size": args.input_size, "landmarks": args.landmarks,
               "reg": args.reg, "land": args.land, "photo": args.photo,
               "weight_schedule": schedule, "supervised_identity": args.supervised_identity,
-              "init": args.init,
+              "part_lr": part_lr, "init": args.init,
               "also": [str(d) for d in args.also],
               "lr": args.lr, "lr_schedule": args.lr_schedule, "mirror": args.mirror,
               "shift": args.shift, "gain": args.gain, "samples": args.samples,

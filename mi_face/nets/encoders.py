@@ -164,8 +164,11 @@ class Encoder(nn.Module):
             images = nn.functional.interpolate(images, size=(s, s), mode="area")
         return self.head(self.backbone(images))
 
-    def param_groups(self, lr: float) -> list[dict]:
+    def param_groups(self, lr: float, part_lr: dict | None = None) -> list[dict]:
+        """The backbone at `lr`, each head part at `lr` times its multiplier: PART_LR's,
+        or `part_lr`'s where it names the part."""
+        scale = {**PART_LR, **(part_lr or {})}
         groups = [{"params": list(self.backbone.parameters()), "lr": lr, "name": "backbone"}]
         for k, lin in self.head.parts.items():
-            groups.append({"params": list(lin.parameters()), "lr": lr * PART_LR[k], "name": k})
+            groups.append({"params": list(lin.parameters()), "lr": lr * scale[k], "name": k})
         return groups

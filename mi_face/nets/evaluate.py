@@ -5,10 +5,12 @@ alignment), split into what the identity and the expression cost (the error of t
 identity under the true expression, and of the true identity under the predicted expression,
 each next to its do-nothing baseline: the mean identity, the neutral expression), photometric
 error (mean RGB L2 in [0, 1] between the image and the raster of the prediction over the true
-face mask), landmark error (px, visible landmarks), and the encoder's inference time per image;
-next to the mean-face baseline under the same alignment. For blendshape models also the share
-of predicted weights at 0 next to the true codes' share (a head whose weights all sit at 0
-predicts no expression).
+face mask), landmark error (px, visible landmarks), depth error (mm, the distance of the
+face's translation from the camera; the alignment of the geometric error hides it, as a face
+larger and farther away looks the same), and the encoder's inference time per image; next to
+the mean-face baseline under the same alignment (for the depth, the mean code's distance).
+For blendshape models also the share of predicted weights at 0 next to the true codes' share
+(a head whose weights all sit at 0 predicts no expression).
 """
 
 from __future__ import annotations
@@ -55,7 +57,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
              batch: int = 8) -> dict:
     lay = model.layout()
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
-    geo, base, photo, lmk, ms = [], [], [], [], []
+    geo, base, photo, lmk, ms, depth, depth_base = [], [], [], [], [], [], []
+    mean_z = lay.default().translation[2]
     blendshapes = model.expression_kind == "blendshape"
     parts = {k: [] for k in ("identity_mm", "identity_baseline_mm", "expression_mm",
                              "expression_baseline_mm")
@@ -70,6 +73,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
+            depth.append(abs(c.translation[2] - truth.translation[2]))
+            depth_base.append(abs(mean_z - truth.translation[2]))
             for key, value in geometry_parts(model, c, truth, V_true).items():
                 parts[key].append(value)
             mean_face = mean_face_errors(model, truth, V_true)
@@ -88,4 +93,5 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             "geometric_std_mm": float(np.std(geo)), "baseline_mm": float(np.mean(base)),
             **{k: float(np.mean(v)) for k, v in parts.items()},
             "photometric": float(np.mean(photo)), "landmark_px": float(np.mean(lmk)),
+            "depth_mm": float(np.mean(depth)), "depth_baseline_mm": float(np.mean(depth_base)),
             "inference_ms": float(np.mean(ms))}

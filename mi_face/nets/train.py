@@ -47,6 +47,8 @@ class TrainConfig:
     optimizer: str = "adam"  # or "adadelta" (thesis)
     lr: float = 1e-4  # adadelta: 0.1 (thesis)
     lr_schedule: str = "constant"  # or "cosine" (to zero at `steps`)
+    # Learning-rate multipliers of head parts over encoders.PART_LR, e.g. {translation_z = 1}
+    part_lr: dict = field(default_factory=dict)
     mirror: bool = False  # mirror a random half of each batch (images and landmarks)
     shift: int = 0  # shift each image (and its landmarks) by up to this many pixels
     gain: float = 0.0  # scale each image's channels by gains in [1 - gain, 1 + gain]
@@ -87,6 +89,15 @@ class TrainConfig:
             raise ConfigError("config: shift must be >= 0 and gain in [0, 1)")
         if self.input_size < 0 or 0 < self.input_size < 32:
             raise ConfigError("config: input_size must be 0 (the corpus size) or >= 32")
+        from .encoders import PART_LR
+
+        bad = set(self.part_lr) - set(PART_LR)
+        if bad:
+            raise ConfigError(f"config: unknown part(s) in part_lr: {', '.join(sorted(bad))}; "
+                              f"the parts are {', '.join(PART_LR)}")
+        if not all(isinstance(v, (int, float)) and np.isfinite(v) and v >= 0
+                   for v in self.part_lr.values()):
+            raise ConfigError("config: part_lr multipliers must be finite numbers >= 0")
         names = {f.name for f in dataclasses.fields(LossWeights)}
         bad = (set(self.weights) | set(self.weight_schedule)) - names
         if bad:
@@ -169,7 +180,7 @@ def _networks(cfg: TrainConfig, manifest: dict):
 
 def make_optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
     """Adam or AdaDelta over the encoder's per-part groups, as training builds it."""
-    groups = encoder.param_groups(cfg.lr)
+    groups = encoder.param_groups(cfg.lr, cfg.part_lr)
     for g in groups:
         g["initial_lr"] = g["lr"]
     if cfg.optimizer == "adam":

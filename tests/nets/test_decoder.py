@@ -89,6 +89,8 @@ def test_encoder_starts_at_the_mean_code(small, backbone):
     groups = {g["name"]: g["lr"] for g in enc.param_groups(0.1)}
     assert groups["translation_z"] == pytest.approx(0.1 * PART_LR["translation_z"])
     assert groups["backbone"] == 0.1
+    groups = {g["name"]: g["lr"] for g in enc.param_groups(0.1, {"translation_z": 0.5})}
+    assert groups["translation_z"] == pytest.approx(0.05) and groups["alpha"] == 0.1
 
 
 def test_encoder_grid_and_input_size(small):

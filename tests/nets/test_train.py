@@ -158,7 +158,8 @@ def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
     # With the schedules and the augmentations, which resume must repeat too (the kill falls
     # after the photometric weight's stage).
     kw = dict(lr_schedule="cosine", mirror=True, shift=3, gain=0.2, landmarks=True,
-              weight_schedule={"photo": [[2, 0.5]]}, supervised_identity=0.5)
+              weight_schedule={"photo": [[2, 0.5]]}, supervised_identity=0.5,
+              part_lr={"translation_z": 1.0})
     messages = []
     straight = train(config(corpus, tmp_path / "a", **kw), progress=messages.append)
     assert straight["steps"] == 4
@@ -188,7 +189,16 @@ def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
     val = json.loads((tmp_path / "a" / "val.jsonl").read_text().splitlines()[-1])
     assert {"geometric_mm", "photometric", "landmark_px", "inference_ms", "identity_mm",
             "expression_mm", "identity_baseline_mm", "expression_baseline_mm",
-            "blendshapes_off", "blendshapes_off_true"} <= set(val)
+            "blendshapes_off", "blendshapes_off_true", "depth_mm", "depth_baseline_mm"} <= set(val)
+    # The depth baseline: how far the corpus' faces are from the mean code's 600 mm.
+    from mi_face.model.importers import load_model
+
+    z = Corpus(corpus).get([0, 1])["codes"][:, load_model("builtin").layout().slices()[
+        "translation"].start + 2]
+    assert val["depth_baseline_mm"] == pytest.approx(np.abs(z - 600.0).mean(), rel=1e-5)
+    # part_lr set the depth's rate to the base rate (PART_LR: 0.005 of it).
+    rates = {g["name"]: g["initial_lr"] for g in a["optimizer"]["param_groups"]}
+    assert rates["translation_z"] == rates["backbone"] == pytest.approx(1e-3)
     assert (tmp_path / "a" / "curves.png").stat().st_size > 1000
 
 
@@ -278,6 +288,9 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\ninput_size = 8\n', "input_size"),
     ('[train]\ndata = "x"\nshift = -2\n', "shift"),
     ('[train]\ndata = "x"\ngain = 1.5\n', "gain"),
+    ('[train]\ndata = "x"\npart_lr = { nose = 1.0 }\n', "unknown part"),
+    ('[train]\ndata = "x"\npart_lr = { translation_z = -1.0 }\n', "part_lr"),
+    ('[train]\ndata = "x"\npart_lr = { translation_z = "fast" }\n', "part_lr"),
 ])
 def test_bad_configs(tmp_path, text, message):
     p = tmp_path / "c.toml"
