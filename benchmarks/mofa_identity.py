@@ -1,15 +1,18 @@
 """What of the identity a MoFA encoder predicts, mode by mode, and what of it the metric sees.
 
     python benchmarks/mofa_identity.py [--checkpoint CHECKPOINT ...] [--images 80]
-                                       [--data benchmarks/results/mofa/val]
+                                       [--data benchmarks/results/mofa/val] [--tag TAG]
 
 For the first `--modes` identity modes: how far one prior standard deviation of the mode moves
 the face over the evaluated area, before and after the similarity alignment of the geometric
 error (a mode the alignment removes, such as overall size, costs the metric nothing); and per
 checkpoint, the correlation between the predicted and the true coefficient over the images and
 the slope of the prediction on the truth (1: the mode is predicted in full, 0: the prediction
-does not follow it), plus the RMS of the predicted and of the true coefficients. Writes
-results/mofa_identity_<model>[_raster].json and prints the table.
+does not follow it), plus the RMS of the predicted and of the true coefficients; and how the
+size of the face in the image is explained: the correlation of the predicted with the true depth
+(the translation's Z) and of mode 0's prediction error (mode 0 is mostly overall size) with the
+true depth (near 1: the encoder explains a nearer face by a larger one). Writes
+results/mofa_identity_<model>[_raster][_TAG].json and prints the table.
 """
 
 from __future__ import annotations
@@ -22,14 +25,19 @@ import numpy as np
 
 
 def predictions(encoder, lay, corpus, n: int):
-    """(predicted, true) identity coefficients (n, n_id) of the first n corpus images."""
+    """(predicted, true) identity coefficients (n, n_id) and (predicted, true) depths (n,) of
+    the first n corpus images."""
     from mi_face.nets.evaluate import predicted_batches
 
-    P, T = [], []
+    P, T, zp, zt = [], [], [], []
     for b, X, _ in predicted_batches(encoder, corpus, n):
-        P += [lay.split(x).alpha for x in X]
-        T += [lay.split(c.astype(np.float64)).alpha for c in b["codes"]]
-    return np.array(P), np.array(T)
+        pred = [lay.split(x) for x in X]
+        true = [lay.split(c.astype(np.float64)) for c in b["codes"]]
+        P += [c.alpha for c in pred]
+        T += [c.alpha for c in true]
+        zp += [c.translation[2] for c in pred]
+        zt += [c.translation[2] for c in true]
+    return np.array(P), np.array(T), np.array(zp), np.array(zt)
 
 
 def main() -> int:
@@ -39,6 +47,7 @@ def main() -> int:
     ap.add_argument("--data", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=80)
     ap.add_argument("--modes", type=int, default=8)
+    ap.add_argument("--tag", default="", help="appended to the JSON's name (keeps other results)")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
 
@@ -54,8 +63,10 @@ def main() -> int:
     for path in args.checkpoint:
         encoder, model, _, cfg = load_encoder(path)
         lay = model.layout()
-        P, T = predictions(encoder, lay, corpus, n)
+        P, T, zp, zt = predictions(encoder, lay, corpus, n)
         runs[Path(cfg.out).name] = {
+            "depth_correlation": float(np.corrcoef(zp, zt)[0, 1]),
+            "mode0_error_depth_correlation": float(np.corrcoef(P[:, 0] - T[:, 0], zt)[0, 1]),
             "correlation": [float(np.corrcoef(P[:, k], T[:, k])[0, 1]) for k in range(P.shape[1])],
             "slope": [float(np.polyfit(T[:, k], P[:, k], 1)[0]) for k in range(P.shape[1])],
             "predicted_rms": float(np.sqrt(np.mean(P ** 2))),
@@ -74,7 +85,8 @@ def main() -> int:
     result = {"model": model.name, "data": str(args.data), "images": n, "modes": modes,
               "runs": runs}
     raster = "_raster" if corpus.manifest.get("renderer") == "raster" else ""
-    atomic_write_text(args.output / f"mofa_identity_{corpus.manifest['model']}{raster}.json",
+    tag = f"_{args.tag}" if args.tag else ""
+    atomic_write_text(args.output / f"mofa_identity_{corpus.manifest['model']}{raster}{tag}.json",
                       json.dumps(result, indent=1))
     names = list(runs)
     print(f"\n{model.name}, {n} images of {args.data}; per run: correlation / slope\n")
@@ -89,6 +101,10 @@ def main() -> int:
     k_rest = slice(args.modes, None)
     print(f"| modes >= {args.modes} (mean correlation) | | | " + " | ".join(
         f"{np.mean(runs[r]['correlation'][k_rest]):.2f}" for r in names) + " |")
+    for key, label in (("depth_correlation", "predicted vs true depth (correlation)"),
+                       ("mode0_error_depth_correlation",
+                        "mode 0's error vs true depth (correlation)")):
+        print(f"| {label} | | | " + " | ".join(f"{runs[r][key]:.2f}" for r in names) + " |")
     print("| RMS predicted / true | | | " + " | ".join(
         f"{runs[r]['predicted_rms']:.2f} / {runs[r]['true_rms']:.2f}" for r in names) + " |")
     return 0
