@@ -137,7 +137,10 @@ def main() -> int:
               # From the step log, so that a resumed (or already finished) run reports the
               # time its steps took, not the time of the last call.
               "training_seconds": sum(json.loads(line)["seconds"] for line in
-                                      (out / args.run / "log.jsonl").read_text().splitlines())}
+                                      (out / args.run / "log.jsonl").read_text().splitlines()),
+              # The learning curve on the validation images, as training logged it.
+              "validation": [json.loads(line) for line in
+                             (out / args.run / "val.jsonl").read_text().splitlines()]}
     atomic_write_text(out.parent / f"mofa_{args.model}_{args.run}.json",
                       json.dumps(result, indent=1))
     print("\n| | geometric (mm) | photometric | landmarks (px) | inference |")

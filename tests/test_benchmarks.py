@@ -37,3 +37,21 @@ def test_missing_input_is_one_line(tmp_path, script, args):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"{script}: error: "), r.stderr
     assert str(missing) in lines[0]
+
+
+def test_mofa_synthetic_runs_the_experiment_end_to_end(tmp_path):
+    # The smallest experiment: corpora of 4 + 2 images, 2 steps, then the results JSON with
+    # the settings, the scores before and after and the validation curve.
+    import json
+
+    r = _run("mofa_synthetic.py", "--model", "builtin", "--train", 4, "--val", 2, "--steps", 2,
+             "--size", 64, "--spp", 4, "--workers", 1, "--width", 8, "--part-lr",
+             "translation_z", 1, "-o", tmp_path / "mofa", "--run", "tiny")
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads((tmp_path / "mofa_builtin_tiny.json").read_text())
+    assert res["part_lr"] == {"translation_z": 1.0} and res["steps"] == 2
+    assert res["validation"][-1]["step"] == 2
+    for key in ("before", "after", "after_training_images"):
+        assert res[key]["images"] == 2 and res[key]["depth_mm"] >= 0
+    r = _run("mofa_synthetic.py", "--part-lr", "translation_z", "fast", "-o", tmp_path)
+    assert r.returncode == 2 and "MULTIPLIER must be a number" in r.stderr
