@@ -5,9 +5,9 @@ alignment), split into what the identity and the expression cost (the error of t
 identity under the true expression, and of the true identity under the predicted expression,
 each next to its do-nothing baseline: the mean identity, the neutral expression), photometric
 error (mean RGB L2 in [0, 1] between the image and the raster of the prediction over the true
-face mask), landmark error (px, visible landmarks), depth error (mm, the distance of the
-face's translation from the camera; the alignment of the geometric error hides it, as a face
-larger and farther away looks the same), and the encoder's inference time per image; next to
+face mask), landmark error (px, visible landmarks), depth error (mm, between the predicted and
+the true translation along the optical axis; the alignment of the geometric error hides it, as a
+larger face farther away looks the same), and the encoder's inference time per image; next to
 the mean-face baseline under the same alignment (for the depth, the mean code's distance).
 For blendshape models also the share of predicted weights at 0 next to the true codes' share
 (a head whose weights all sit at 0 predicts no expression).

@@ -95,8 +95,8 @@ class TrainConfig:
         if bad:
             raise ConfigError(f"config: unknown part(s) in part_lr: {', '.join(sorted(bad))}; "
                               f"the parts are {', '.join(PART_LR)}")
-        if not all(isinstance(v, (int, float)) and np.isfinite(v) and v >= 0
-                   for v in self.part_lr.values()):
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+                   and v >= 0 for v in self.part_lr.values()):
             raise ConfigError("config: part_lr multipliers must be finite numbers >= 0")
         names = {f.name for f in dataclasses.fields(LossWeights)}
         bad = (set(self.weights) | set(self.weight_schedule)) - names

@@ -291,6 +291,13 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\npart_lr = { nose = 1.0 }\n', "unknown part"),
     ('[train]\ndata = "x"\npart_lr = { translation_z = -1.0 }\n', "part_lr"),
     ('[train]\ndata = "x"\npart_lr = { translation_z = "fast" }\n', "part_lr"),
+    ('[train]\ndata = "x"\npart_lr = { translation_z = true }\n', "part_lr"),
+    ('[train]\ndata = "x"\npart_lr = 3\n', "part_lr must be dict, not int"),
+    ('[train]\ndata = "x"\nweight_schedule = 3\n', "weight_schedule must be dict"),
+    ('[train]\ndata = "x"\nsteps = "many"\n', "steps must be int, not str"),
+    ('[train]\ndata = "x"\nsteps = true\n', "steps must be int, not bool"),
+    ('[train]\ndata = 3\n', "data must be str or list"),
+    ('[train]\ndata = "x"\nmirror = 1\n', "mirror must be bool"),
 ])
 def test_bad_configs(tmp_path, text, message):
     p = tmp_path / "c.toml"
