@@ -30,6 +30,7 @@ from ..fileio import atomic_path, atomic_write_text
 from ..losses import LossWeights
 from .augment import augment
 from .config import load_config
+from .encoders import PART_LR
 
 
 @dataclass
@@ -82,21 +83,17 @@ class TrainConfig:
         if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1 or self.grid < 1:
             raise ConfigError("config: batch_size, steps, checkpoint_every and grid must be "
                               ">= 1")
-        w = self.supervised_identity
-        if not (isinstance(w, (int, float)) and np.isfinite(w) and w >= 0):
+        if not _is_weight(self.supervised_identity):
             raise ConfigError("config: supervised_identity must be a finite weight >= 0")
         if self.shift < 0 or not 0 <= self.gain < 1:
             raise ConfigError("config: shift must be >= 0 and gain in [0, 1)")
         if self.input_size < 0 or 0 < self.input_size < 32:
             raise ConfigError("config: input_size must be 0 (the corpus size) or >= 32")
-        from .encoders import PART_LR
-
         bad = set(self.part_lr) - set(PART_LR)
         if bad:
             raise ConfigError(f"config: unknown part(s) in part_lr: {', '.join(sorted(bad))}; "
                               f"the parts are {', '.join(PART_LR)}")
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
-                   and v >= 0 for v in self.part_lr.values()):
+        if not all(_is_weight(v) for v in self.part_lr.values()):
             raise ConfigError("config: part_lr multipliers must be finite numbers >= 0")
         names = {f.name for f in dataclasses.fields(LossWeights)}
         bad = (set(self.weights) | set(self.weight_schedule)) - names
@@ -106,6 +103,12 @@ class TrainConfig:
             if not _is_schedule(stages):
                 raise ConfigError(f"config: weight_schedule.{name} must be [[step, value], ...] "
                                   "with steps >= 0 in increasing order and finite values")
+
+
+def _is_weight(v) -> bool:
+    """A finite number >= 0 (not a bool, which Python counts as an int)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v)) \
+        and v >= 0
 
 
 def _is_schedule(stages) -> bool:
