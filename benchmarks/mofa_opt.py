@@ -2,7 +2,7 @@
 at least as good as Opt from landmarks, in a fraction of its time").
 
     python benchmarks/mofa_opt.py [--checkpoint benchmarks/results/mofa_ict_encoder_run_xz64k.pt]
-                                  [--val benchmarks/results/mofa/val] [--images 20]
+                                  [--val benchmarks/results/mofa/val] [--images 20] [--tag TAG]
 
 On the first `--images` images of a held-out corpus (path traced, with their exact 2D
 landmarks), one after another in one process: the encoder alone; the encoder's prediction as
@@ -14,7 +14,7 @@ no pose search) alone and followed by Opt at 2 and 5 iterations (`fit --init CHE
 scores (geometric error after similarity alignment, split into the identity's and the
 expression's part as `mi-face eval` splits it, photometric error over the true mask, landmark
 error) next to the mean-face baseline; time per image is the median (the first image also
-compiles). Writes results/mofa_opt_<model>.json and prints the table.
+compiles). Writes results/mofa_opt_<model>[_TAG].json and prints the table.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ def main() -> int:
     ap.add_argument("--val", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=20)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
+    ap.add_argument("--tag", default="", help="appended to the JSON's name (keeps other results)")
     args = ap.parse_args()
 
     import torch
@@ -110,7 +111,8 @@ def main() -> int:
                          "seconds": float(np.median([r["seconds"] for r in rows[name]]))}
     result = {"model": model.name, "checkpoint": str(args.checkpoint), "images": n,
               "summary": summary, "rows": rows}
-    atomic_write_text(args.output / f"mofa_opt_{corpus.manifest['model']}.json",
+    tag = f"_{args.tag}" if args.tag else ""
+    atomic_write_text(args.output / f"mofa_opt_{corpus.manifest['model']}{tag}.json",
                       json.dumps(result, indent=1))
     print(f"\n{model.name}, {n} held-out images of {args.val}\n")
     print("| start, method | geometric (mm) | removed vs mean face | identity (mm) | "
