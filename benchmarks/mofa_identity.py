@@ -2,6 +2,7 @@
 
     python benchmarks/mofa_identity.py [--checkpoint CHECKPOINT ...] [--images 80]
                                        [--data benchmarks/results/mofa/val] [--tag TAG]
+                                       [--scales 1 1.25 1.5 2] [--swap 8 20 40]
 
 For the first `--modes` identity modes: how far one prior standard deviation of the mode moves
 the face over the evaluated area, before and after the similarity alignment of the geometric
@@ -11,7 +12,11 @@ the slope of the prediction on the truth (1: the mode is predicted in full, 0: t
 does not follow it), plus the RMS of the predicted and of the true coefficients; and how the
 size of the face in the image is explained: the correlation of the predicted with the true depth
 (the translation's Z) and of mode 0's prediction error (mode 0 is mostly overall size) with the
-true depth (near 1: the encoder explains a nearer face by a larger one). Writes
+true depth (near 1: the encoder explains a nearer face by a larger one); and whether the
+prediction's shrinkage (slopes below 1) costs the metric: the identity error (the predicted
+identity under the true expression, as `mi-face eval` splits it) with the predicted identity
+scaled by each of `--scales`, and with the true coefficients of the first K modes swapped in for
+each K of `--swap` (how much of the identity error the modes beyond K carry). Writes
 results/mofa_identity_<model>[_raster][_TAG].json and prints the table.
 """
 
@@ -25,11 +30,11 @@ import numpy as np
 
 
 def predictions(encoder, lay, corpus, n: int):
-    """(predicted, true) identity coefficients (n, n_id) and (predicted, true) depths (n,) of
-    the first n corpus images."""
+    """(predicted, true) identity coefficients (n, n_id), (predicted, true) depths (n,) and
+    the true expressions (n, n_exp) of the first n corpus images."""
     from mi_face.nets.evaluate import predicted_batches
 
-    P, T, zp, zt = [], [], [], []
+    P, T, zp, zt, D = [], [], [], [], []
     for b, X, _ in predicted_batches(encoder, corpus, n):
         pred = [lay.split(x) for x in X]
         true = [lay.split(c.astype(np.float64)) for c in b["codes"]]
@@ -37,7 +42,24 @@ def predictions(encoder, lay, corpus, n: int):
         T += [c.alpha for c in true]
         zp += [c.translation[2] for c in pred]
         zt += [c.translation[2] for c in true]
-    return np.array(P), np.array(T), np.array(zp), np.array(zt)
+        D += [c.delta for c in true]
+    return np.array(P), np.array(T), np.array(zp), np.array(zt), np.array(D)
+
+
+def identity_error(model, A, T, D) -> float:
+    """Mean identity error (mm) of the identities A under the true expressions D against the
+    true identities T."""
+    from mi_face.fitting.benchmark import geometric_error
+
+    return float(np.mean([geometric_error(model, model.shape(a, d), model.shape(t, d))
+                          for a, t, d in zip(A, T, D, strict=True)]))
+
+
+def with_true_modes(P, T, k: int):
+    """The predicted identities P with the true coefficients of the first k modes."""
+    A = P.copy()
+    A[:, :k] = T[:, :k]
+    return A
 
 
 def main() -> int:
@@ -47,6 +69,10 @@ def main() -> int:
     ap.add_argument("--data", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=80)
     ap.add_argument("--modes", type=int, default=8)
+    ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 1.25, 1.5, 2.0],
+                    help="factors on the predicted identity for the scaled identity errors")
+    ap.add_argument("--swap", type=int, nargs="+", default=[8, 20, 40],
+                    help="numbers of leading modes whose true coefficients are swapped in")
     ap.add_argument("--tag", default="", help="appended to the JSON's name (keeps other results)")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
@@ -63,14 +89,18 @@ def main() -> int:
     for path in args.checkpoint:
         encoder, model, _, cfg = load_encoder(path)
         lay = model.layout()
-        P, T, zp, zt = predictions(encoder, lay, corpus, n)
+        P, T, zp, zt, D = predictions(encoder, lay, corpus, n)
         runs[Path(cfg.out).name] = {
             "depth_correlation": float(np.corrcoef(zp, zt)[0, 1]),
             "mode0_error_depth_correlation": float(np.corrcoef(P[:, 0] - T[:, 0], zt)[0, 1]),
             "correlation": [float(np.corrcoef(P[:, k], T[:, k])[0, 1]) for k in range(P.shape[1])],
             "slope": [float(np.polyfit(T[:, k], P[:, k], 1)[0]) for k in range(P.shape[1])],
             "predicted_rms": float(np.sqrt(np.mean(P ** 2))),
-            "true_rms": float(np.sqrt(np.mean(T ** 2)))}
+            "true_rms": float(np.sqrt(np.mean(T ** 2))),
+            "scaled_identity_mm": {str(s): identity_error(model, s * P, T, D)
+                                   for s in args.scales},
+            "true_modes_identity_mm": {str(k): identity_error(model, with_true_modes(P, T, k),
+                                                              T, D) for k in args.swap}}
     n_id, n_exp = model.n_id, model.n_exp
     face = model.regions.get("face", np.ones(model.n_vertices, bool))
     V0 = model.shape(np.zeros(n_id), np.zeros(n_exp))
@@ -107,6 +137,13 @@ def main() -> int:
         print(f"| {label} | | | " + " | ".join(f"{runs[r][key]:.2f}" for r in names) + " |")
     print("| RMS predicted / true | | | " + " | ".join(
         f"{runs[r]['predicted_rms']:.2f} / {runs[r]['true_rms']:.2f}" for r in names) + " |")
+    print(f"| identity error (mm), predicted identity x {' / '.join(map(str, args.scales))} | | | "
+          + " | ".join(" / ".join(f"{v:.2f}" for v in runs[r]["scaled_identity_mm"].values())
+                       for r in names) + " |")
+    print(f"| identity error (mm), true modes 0-{' / '.join(str(k - 1) for k in args.swap)} "
+          "swapped in | | | " + " | ".join(" / ".join(
+              f"{v:.2f}" for v in runs[r]["true_modes_identity_mm"].values()) for r in names)
+          + " |")
     return 0
 
 
