@@ -76,6 +76,8 @@ def main() -> int:
     ap.add_argument("--tag", default="", help="appended to the JSON's name (keeps other results)")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
+    if min(args.swap) < 1:
+        ap.error("--swap: the numbers of leading modes must be at least 1")
 
     from mi_face.data.corpus import Corpus
     from mi_face.fileio import atomic_write_text

@@ -55,3 +55,15 @@ def test_mofa_synthetic_runs_the_experiment_end_to_end(tmp_path):
         assert res[key]["images"] == 2 and res[key]["depth_mm"] >= 0
     r = _run("mofa_synthetic.py", "--part-lr", "translation_z", "fast", "-o", tmp_path)
     assert r.returncode == 2 and "MULTIPLIER must be a number" in r.stderr
+
+    # The identity diagnostic on the same run: at scale 1 its identity error is the one
+    # `mi-face eval` reports, and with every mode's true coefficient swapped in it is zero.
+    r = _run("mofa_identity.py", "--checkpoint", tmp_path / "mofa" / "tiny" / "checkpoint.pt",
+             "--data", tmp_path / "mofa" / "val", "--images", 2, "--swap", 1, 100000,
+             "-o", tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ident = json.loads((tmp_path / "mofa_identity_builtin.json").read_text())["runs"]["tiny"]
+    assert ident["scaled_identity_mm"]["1.0"] == pytest.approx(res["after"]["identity_mm"])
+    assert ident["true_modes_identity_mm"]["100000"] == pytest.approx(0.0, abs=1e-6)
+    r = _run("mofa_identity.py", "--swap", 0, "-o", tmp_path)
+    assert r.returncode == 2 and "--swap" in r.stderr
