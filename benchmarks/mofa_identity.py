@@ -65,7 +65,7 @@ def with_true_modes(P, T, k: int):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, nargs="+",
-                    default=[Path("benchmarks/results/mofa_ict_encoder_run_xz96k.pt")])
+                    default=[Path("benchmarks/results/mofa_ict_encoder_run_xz128k.pt")])
     ap.add_argument("--data", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=80)
     ap.add_argument("--modes", type=int, default=8)

@@ -1,7 +1,7 @@
 """MoFA + Opt against Opt from landmarks on held-out synthetic images (issue: "encoder + Opt is
 at least as good as Opt from landmarks, in a fraction of its time").
 
-    python benchmarks/mofa_opt.py [--checkpoint benchmarks/results/mofa_ict_encoder_run_xz96k.pt]
+    python benchmarks/mofa_opt.py [--checkpoint benchmarks/results/mofa_ict_encoder_run_xz128k.pt]
                                   [--val benchmarks/results/mofa/val] [--images 20] [--tag TAG]
 
 On the first `--images` images of a held-out corpus (path traced, with their exact 2D
@@ -30,7 +30,7 @@ import numpy as np
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path,
-                    default=Path("benchmarks/results/mofa_ict_encoder_run_xz96k.pt"))
+                    default=Path("benchmarks/results/mofa_ict_encoder_run_xz128k.pt"))
     ap.add_argument("--val", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=20)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))

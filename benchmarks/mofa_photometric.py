@@ -53,7 +53,7 @@ def swapped_errors(model, camera, corpus, encoder, n: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, nargs="+",
-                    default=[Path("benchmarks/results/mofa_ict_encoder_run_xz96k.pt")])
+                    default=[Path("benchmarks/results/mofa_ict_encoder_run_xz128k.pt")])
     ap.add_argument("--data", type=Path, default=Path("benchmarks/results/mofa/val"))
     ap.add_argument("--images", type=int, default=40)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))

@@ -340,7 +340,7 @@ def test_distributed_data_parallel_two_processes(corpus, tmp_path):
     assert state["step"] == 3
 
 
-@pytest.mark.parametrize("run", ["run_y", "run_xz96k"])
+@pytest.mark.parametrize("run", ["run_y", "run_xz128k"])
 def test_the_committed_ict_encoders_load_and_predict(ict_npz, run):
     """The encoders the README and the MoFA diagnostics point at load from the tree alone."""
     from mi_face.nets.train import load_encoder
@@ -348,7 +348,7 @@ def test_the_committed_ict_encoders_load_and_predict(ict_npz, run):
     path = ROOT / "benchmarks" / "results" / f"mofa_ict_encoder_{run}.pt"
     encoder, model, camera, cfg = load_encoder(path)
     assert (camera.width, camera.height) == (240, 240)
-    assert cfg.part_lr == ({"translation_z": 1.0} if run == "run_xz96k" else {})
+    assert cfg.part_lr == ({"translation_z": 1.0} if run == "run_xz128k" else {})
     with torch.no_grad():
         code = encoder(torch.full((2, 3, 240, 240), 0.5))
     assert code.shape == (2, model.layout().size)
