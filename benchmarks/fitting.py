@@ -3,7 +3,7 @@
     python benchmarks/fitting.py [--model builtin ict] [--cases 10] [--spp 256]
                                  [-o benchmarks/results]
 
-Path-traced cases with known truth (`mi_face.fitting.synthetic`), fitted from the mean face
+Path-traced cases with known truth (`mi_face.data.synthetic`), fitted from the mean face
 with exact and with noisy (2 px) landmarks; geometric, photometric and landmark errors and time
 per image after each stage, next to the mean-face baseline. Writes fit_<model>.json and prints
 the table.

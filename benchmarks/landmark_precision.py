@@ -38,8 +38,8 @@ def main() -> int:
     from mi_face.camera import Camera
     from mi_face.data.corpus import Corpus
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting.benchmark import geometric_error, landmark_error
     from mi_face.fitting.landmark_init import fit_landmarks
+    from mi_face.metrics import geometric_error, landmark_error
     from mi_face.model.importers import load_model
     from mi_face.nets.evaluate import geometry_parts, mean_face_errors
 

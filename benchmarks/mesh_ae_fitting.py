@@ -1,5 +1,5 @@
 """A mesh-AE decoder as the shape model of fitting, against the linear model, on the synthetic
-fitting cases (path traced, `mi_face.fitting.synthetic`).
+fitting cases (path traced, `mi_face.data.synthetic`).
 
     python benchmarks/mesh_ae_fitting.py [--cases 8] [--iterations 200] [--epochs 30]
                                          [--latent 64] [-o DIR]
@@ -42,11 +42,10 @@ def main() -> int:
     import torch
 
     from mi_face.camera import Camera
+    from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting.benchmark import geometric_error, landmark_error, photometric_error
-    from mi_face.fitting.gauss_newton import Observation
-    from mi_face.fitting.pipeline import FitSettings, fit
-    from mi_face.fitting.synthetic import make_case
+    from mi_face.fitting import FitSettings, Fitter, Observation
+    from mi_face.metrics import geometric_error, landmark_error, photometric_error
     from mi_face.model.builtin import builtin_model
     from mi_face.nets.mesh.data import generate
     from mi_face.nets.mesh.fit import AEShapeModel, fit_ae
@@ -64,7 +63,7 @@ def main() -> int:
                            epochs=args.epochs), resume=True)
     ae_metrics = json.loads((folder / "metrics.json").read_text())
     shape = AEShapeModel(folder / "checkpoint.pt", model)
-    face = np.flatnonzero(model.regions["face"])
+    face = model.face_vertices
 
     def full(V_face):
         V = model.mean_shape.astype(np.float64).copy()
@@ -74,6 +73,7 @@ def main() -> int:
     root = shared_data_dir()
     envmaps = sorted((root / "envmaps").glob("*.hdr")) if root else []
     camera = Camera.from_fov(args.size, args.size, 25)
+    fitter = Fitter(model, camera)
     rng = np.random.default_rng(7)
     rows = []
     for i in range(args.cases):
@@ -88,7 +88,7 @@ def main() -> int:
                     "seconds": seconds}
 
         row = {"case": i, "light": case.light}
-        gn = fit(model, camera, [obs], FitSettings(stages=("landmarks", "opt")),
+        gn = fitter.fit([obs], FitSettings(stages=("landmarks", "opt")),
                  progress=lambda m: None)
         x_lm, V_lm = gn.snapshots["landmarks"][0][0], gn.snapshots["landmarks"][1][0]
         sec = {e["stage"]: e["seconds"] for e in gn.log}
@@ -97,7 +97,7 @@ def main() -> int:
         row["linear: landmarks"] = score(x_lm, V_lm, sec["landmarks"])
         row["linear: Opt (GN)"] = score(gn.snapshots["opt"][0][0], gn.snapshots["opt"][1][0],
                                         sec["opt"])
-        ad = fit(model, camera, [obs], FitSettings(stages=("landmarks", "opt"),
+        ad = fitter.fit([obs], FitSettings(stages=("landmarks", "opt"),
                                                     optimizer="adam",
                                                     adam_iterations=args.iterations),
                  progress=lambda m: None)

@@ -49,7 +49,7 @@ def predictions(encoder, lay, corpus, n: int):
 def identity_error(model, A, T, D) -> float:
     """Mean identity error (mm) of the identities A under the true expressions D against the
     true identities T."""
-    from mi_face.fitting.benchmark import geometric_error
+    from mi_face.metrics import geometric_error
 
     return float(np.mean([geometric_error(model, model.shape(a, d), model.shape(t, d))
                           for a, t, d in zip(A, T, D, strict=True)]))
@@ -81,7 +81,7 @@ def main() -> int:
 
     from mi_face.data.corpus import Corpus
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting.benchmark import geometric_error
+    from mi_face.metrics import geometric_error
     from mi_face.nets.train import load_encoder
 
     corpus = Corpus(args.data)
@@ -104,7 +104,7 @@ def main() -> int:
             "true_modes_identity_mm": {str(k): identity_error(model, with_true_modes(P, T, k),
                                                               T, D) for k in args.swap}}
     n_id, n_exp = model.n_id, model.n_exp
-    face = model.regions.get("face", np.ones(model.n_vertices, bool))
+    face = model.face_mask
     V0 = model.shape(np.zeros(n_id), np.zeros(n_exp))
     modes = []
     for k in range(min(args.modes, n_id)):

@@ -41,13 +41,13 @@ def main() -> int:
 
     from mi_face.data.corpus import Corpus
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting.benchmark import geometric_error, landmark_error, photometric_error
-    from mi_face.fitting.gauss_newton import Observation
-    from mi_face.fitting.pipeline import FitSettings, fit
+    from mi_face.fitting import FitSettings, Fitter, Observation
+    from mi_face.metrics import geometric_error, landmark_error, photometric_error
     from mi_face.nets.evaluate import geometry_parts, mean_face_errors
     from mi_face.nets.train import load_encoder
 
     encoder, model, camera, _ = load_encoder(args.checkpoint)
+    fitter = Fitter(model, camera)
     lay = model.layout()
     corpus = Corpus(args.val)
     n = min(args.images, len(corpus))
@@ -79,7 +79,7 @@ def main() -> int:
                 x, seconds = x_enc[0], encoder_s
             else:
                 init = x_enc if name.startswith("encoder") else None
-                r = fit(model, camera, [Observation(image, pts, conf.copy())],
+                r = fitter.fit([Observation(image, pts, conf.copy())],
                         settings, init=init, progress=lambda m: None)
                 x = r.x[0]
                 seconds = r.log[-1]["seconds"] + (encoder_s if init is not None else 0.0)

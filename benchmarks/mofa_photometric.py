@@ -34,7 +34,7 @@ SWAPS = {  # row -> the parts of the true code swapped into the prediction
 
 def swapped_errors(model, camera, corpus, encoder, n: int) -> dict:
     """Row -> mean photometric error over the first n images."""
-    from mi_face.fitting.benchmark import photometric_error
+    from mi_face.metrics import photometric_error
     from mi_face.nets.evaluate import predicted_batches
 
     lay = model.layout()

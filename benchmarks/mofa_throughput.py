@@ -73,7 +73,7 @@ def main() -> int:
                 times["encoder"].append((t2 - t1) + (t4 - t3))
         med = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
         step = sum(med.values())
-        n = len(decoder.candidates) if not samples else samples
+        n = len(decoder.sampler.candidates) if not samples else samples
         rows.append({"samples": samples or "all", "vertices": n, "grid": grid,
                      "input_px": input_size or corpus.manifest["size"],
                      **{f"{k}_ms": v for k, v in med.items()},

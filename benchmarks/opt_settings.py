@@ -2,7 +2,7 @@
 
     python benchmarks/opt_settings.py [--model ict] [--cases 6] [--spp 64]
 
-Each setting fits the same path-traced cases (HDR light, `mi_face.fitting.synthetic`) from their
+Each setting fits the same path-traced cases (HDR light, `mi_face.data.synthetic`) from their
 exact landmarks through the landmark stage and Opt, and reports the geometric error after each
 (mm, after similarity alignment, mean over the cases) and Opt's median time. Settings: the
 defaults (w_land 1, 5 full steps, 2000 sampled vertices), a 10x / 30x / 100x landmark weight,
@@ -34,11 +34,10 @@ def main() -> int:
     args = ap.parse_args()
 
     from mi_face.camera import Camera
+    from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting.benchmark import geometric_error
-    from mi_face.fitting.gauss_newton import Observation
-    from mi_face.fitting.pipeline import FitSettings, fit
-    from mi_face.fitting.synthetic import make_case
+    from mi_face.fitting import FitSettings, Fitter, Observation
+    from mi_face.metrics import geometric_error
     from mi_face.model.importers import load_model
     from mi_face.resources import shared_data_dir
 
@@ -46,6 +45,7 @@ def main() -> int:
     envmaps = sorted((data / "envmaps").glob("*.hdr")) if data else []
     model = load_model(args.model)
     camera = Camera.from_fov(240, 240, 25)
+    fitter = Fitter(model, camera)
     rng = np.random.default_rng(0)
     cases = [make_case(model, camera, rng, envmaps, spp=args.spp) for _ in range(args.cases)]
     mean = model.mean_shape.astype(np.float64)
@@ -58,7 +58,7 @@ def main() -> int:
         geo = {"mean face": [], "landmarks": [], "opt": []}
         seconds = []
         for case in cases:
-            r = fit(model, camera, [Observation(case.image, case.landmarks,
+            r = fitter.fit([Observation(case.image, case.landmarks,
                                                 case.confidence.copy())], settings,
                     progress=lambda m: None)
             geo["mean face"].append(geometric_error(model, mean, case.vertices))

@@ -22,9 +22,8 @@ from image_formation import median_ms  # benchmarks/ is the script's folder
 
 
 def step_row(model, camera, case, samples: int, repeats: int) -> dict:
-    from mi_face.fitting.gauss_newton import STAGES, GaussNewton, Observation
+    from mi_face.fitting import STAGES, FitSettings, Fitter, GaussNewton, Observation
     from mi_face.fitting.landmark_init import fit_landmarks
-    from mi_face.fitting.pipeline import FitSettings, fit
     from mi_face.losses import image_tensor
 
     lay, s = model.layout(), model.layout().slices()
@@ -34,20 +33,20 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
     free = np.concatenate([np.arange(s[p].start, s[p].stop) for p in STAGES["all"]])
     target = image_tensor(case.image)
     gn = GaussNewton(model, camera, samples=samples)
-    ids = gn.vertex_ids(obs)
-    F, J = gn.linearise(x, obs, target, ids, free)
+    lanes = gn.lanes(obs)
+    F, J = gn.linearise(x, target, lanes, free)
     geometric = sum(s["alpha"].start <= k < s["delta"].stop
                     or s["rotation"].start <= k < s["translation"].stop for k in free)
     row = {"model": model.name, "vertices": model.n_vertices, "samples": samples,
            "rows": J.shape[0], "columns": J.shape[1], "geometric_columns": int(geometric),
-           "linearise_ms": median_ms(lambda: gn.linearise(x, obs, target, ids, free), repeats),
+           "linearise_ms": median_ms(lambda: gn.linearise(x, target, lanes, free), repeats),
            "normal_equations_ms": median_ms(lambda: (J.T @ J, J.T @ F), repeats),
-           "energy_ms": median_ms(lambda: gn.energy_of(x, obs, target, ids), repeats)}
+           "energy_ms": median_ms(lambda: gn.energy_of(x, target, lanes), repeats)}
     settings = FitSettings(stages=("landmarks", "opt"), samples=samples)
-    opt = []
+    opt, fitter = [], Fitter(model, camera)
     for _ in range(4):  # the first one warms up
-        r = fit(model, camera, [Observation(case.image, case.landmarks, case.confidence.copy())],
-                settings, progress=lambda m: None)
+        r = fitter.fit([Observation(case.image, case.landmarks, case.confidence.copy())],
+                       settings, progress=lambda m: None)
         opt.append(next(e["seconds"] for e in r.log if e["stage"] == "opt"))
     row["opt_ms"] = 1e3 * float(np.median(opt[1:]))
     return row
@@ -62,8 +61,8 @@ def main() -> int:
     args = ap.parse_args()
 
     from mi_face.camera import Camera
+    from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting.synthetic import make_case
     from mi_face.model.importers import load_model
 
     camera = Camera.from_fov(240, 240, 25)

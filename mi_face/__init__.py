@@ -4,15 +4,9 @@ The face-model layer (numpy) imports no renderer; the integrators initialise Dr.
 use (`mi_face.backend`).
 """
 
-import os as _os
-
-# Before torch (if ever imported) loads OpenMP: idle workers must sleep, not spin against
-# Dr.Jit's thread pool (see mi_face.nets.threads).
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-from .camera import Camera  # noqa: E402
-from .code import Code, CodeLayout  # noqa: E402
-from .errors import (  # noqa: E402
+from .camera import Camera
+from .code import Code, CodeLayout
+from .errors import (
     BackendError,
     CodeError,
     ConfigError,
@@ -21,9 +15,9 @@ from .errors import (  # noqa: E402
     MiFaceError,
     ModelFileError,
 )
-from .model.builtin import builtin_model  # noqa: E402
-from .model.face_model import FaceModel  # noqa: E402
-from .model.importers import import_model, load_model  # noqa: E402
+from .model.builtin import builtin_model
+from .model.face_model import FaceModel
+from .model.importers import import_model, load_model
 
 __version__ = "0.1.0"
 

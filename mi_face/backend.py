@@ -225,6 +225,49 @@ class BackendState:
 _STATE: BackendState | None = None
 
 
+@dataclass(frozen=True)
+class Settings:
+    """The environment variables mi_face reads (README, Backend), read once, here; the rest of
+    the package takes these values as arguments."""
+
+    variant: str | None  # MI_FACE_VARIANT: llvm_ad_rgb | cuda_ad_rgb (None: choose)
+    threads: int | None  # MI_FACE_THREADS: Dr.Jit's pool (None: all cores)
+    torch_threads: int | None  # MI_FACE_TORCH_THREADS: torch's (None: all cores)
+    blas_threads: int  # MI_FACE_BLAS_THREADS: numpy/scipy BLAS once Dr.Jit runs (default 1)
+    freeze: bool  # MI_FACE_FREEZE=1: record the fused energy's kernels with dr.freeze
+
+
+MAX_THREADS = 1024
+_SETTINGS: Settings | None = None
+
+
+def _thread_count(name: str, default: int | None) -> int | None:
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return default
+    try:
+        n = int(raw)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= MAX_THREADS:
+        raise BackendError(f"{name}={raw!r} must be a whole number of threads from 1 to "
+                           f"{MAX_THREADS} (unset it for the default)")
+    return n
+
+
+def settings() -> Settings:
+    """The settings of this process (read from the environment on the first call)."""
+    global _SETTINGS
+    if _SETTINGS is None:
+        _SETTINGS = Settings(
+            variant=os.environ.get("MI_FACE_VARIANT") or None,
+            threads=_thread_count("MI_FACE_THREADS", None),
+            torch_threads=_thread_count("MI_FACE_TORCH_THREADS", None),
+            blas_threads=_thread_count("MI_FACE_BLAS_THREADS", 1),
+            freeze=os.environ.get("MI_FACE_FREEZE", "0") == "1")
+    return _SETTINGS
+
+
 def _cuda_usable(dr) -> bool:
     try:
         return bool(dr.has_backend(dr.JitBackend.CUDA))
@@ -237,6 +280,9 @@ def init() -> BackendState:
     global _STATE
     if _STATE is not None:
         return _STATE
+    config = settings()
+    # Before torch (if mi_face imports it later) loads OpenMP: its idle workers must sleep,
+    # not spin against Dr.Jit's pool. `mi_face.nets` initialises the backend before torch.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     if "drjit" in sys.modules:
         # Someone imported Dr.Jit first: we can no longer choose the library, only check it.
@@ -251,7 +297,7 @@ def init() -> BackendState:
     import drjit as dr
     import mitsuba as mi
 
-    variant = _requested_variant or os.environ.get("MI_FACE_VARIANT")
+    variant = _requested_variant or config.variant
     if variant is None:
         variant = "cuda_ad_rgb" if _cuda_usable(dr) else "llvm_ad_rgb"
     if variant not in VARIANTS:
@@ -263,28 +309,23 @@ def init() -> BackendState:
     if variant.startswith("llvm") and llvm is None:
         llvm = LLVMLibrary(_loaded_llvm() or "?", None, "already loaded")
 
-    threads = os.environ.get("MI_FACE_THREADS")
-    if threads:
-        try:
-            dr.set_thread_count(int(threads))
-        except ValueError:
-            raise BackendError(f"MI_FACE_THREADS={threads!r} is not an integer") from None
-    _limit_numpy_blas()
+    if config.threads is not None:
+        dr.set_thread_count(config.threads)
+    _limit_numpy_blas(config.blas_threads)
     _STATE = BackendState(variant=variant, llvm=llvm, threads=dr.thread_count())
     return _STATE
 
 
-def _limit_numpy_blas() -> None:
+def _limit_numpy_blas(n: int) -> None:
     """numpy's OpenBLAS workers spin after each call and stall Dr.Jit's thread pool (a 250 x
     250 Cholesky took 40 ms instead of 1 ms beside it). Once Dr.Jit runs, numpy/scipy linear
-    algebra is therefore limited to MI_FACE_BLAS_THREADS threads (default 1); mi_face's large
-    products run in torch, whose OpenMP workers sleep (OMP_WAIT_POLICY=PASSIVE)."""
-    n = os.environ.get("MI_FACE_BLAS_THREADS", "1")
+    algebra is therefore limited to n threads (MI_FACE_BLAS_THREADS, default 1); mi_face's
+    large products run in torch, whose OpenMP workers sleep (OMP_WAIT_POLICY=PASSIVE)."""
     try:
         from threadpoolctl import threadpool_limits
 
-        threadpool_limits(limits=int(n), user_api="blas")
-    except (ImportError, ValueError):
+        threadpool_limits(limits=n, user_api="blas")
+    except ImportError:
         pass
 
 

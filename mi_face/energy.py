@@ -8,29 +8,84 @@ beta), the per-vertex part (normals, pose, projection, shading, bilinear lookup,
 and its adjoint) is differentiated with respect to V, R and the per-image parameters only
 (optionally as a `dr.freeze`-recorded sequence of kernels, see `Energy.__init__`), and the
 gradient is assembled by the chain rule, dE/dx = dE/dx|direct + (dE/dV) E^T +
-(dE/dR) E_r^T. Both paths give the same numbers (tests/test_energy.py).
+(dE/dR) E_r^T. Both paths give the same numbers (tests/test_energy.py); both evaluate the
+one weighted sum `losses.energy`.
+
+`LaneSampler` decides which vertices an evaluation visits, for every caller of the energy
+(Opt, Adam, the dr.wrap decoder, the mesh-AE fit): a fresh random subset of the face area per
+image (thesis eq. 4.13-4.14), then the landmark vertices, whose lanes the landmark term reads.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .backend import dr, mi
+from .backend import dr, mi, settings
 from .camera import Camera
 from .integrators.device_model import DeviceModel
-from .integrators.point import PointRender, shade_points
-from .losses import LossWeights, image_tensor, photometric, regulariser
+from .integrators.point import PointRender, sample_vertices, shade_points
+from .losses import LandmarkTargets, LossWeights, energy, image_tensor
+
+
+@dataclass(frozen=True)
+class Lanes:
+    """One evaluation's lanes: `vertex_ids` (B, S) per image, the landmark vertices last, and
+    the landmark term's targets on those lanes (None without landmarks)."""
+
+    vertex_ids: np.ndarray
+    landmark_targets: LandmarkTargets | None
+
+
+class LaneSampler:
+    """Draws the vertices of each evaluation: `samples` random candidates per image (all of
+    them when `samples` is None or not smaller), followed by the landmark vertices."""
+
+    def __init__(self, candidates: np.ndarray, samples: int | None = None, seed=0):
+        self.candidates = np.asarray(candidates, dtype=np.int64)
+        self.samples = samples
+        self.reseed(seed)
+
+    def reseed(self, seed) -> None:
+        """Restart the random stream at `seed` (anything `np.random.default_rng` takes)."""
+        self.rng = np.random.default_rng(seed)
+
+    def draw(self, batch: int, landmark_vertices: np.ndarray | None = None,
+             landmarks_uv: np.ndarray | None = None,
+             confidence: np.ndarray | None = None) -> Lanes:
+        """Lanes for `batch` images; `landmark_vertices` (J,) model vertex per landmark (-1
+        where unused) shared by the batch, `landmarks_uv` (B, J, 2) px and `confidence`
+        (B, J) their targets."""
+        if self.samples is None or self.samples >= len(self.candidates):
+            ids = np.broadcast_to(self.candidates, (batch, len(self.candidates)))
+        else:
+            ids = sample_vertices(self.candidates, batch, self.samples, self.rng)
+        if landmark_vertices is None or landmarks_uv is None or confidence is None:
+            return Lanes(ids, None)
+        lv = np.asarray(landmark_vertices)
+        used = lv >= 0
+        J = int(used.sum())
+        if J == 0:
+            return Lanes(ids, None)
+        ids = np.concatenate([ids, np.broadcast_to(lv[used], (batch, J))], 1)
+        S = ids.shape[1]
+        lanes = np.arange(batch)[:, None] * S + (S - J) + np.arange(J)
+        uv = np.asarray(landmarks_uv, np.float32).reshape(batch, -1, 2)[:, used]
+        conf = np.asarray(confidence, np.float32).reshape(batch, -1)[:, used]
+        return Lanes(ids, LandmarkTargets.from_arrays(uv, conf, lanes))
 
 
 class Energy:
     """E(x) = w_photo E_photo + w_reg E_reg (+ w_land E_land) for a batch of codes, per camera.
 
-    `value_and_grad(X, target, vertex_ids, landmark_terms)` takes numpy codes X (B, size) and
-    returns (energy (B,), gradient (B, size)), both numpy float32/float64.
+    `value_and_grad(X, target, vertex_ids, landmark_targets)` takes numpy codes X (B, size)
+    and returns (energy (B,), gradient (B, size)), both numpy float32/float64. `freeze`
+    records the kernels with `dr.freeze` (default: `backend.settings().freeze`).
     """
 
     def __init__(self, model, camera: Camera, weights: LossWeights | None = None,
-                 device_model: DeviceModel | None = None):
+                 device_model: DeviceModel | None = None, freeze: bool | None = None):
         import torch
 
         self.model, self.camera, self.w = model, camera, weights or LossWeights()
@@ -47,9 +102,7 @@ class Energy:
         # a 9.4k-vertex fwd+bwd), but in drjit 1.5 a replay aborted the process now and then
         # (a C++ abort, no message) once other renders had run in the same process. It is
         # therefore opt-in: MI_FACE_FREEZE=1.
-        import os
-
-        self.frozen = os.environ.get("MI_FACE_FREEZE", "0") == "1"
+        self.frozen = settings().freeze if freeze is None else freeze
         self._core = dr.freeze(self._core_impl) if self.frozen else self._core_impl
 
     # The per-vertex part (freezable): every Dr.Jit array is an argument, the ints are the
@@ -64,22 +117,18 @@ class Energy:
         render = PointRender(**out, vertex_ids=None, batch=B, per_image=S)
         xt = mi.TensorXf(x, shape=(B, self.layout.size))
         img = mi.TensorXf(target, shape=(B, H, W, 3))
-        e = self.w.photo * photometric(render, img, self.w.eps) + \
-            self.w.reg * regulariser(xt, self.layout, self.w)
-        if n_landmarks:
-            u = dr.gather(mi.Point2f, dr.ravel(render.uv), lm_lanes)
-            per = lm_conf * dr.squared_norm(u - lm_uv) / (self.camera.width ** 2)
-            e = e + self.w.land * dr.block_sum(per, n_landmarks)
+        lm = LandmarkTargets(lm_lanes, lm_uv, lm_conf, n_landmarks) if n_landmarks else None
+        e = energy(render, img, self.w, code=(xt, self.layout), landmark_targets=lm)
         dr.backward(dr.sum(e))
         return e, dr.grad(V), dr.grad(R), dr.grad(x)
 
     def value_and_grad(self, X: np.ndarray, target, vertex_ids: np.ndarray | None = None,
-                       landmark_terms: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       landmark_targets: LandmarkTargets | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
         """Energy per image and its gradient with respect to the codes X (B, size).
 
         target: (B, H, W, 3) images (numpy or Dr.Jit tensor); vertex_ids: (B, S) or None for
-        all vertices; landmark_terms: (target_uv (B, J, 2), confidence (B, J), lanes (B, J))
-        as for `losses.landmarks` (lanes index the rendered lanes of the whole batch)."""
+        all vertices; landmark_targets on those lanes (`LaneSampler.draw` makes both)."""
         import torch
 
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float32)
@@ -91,14 +140,9 @@ class Energy:
         S = ids.size // B
         img = target if isinstance(target, mi.TensorXf) else image_tensor(target)
         _, H, W, _ = img.shape
-        if landmark_terms is None:
-            lm = (mi.UInt32(0), mi.Point2f(0, 0), mi.Float(0), 0)
-        else:
-            uv, conf, lanes = (np.asarray(a) for a in landmark_terms)
-            J = lanes.shape[-1]
-            lm = (mi.UInt32(lanes.ravel().astype(np.uint32)),
-                  mi.Point2f(uv.reshape(-1, 2).T.astype(np.float32)),
-                  mi.Float(conf.ravel().astype(np.float32)), J)
+        t = landmark_targets
+        lm = (mi.UInt32(0), mi.Point2f(0, 0), mi.Float(0), 0) if t is None else \
+            (t.lanes, t.uv, t.confidence, t.per_image)
         e, gV, gR, gx = self._core(
             mi.Float(V.reshape(-1).numpy()), mi.Float(R.reshape(-1).numpy()),
             mi.Float(X.ravel()), img.array, mi.UInt32(ids.ravel().astype(np.uint32)),

@@ -1,6 +1,8 @@
-"""The MoFA energy (thesis eq. 4.7-4.11) on point-integrator outputs, in Dr.Jit.
+"""The terms of the MoFA energy (thesis eq. 4.7-4.11) and of Refine (eq. 4.19-4.22) on
+point-integrator outputs, in Dr.Jit, and `energy`: the one weighted sum that every caller
+(Opt, Adam, Refine, the dr.wrap decoder, the mesh-AE fit) evaluates.
 
-    E = w_land E_land + w_photo E_photo + w_reg E_reg
+    E = w_photo E_photo + w_reg E_reg + w_land E_land (+ w_grad E_grad + w_lap E_lap)
 
 - E_photo (eq. 4.8, 4.13): mean over visible (sampled) vertices of the robust l2,1 residual
   ||I(u_i) - c_i||_2 with bilinear sampling of the target image at the projected position;
@@ -9,9 +11,12 @@
 - E_land (eq. 4.9): sum_j c_j ||u_kj - s_j||^2 with confidences c_j; positions are measured
   in units of the image width so the thesis weights apply at any resolution.
 - E_reg (eq. 4.10): sum alpha^2 + w_beta sum beta^2 + w_delta sum delta^2.
+- E_grad, E_lap (eq. 4.21-4.22): Refine's gradient alignment over mesh edges and the
+  Laplacian of its per-vertex displacements.
 - `irls_weights` (eq. 4.11): 1 / ||r_i(x_old)||, turning E_photo into a sum of squares for
-  Gauss-Newton.
+  Gauss-Newton (whose residual rows, `fitting.gauss_newton`, are this energy's square root).
 
+A new term is a function here, a weight in `LossWeights` and one line in `energy`.
 Images are (B, H, W, 3) linear RGB tensors; pixel (i, j) has its centre at (j + .5, i + .5).
 """
 
@@ -28,7 +33,9 @@ from .integrators.point import PointRender
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Thesis defaults (ch. 4.5): w_photo 1.92, w_reg 2.9e-5, w_beta 1.7e-3, w_delta 0.8."""
+    """The weight of every term of `energy`. Defaults: MoFA training (thesis ch. 4.5: w_photo
+    1.92, w_reg 2.9e-5, w_beta 1.7e-3, w_delta 0.8); Opt's are `fitting.OPT_WEIGHTS`, Refine's
+    `fitting.refine.REFINE_WEIGHTS`. Refine's two terms are off (0) unless asked for."""
 
     photo: float = 1.92
     land: float = 1.0
@@ -36,6 +43,44 @@ class LossWeights:
     beta: float = 1.7e-3
     delta: float = 0.8
     eps: float = 1e-4  # smoothing of the l2 norm at zero
+    grad: float = 0.0  # Refine's gradient alignment (eq. 4.21)
+    lap: float = 0.0  # Refine's displacement Laplacian, per mm^2 (eq. 4.22)
+
+
+@dataclass(frozen=True)
+class LandmarkTargets:
+    """Where the landmark term looks: `lanes` (B * J,) are the render's lanes that hold the
+    landmark vertices, `uv` their target positions (px) and `confidence` their weights
+    (0 drops one); J = `per_image` landmarks per image. Built by `energy.LaneSampler`."""
+
+    lanes: mi.UInt32
+    uv: mi.Point2f
+    confidence: mi.Float
+    per_image: int
+
+    @classmethod
+    def from_arrays(cls, uv: np.ndarray, confidence: np.ndarray,
+                    lanes: np.ndarray) -> LandmarkTargets:
+        """From numpy uv (B, J, 2) px, confidence (B, J) and lanes (B, J)."""
+        lanes = np.asarray(lanes)
+        return cls(mi.UInt32(lanes.ravel().astype(np.uint32)),
+                   mi.Point2f(np.asarray(uv, np.float32).reshape(-1, 2).T),
+                   mi.Float(np.asarray(confidence, np.float32).ravel()), lanes.shape[-1])
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(uv (B, J, 2), confidence (B, J), lanes (B, J)) as numpy."""
+        J = self.per_image
+        return (np.array(self.uv).T.reshape(-1, J, 2), np.array(self.confidence).reshape(-1, J),
+                np.array(self.lanes).astype(np.int64).reshape(-1, J))
+
+
+@dataclass(frozen=True)
+class SurfaceTerms:
+    """Refine's unknowns for its two terms: per-vertex displacements (N,) and the mesh edges
+    (i, j) of the face area that the gradient alignment and the Laplacian run over."""
+
+    displacement: mi.Vector3f
+    edges: tuple[mi.UInt32, mi.UInt32]
 
 
 def image_tensor(images: np.ndarray) -> mi.TensorXf:
@@ -118,21 +163,35 @@ def irls_weights(render: PointRender, target: mi.TensorXf, eps: float = 1e-4) ->
     return dr.rcp(dr.sqrt(dr.squared_norm(r) + eps * eps))
 
 
-def landmarks(render: PointRender, target_uv: np.ndarray, confidence: np.ndarray,
-              lanes: np.ndarray, width: float) -> mi.Float:
-    """(B,) sum_j c_j ||u_kj - s_j||^2 in image-width units (eq. 4.9).
+def landmarks(render: PointRender, targets: LandmarkTargets, width: float) -> mi.Float:
+    """(B,) sum_j c_j ||u_kj - s_j||^2 in image-width units (eq. 4.9)."""
+    u = dr.gather(mi.Point2f, render.uv, targets.lanes)
+    per = targets.confidence * dr.squared_norm(u - targets.uv) / (width * width)
+    return dr.block_sum(per, targets.per_image)
 
-    `lanes` (B, J) are the lanes of `render` holding the landmark vertices, `target_uv`
-    (B, J, 2) the detected positions in pixels and `confidence` (B, J) their weights (0 drops a
-    landmark, e.g. one the model does not define).
-    """
-    B, J = np.shape(lanes)
-    li = mi.UInt32(np.asarray(lanes, dtype=np.uint32).ravel())
-    u = dr.gather(mi.Point2f, render.uv, li)
-    s = mi.Point2f(np.asarray(target_uv, dtype=np.float32).reshape(-1, 2).T)
-    c = mi.Float(np.asarray(confidence, dtype=np.float32).ravel())
-    per = c * dr.squared_norm(u - s) / (width * width)
-    return dr.block_sum(per, J)
+
+def gradient_alignment(render: PointRender, target: mi.TensorXf,
+                       edges: tuple[mi.UInt32, mi.UInt32]) -> mi.Float:
+    """(1,) eq. 4.21 over the edges with both ends visible, per visible vertex:
+    ||(c_i - c_j) - (I(u_i) - I(u_j))||^2 (one image)."""
+    ei, ej = edges
+    g = render.color - bilinear(target, render.uv, dr.zeros(mi.UInt32, dr.width(render.uv)))
+    both = dr.gather(mi.Bool, render.visible, ei) & dr.gather(mi.Bool, render.visible, ej)
+    diff = dr.gather(mi.Color3f, dr.ravel(g), ei) - dr.gather(mi.Color3f, dr.ravel(g), ej)
+    n_vis = dr.maximum(dr.sum(dr.select(render.visible, 1.0, 0.0)), 1.0)
+    return dr.sum(dr.select(both, dr.squared_norm(diff), 0.0)) / n_vis
+
+
+def laplacian(displacement: mi.Vector3f, edges: tuple[mi.UInt32, mi.UInt32]) -> mi.Float:
+    """(1,) eq. 4.22: 1/N sum_i ||sum_j (d_i - d_j)||^2 with uniform one-ring weights."""
+    ei, ej = edges
+    N = dr.width(displacement)
+    di = dr.gather(mi.Vector3f, dr.ravel(displacement), ei)
+    dj = dr.gather(mi.Vector3f, dr.ravel(displacement), ej)
+    lap = dr.zeros(mi.Vector3f, N)
+    dr.scatter_add(lap, di - dj, ei)
+    dr.scatter_add(lap, dj - di, ej)
+    return dr.sum(dr.squared_norm(lap)) / N
 
 
 def regulariser(x: mi.TensorXf, layout: CodeLayout, w: LossWeights = LossWeights()) -> mi.Float:
@@ -152,10 +211,27 @@ def regulariser(x: mi.TensorXf, layout: CodeLayout, w: LossWeights = LossWeights
     return sumsq(s["alpha"]) + w.beta * sumsq(s["beta"]) + w.delta * sumsq(s["delta"])
 
 
+def energy(render: PointRender, target: mi.TensorXf, w: LossWeights = LossWeights(), *,
+           code: tuple[mi.TensorXf, CodeLayout] | None = None,
+           landmark_targets: LandmarkTargets | None = None,
+           surface: SurfaceTerms | None = None, off_frame: bool = False) -> mi.Float:
+    """(B,) the energy of the rendered batch: the one weighted sum of the terms above.
+
+    `code` (x (B, size), layout) adds the prior, `landmark_targets` the landmark term,
+    `surface` Refine's two terms; `off_frame` is `photometric`'s (training)."""
+    e = w.photo * photometric(render, target, w.eps, off_frame=off_frame)
+    if code is not None:
+        e = e + w.reg * regulariser(code[0], code[1], w)
+    if landmark_targets is not None and w.land:
+        e = e + w.land * landmarks(render, landmark_targets, target.shape[2])
+    if surface is not None:
+        e = e + w.grad * gradient_alignment(render, target, surface.edges) + \
+            w.lap * laplacian(surface.displacement, surface.edges)
+    return e
+
+
 def total(render: PointRender, x: mi.TensorXf, layout: CodeLayout, target: mi.TensorXf,
-          w: LossWeights = LossWeights(), landmark_terms: tuple | None = None) -> mi.Float:
-    """Scalar energy (eq. 4.7) summed over the batch."""
-    e = w.photo * photometric(render, target, w.eps) + w.reg * regulariser(x, layout, w)
-    if landmark_terms is not None and w.land:
-        e = e + w.land * landmarks(render, *landmark_terms)
-    return dr.sum(e)
+          w: LossWeights = LossWeights(),
+          landmark_targets: LandmarkTargets | None = None) -> mi.Float:
+    """Scalar MoFA energy (eq. 4.7) of the code batch x, summed over the batch."""
+    return dr.sum(energy(render, target, w, code=(x, layout), landmark_targets=landmark_targets))

@@ -66,3 +66,25 @@ def test_set_variant_validates():
 def test_threads_and_wait_policy():
     assert backend.init().threads >= 1
     assert os.environ.get("OMP_WAIT_POLICY") == "PASSIVE"
+
+
+@pytest.mark.parametrize("name, value", [("MI_FACE_THREADS", "-1"),
+                                         ("MI_FACE_THREADS", "100000"),
+                                         ("MI_FACE_TORCH_THREADS", "-1"),
+                                         ("MI_FACE_BLAS_THREADS", "many")])
+def test_bad_thread_counts_are_one_line_not_a_traceback(name, value):
+    r = subprocess.run([sys.executable, "-m", "mi_face.cli", "doctor"], capture_output=True,
+                       text=True, env={**os.environ, name: value}, timeout=120)
+    assert r.returncode == 3, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and f"{name}={value!r}" in r.stdout + r.stderr
+
+
+def test_settings_are_read_once():
+    """Environment variables are read in backend.settings(), once: a later change of the
+    environment does not reach a running process."""
+    first = backend.settings()
+    os.environ["MI_FACE_FREEZE"] = "0" if first.freeze else "1"
+    try:
+        assert backend.settings() is first
+    finally:
+        os.environ.pop("MI_FACE_FREEZE")

@@ -154,7 +154,7 @@ def fit_inputs(tmp_path_factory, builtin):
     from mi_face.camera import Camera
     from mi_face.data.images import write_exr, write_png
     from mi_face.data.landmarks2d import write_pts
-    from mi_face.fitting.synthetic import make_case
+    from mi_face.data.synthetic import make_case
 
     d = tmp_path_factory.mktemp("fit")
     case = make_case(builtin, Camera.from_fov(96, 96, 25), np.random.default_rng(2), spp=16)

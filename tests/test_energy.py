@@ -7,7 +7,7 @@ from mi_face.backend import dr
 from mi_face.camera import Camera
 from mi_face.energy import Energy
 from mi_face.integrators.point import PointIntegrator, code_tensor, sample_vertices
-from mi_face.losses import LossWeights, image_tensor, total
+from mi_face.losses import LandmarkTargets, LossWeights, image_tensor, total
 
 from .integrators.test_point import random_codes
 
@@ -18,7 +18,7 @@ def composable(model, X, target, ids, lm, w):
     layout = model.layout()
     x = code_tensor(layout, X, requires_grad=True)
     r = PointIntegrator(model).render(x, CAM, ids)
-    e = total(r, x, layout, image_tensor(target), w, landmark_terms=lm)
+    e = total(r, x, layout, image_tensor(target), w, landmark_targets=lm)
     dr.backward(e)
     return float(e[0]), np.array(dr.grad(x))
 
@@ -35,9 +35,10 @@ def test_matches_the_composable_path(small, sampled):
     conf = rng.uniform(0.5, 1, (2, 5))
     w = LossWeights(land=0.3)
     energy = Energy(small, CAM, w)
+    lm = LandmarkTargets.from_arrays(uv, conf, lanes)
     for _ in range(3):  # the first call records, later calls replay the frozen kernels
-        e, g = energy.value_and_grad(X, target, ids, (uv, conf, lanes))
-    e_ref, g_ref = composable(small, X, target, ids, (uv, conf, lanes, 64), w)
+        e, g = energy.value_and_grad(X, target, ids, lm)
+    e_ref, g_ref = composable(small, X, target, ids, lm, w)
     assert e.sum() == pytest.approx(e_ref, rel=1e-5)
     assert np.allclose(g, g_ref, rtol=1e-3, atol=1e-4 * np.abs(g_ref).max())
 

@@ -83,5 +83,6 @@ def test_landmark_term(small):
     target = uv[small.landmarks][None] + 2.0  # 2 px off in u and v
     conf = np.ones((1, 68))
     conf[0, :17] = 0.0
-    e = float(losses.landmarks(r, target, conf, lanes, CAM.width)[0])
+    targets = losses.LandmarkTargets.from_arrays(target, conf, lanes)
+    e = float(losses.landmarks(r, targets, CAM.width)[0])
     assert e == pytest.approx(51 * 8.0 / 64**2, rel=1e-4)

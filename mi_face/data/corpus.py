@@ -1,6 +1,6 @@
 """A synthetic training corpus: path-traced faces with ground-truth codes, landmarks and masks.
 
-Each image is a `fitting.synthetic` case (random face from the prior, pose, real or random SH
+Each image is a `data.synthetic` case (random face from the prior, pose, real or random SH
 light, random background). `renderer="raster"` renders the faces with mi_face's own image
 formation instead (the SH-Lambertian raster reference under the SH of the light), as the
 thesis' synthetic experiment does: a corpus without the model error of the simplification,
@@ -28,7 +28,7 @@ from ..errors import ConfigError
 from ..fileio import atomic_path, atomic_write_text
 
 FORMAT = "mi_face.corpus"
-RENDERERS = ("path", "raster")  # the `fitting.synthetic.make_case` kinds a corpus renders with
+RENDERERS = ("path", "raster")  # the `data.synthetic.make_case` kinds a corpus renders with
 
 
 def shard_path(root: Path, k: int) -> Path:
@@ -38,9 +38,9 @@ def shard_path(root: Path, k: int) -> Path:
 def _render_shard(args) -> int:
     root, k, n, model_spec, size, spp, seed, use_envmaps, renderer = args
     from ..camera import Camera
-    from ..fitting.synthetic import make_case
     from ..model.importers import load_model
     from ..resources import shared_data_dir
+    from .synthetic import make_case
 
     model = load_model(model_spec)
     camera = Camera.from_fov(size, size, 25)

@@ -1,9 +1,11 @@
 """Fitting a face model to images: landmark initialisation, Opt (Gauss-Newton or Adam) and
-Refine (per-vertex displacements); see `pipeline.fit`."""
+Refine (per-vertex displacements); see `pipeline.Fitter`."""
 
-from .gauss_newton import OPT_WEIGHTS, GaussNewton, Observation
-from .pipeline import FitResult, FitSettings, fit, write_outputs
-from .refine import RefineSettings, refine
+from .gauss_newton import GaussNewton
+from .pipeline import FitResult, FitSettings, Fitter, fit, write_outputs
+from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult
+from .refine import REFINE_WEIGHTS, RefineSettings, refine
 
-__all__ = ["OPT_WEIGHTS", "FitResult", "FitSettings", "GaussNewton", "Observation",
-           "RefineSettings", "fit", "refine", "write_outputs"]
+__all__ = ["OPT_WEIGHTS", "REFINE_WEIGHTS", "STAGES", "FitResult", "FitSettings", "Fitter",
+           "GaussNewton", "Observation", "OptResult", "RefineSettings", "fit", "refine",
+           "write_outputs"]

@@ -12,10 +12,9 @@ import time
 import numpy as np
 
 from ..camera import Camera
-from ..energy import Energy
-from ..integrators.point import sample_vertices
+from ..energy import Energy, LaneSampler
 from ..losses import LossWeights, image_tensor
-from .gauss_newton import OPT_WEIGHTS, STAGES, Observation, OptResult
+from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, landmark_vertices_of
 
 LEARNING_RATES = {"alpha": 0.03, "delta": 0.02, "beta": 0.03, "rotation": 0.003,
                   "translation": 0.5, "gamma": 0.01}
@@ -28,28 +27,20 @@ def adam(model, camera: Camera, x0: np.ndarray, obs: Observation, iterations: in
     lay = model.layout()
     s = lay.slices()
     energy = Energy(model, camera, weights)
-    rng = np.random.default_rng(seed)
+    sampler = LaneSampler(model.face_vertices, samples, seed)
     lr = np.zeros(lay.size)
     for p in STAGES[stage]:
         lr[s[p]] = LEARNING_RATES[p]
-    face = np.flatnonzero(model.regions.get("face", np.ones(model.n_vertices, bool)))
     target = image_tensor(obs.image)
     x = np.asarray(x0, dtype=np.float64).copy()
     m1, m2 = np.zeros_like(x), np.zeros_like(x)
     b1, b2, eps = 0.9, 0.999, 1e-8
     out = OptResult(x=x)
-    lm_ids = obs.landmark_vertices[obs.landmark_vertices >= 0] \
-        if obs.landmark_vertices is not None else np.zeros(0, int)
+    landmarks = () if not (obs.has_landmarks and weights.land) else \
+        (landmark_vertices_of(model, obs), obs.landmarks[None], obs.confidence[None])
     for it in range(iterations):
-        ids = face if samples is None or samples >= len(face) else \
-            sample_vertices(face, 1, samples, rng)[0]
-        ids = np.concatenate([ids, lm_ids])
-        terms = None
-        if len(lm_ids) and weights.land:
-            used = obs.landmark_vertices >= 0
-            lanes = np.arange(len(ids) - len(lm_ids), len(ids))
-            terms = (obs.landmarks[used][None], obs.confidence[used][None], lanes[None])
-        e, g = energy.value_and_grad(x[None], target, ids[None], terms)
+        lanes = sampler.draw(1, *landmarks)
+        e, g = energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets)
         g = np.nan_to_num(g[0].astype(np.float64))
         m1 = b1 * m1 + (1 - b1) * g
         m2 = b2 * m2 + (1 - b2) * g * g

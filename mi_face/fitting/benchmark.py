@@ -1,14 +1,11 @@
 """The synthetic fitting benchmark (`mi-face bench fit`, benchmarks/fitting.py).
 
-For each case of `synthetic.make_case` the pipeline is run from the mean face with exact and
+For each case of `data.synthetic.make_case` the pipeline is run from the mean face with exact and
 with noisy (2 px) landmarks, and after each stage the fit is scored:
 
-- geometric error: per-vertex distance (mm) over the face area after a similarity alignment
-  of the fitted to the true shape, mean and std over the cases;
-- photometric error: mean RGB L2 distance (linear [0, 1]) between the input and the raster
-  of the fit over the true face mask (pixels the fit does not cover count as black);
-- landmark error: mean 2D distance (px) of the projected landmark vertices to the exact
-  landmarks, over the visible ones;
+- geometric error (`metrics.geometric_error`), mean and std over the cases;
+- photometric error (`metrics.photometric_error`) over the true face mask;
+- landmark error (`metrics.landmark_error`) to the exact landmarks;
 - time per image of each stage (the median over the cases: the first also compiles).
 Every row comes with the do-nothing baseline: the mean face, neutral, under the same alignment.
 """
@@ -22,28 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import Camera
+from ..data.synthetic import make_case
 from ..fileio import atomic_write_text
-from ..geometry import align
-from .gauss_newton import Observation
-from .pipeline import FitSettings, fit, rendered
-from .synthetic import make_case
-
-
-def geometric_error(model, V: np.ndarray, truth: np.ndarray) -> float:
-    face = model.regions.get("face", np.ones(model.n_vertices, bool))
-    return float(np.linalg.norm(align(V[face], truth[face]) - truth[face], axis=1).mean())
-
-
-def photometric_error(model, camera, x, V, image: np.ndarray, mask: np.ndarray) -> float:
-    img = rendered(model, camera, x, V, "raster")
-    return float(np.linalg.norm(img - image, axis=-1)[mask].mean())
-
-
-def landmark_error(model, camera, x, V, landmarks: np.ndarray, confidence: np.ndarray) -> float:
-    c = model.layout().split(x)
-    used = confidence > 0
-    uv = camera.project_posed(V[model.landmarks[used]], c.rotation, c.translation)
-    return float(np.linalg.norm(uv - landmarks[used], axis=1).mean())
+from ..metrics import geometric_error, landmark_error, photometric_error
+from .pipeline import FitSettings, Fitter
+from .problem import Observation
 
 
 def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), seed: int = 0,
@@ -55,6 +35,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
     settings = settings or FitSettings()
     camera = Camera.from_fov(size, size, 25)
     rng = np.random.default_rng(seed)
+    fitter = Fitter(model, camera)
     rows = []
     for i in range(n_cases):
         t0 = time.perf_counter()
@@ -63,8 +44,8 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
         mean = model.mean_shape.astype(np.float64)
         base = {"geometric_mm": geometric_error(model, mean, case.vertices)}
         for variant, pts in (("exact", case.landmarks), ("noisy", case.noisy_landmarks)):
-            r = fit(model, camera, [Observation(case.image, pts, case.confidence.copy())],
-                    settings, progress=lambda m: None)
+            r = fitter.fit([Observation(case.image, pts, case.confidence.copy())], settings,
+                           progress=lambda m: None)
             scores = {}
             for name, (X, Vs) in r.snapshots.items():
                 x, V = X[0], Vs[0]

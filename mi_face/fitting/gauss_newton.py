@@ -23,50 +23,16 @@ are then dense BLAS products and the damped normal equations
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from ..backend import dr, mi
 from ..camera import Camera
-from ..energy import Energy
-from ..integrators.point import PointIntegrator, code_tensor, sample_vertices, shade_points
+from ..energy import Energy, Lanes, LaneSampler
+from ..integrators.point import PointIntegrator, code_tensor, shade_points
 from ..losses import LossWeights, bilinear, image_tensor
-
-# Thesis ch. 4.8 (w_photo 0.44, w_reg 0.01, w_beta 0.11, w_delta 0.01), with w_reg divided by
-# 255: the thesis' colours are 8-bit values, ours linear [0, 1], and the l2,1 photometric term
-# scales linearly with the colour unit. Landmarks are in image-width units (losses.py).
-OPT_WEIGHTS = LossWeights(photo=0.44, land=1.0, reg=0.01 / 255.0, beta=0.11, delta=0.01)
-
-STAGES = {"pose": ("rotation", "translation", "gamma"),
-          "all": ("alpha", "delta", "beta", "rotation", "translation", "gamma")}
-
-
-@dataclass
-class Observation:
-    """One image to fit: linear RGB (H, W, 3), optional landmarks (68, 2) px + confidences."""
-
-    image: np.ndarray
-    landmarks: np.ndarray | None = None
-    confidence: np.ndarray | None = None
-    landmark_vertices: np.ndarray | None = None  # (68,) model vertex per landmark, -1 unused
-
-
-@dataclass
-class StepLog:
-    energy: float
-    lam: float
-    accepted: bool
-    seconds: float
-
-
-@dataclass
-class OptResult:
-    x: np.ndarray
-    energies: list = field(default_factory=list)
-    steps: list = field(default_factory=list)
-    seconds: float = 0.0
+from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_vertices_of
 
 
 class GaussNewton:
@@ -78,37 +44,23 @@ class GaussNewton:
         self.integ = PointIntegrator(model)
         self.energy = Energy(model, camera, weights, device_model=self.integ.dm)
         self.layout = model.layout()
-        self.samples = samples
-        self.rng = np.random.default_rng(seed)
-        self._candidates = np.flatnonzero(model.regions.get(
-            "face", np.ones(model.n_vertices, bool)))
+        self.sampler = LaneSampler(model.face_vertices, samples, seed)
 
     # -- pieces ----------------------------------------------------------------------------
-    def vertex_ids(self, obs: Observation) -> np.ndarray:
-        """This iteration's vertices: a fresh sample of the face area plus the landmarks'."""
-        if self.samples is None or self.samples >= len(self._candidates):
-            ids = self._candidates
-        else:
-            ids = sample_vertices(self._candidates, 1, self.samples, self.rng)[0]
-        if obs.landmark_vertices is not None:
-            ids = np.concatenate([ids, obs.landmark_vertices[obs.landmark_vertices >= 0]])
-        return ids
+    def lanes(self, obs: Observation) -> Lanes:
+        """This iteration's lanes: a fresh sample of the face area plus the landmarks'."""
+        if not self.w.land or not obs.has_landmarks:
+            return self.sampler.draw(1)
+        return self.sampler.draw(1, landmark_vertices_of(self.model, obs), obs.landmarks[None],
+                                 obs.confidence[None])
 
-    def landmark_terms(self, obs: Observation, ids: np.ndarray):
-        if obs.landmarks is None or obs.landmark_vertices is None or not self.w.land:
-            return None
-        used = obs.landmark_vertices >= 0
-        n_lm = int(used.sum())
-        lanes = np.arange(len(ids) - n_lm, len(ids))
-        return (obs.landmarks[used][None], obs.confidence[used][None], lanes[None])
-
-    def energy_of(self, x: np.ndarray, obs: Observation, target, ids) -> float:
-        e, _ = self.energy.value_and_grad(x[None], target, ids[None],
-                                          self.landmark_terms(obs, ids))
+    def energy_of(self, x: np.ndarray, target, lanes: Lanes) -> float:
+        e, _ = self.energy.value_and_grad(x[None], target, lanes.vertex_ids,
+                                          lanes.landmark_targets)
         return float(e[0])
 
-    def linearise(self, x: np.ndarray, obs: Observation, target: mi.TensorXf,
-                  ids: np.ndarray, free: np.ndarray, prior_parts=("alpha", "delta", "beta"),
+    def linearise(self, x: np.ndarray, target: mi.TensorXf, lanes: Lanes, free: np.ndarray,
+                  prior_parts=("alpha", "delta", "beta"),
                   irls_scale: np.ndarray | None = None):
         """(F (M,), J (M, P)) at x: residuals and their exact Jacobian over the free entries.
 
@@ -118,8 +70,7 @@ class GaussNewton:
         its basis row (no basis product is recomputed).
         `irls_scale` (S,) replaces the IRLS row scaling of x (for finite-difference checks);
         the scaling used is stored in `self.last_scale`."""
-        import torch
-
+        ids = lanes.vertex_ids[0]
         lay, s, S = self.layout, self.layout.slices(), len(ids)
         N, dm = self.model.n_vertices, self.integ.dm
         r0 = self.integ.render(code_tensor(lay, x), self.camera, ids[None])
@@ -131,8 +82,8 @@ class GaussNewton:
         scale = np.where(vis0, np.sqrt(self.w.photo / n_vis / (2 * C)), 0.0) \
             if irls_scale is None else irls_scale
         self.last_scale = scale
-        lm = self.landmark_terms(obs, ids)
-        J_lm = 0 if lm is None else len(lm[1][0])
+        lm = None if lanes.landmark_targets is None else lanes.landmark_targets.arrays()
+        J_lm = 0 if lm is None else lm[1].shape[1]
         M_photo = 3 * S
         J = np.zeros((M_photo + 2 * J_lm, len(free)))
         F = [(scale[:, None] * d0).T.ravel()]
@@ -164,9 +115,9 @@ class GaussNewton:
         if geo:
             self._geometric_columns(x, target, ids, geo, scale, lm, J, col, S)
         if lm is not None:
-            uv_t, conf, lanes = lm
+            uv_t, conf, lm_lanes = lm
             wl = np.sqrt(self.w.land * conf[0]) / self.camera.width
-            u0 = np.array(r0.uv).T[lanes[0]]
+            u0 = np.array(r0.uv).T[lm_lanes[0]]
             for c in range(2):
                 F.append(wl * (u0[:, c] - uv_t[0][:, c]))
         # Prior rows on the free shape / albedo / expression entries.
@@ -177,7 +128,6 @@ class GaussNewton:
         pf = prior[free]
         keep = pf > 0
         F.append(pf[keep] * x[free][keep])
-        del torch
         return np.concatenate(F), np.concatenate([J, np.diag(pf)[keep]], 0)
 
     def _geometric_columns(self, x, target, ids, geo, scale, lm, J, col, S):
@@ -266,18 +216,18 @@ class GaussNewton:
         X = np.stack([self._project(x) for x in X])
         out = OptResult(x=X)
 
-        def total(Xc, ids_all) -> float:
-            return sum(self.energy_of(Xc[b], obs[b], targets[b], ids_all[b]) for b in range(B))
+        def total(Xc, lanes) -> float:
+            return sum(self.energy_of(Xc[b], targets[b], lanes[b]) for b in range(B))
 
-        ids_all = [self.vertex_ids(o) for o in obs]
-        e = total(X, ids_all)
+        lanes = [self.lanes(o) for o in obs]
+        e = total(X, lanes)
         out.energies.append(e)
         for it in range(iterations):
             ts = time.perf_counter()
             rows_F, blocks = [], []
             for b in range(B):
                 prior = [p for p in ("alpha", "delta", "beta") if p in own or b == 0]
-                F, J = self.linearise(X[b], obs[b], targets[b], ids_all[b], free, prior)
+                F, J = self.linearise(X[b], targets[b], lanes[b], free, prior)
                 rows_F.append(F)
                 blocks.append(J)
             # Global unknowns: shared entries once, then each image's own entries.
@@ -301,7 +251,7 @@ class GaussNewton:
                     trial[b, sh] += step[:n_sh]
                     trial[b, ow] += step[n_sh + b * n_ow: n_sh + (b + 1) * n_ow]
                     trial[b] = self._project(trial[b])
-                e_new = total(trial, ids_all)
+                e_new = total(trial, lanes)
                 if np.isfinite(e_new) and e_new < e:
                     X, e, accepted = trial, e_new, True
                     lam = max(lam / 10, 1e-7)
@@ -314,8 +264,8 @@ class GaussNewton:
                          f"{'' if accepted else ' (no decrease)'}")
             if not accepted:
                 break
-            ids_all = [self.vertex_ids(o) for o in obs]  # fresh samples for the next step
-            e = total(X, ids_all)
+            lanes = [self.lanes(o) for o in obs]  # fresh samples for the next step
+            e = total(X, lanes)
         out.x = X[0] if single else X
         out.seconds = time.perf_counter() - t0
         return out

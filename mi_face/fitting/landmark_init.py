@@ -25,6 +25,7 @@ from scipy.optimize import least_squares
 
 from ..camera import Camera, pose_to_camera
 from ..errors import LandmarkError
+from .problem import model_landmark_vertices
 
 N_CONTOUR = 17
 # A warm start whose fit leaves a reprojection RMS above this share of the landmarks' spread
@@ -56,6 +57,16 @@ def slide_contour(model, camera: Camera, V: np.ndarray, rotation, translation,
     return out
 
 
+def contour_landmark_vertices(model, camera: Camera, code, pts: np.ndarray,
+                              confidence: np.ndarray) -> np.ndarray:
+    """(68,) landmark vertices for the detections `pts` at the pose and shape of `code`: the
+    model's where the confidence is positive (else -1), the jaw slid as in the landmark
+    stage. What Opt uses when no landmark stage ran before it."""
+    vertices = model_landmark_vertices(model, confidence)
+    V = model.shape(code.alpha, code.delta)
+    return slide_contour(model, camera, V, code.rotation, code.translation, pts, vertices)
+
+
 def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
                   sigma_px: float = 2.0, iterations: int = 3, shape: bool = True,
                   code=None, warm: bool = False) -> LandmarkFit:
@@ -68,7 +79,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         raise ValueError("a warm start needs the code to start from")
     start = copy.deepcopy(code) if warm else None  # for the cold fallback
     code = code or layout.default()
-    vertices = np.where(confidence > 0, model.landmarks, -1)
+    vertices = model_landmark_vertices(model, confidence)
     used = vertices >= 0
     if used.sum() < 6:
         raise LandmarkError(f"only {int(used.sum())} usable landmarks (the model defines "

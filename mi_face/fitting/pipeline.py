@@ -1,9 +1,16 @@
 """The fitting pipeline: landmarks -> Opt (pose, then all) -> Refine, and its outputs.
 
-`fit` runs the stages on one or several images of one person (identity and albedo shared
-between images, expression, pose and light per image) and returns the codes, the final
-vertices and a per-stage log; `write_outputs` writes what `mi-face fit` promises (meshes, code
-JSON, point and raster renders, an overlay on the input, fit.json), each file atomically.
+`Fitter(model, camera).fit(observations, settings)` runs the stages on one or several images
+of one person (identity and albedo shared between images, expression, pose and light per
+image) and returns the codes, the final vertices, the landmark vertices and a per-stage log;
+a Fitter keeps its Gauss-Newton solvers (device arrays, compiled kernels) for the next call,
+so a batch of images pays for them once. `fit(...)` is the one-call form. The caller's
+observations are never modified. `write_outputs` writes what `mi-face fit` promises (meshes,
+code JSON, point and raster renders, an overlay on the input, fit.json), each file atomically.
+
+Opt always uses the observations' landmarks when they have them: after the landmark stage with
+its slid contour, without it (an encoder's start, `--stages opt`) with the model's landmark
+vertices, the jaw slid at the starting pose.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import ConfigError, LandmarkError
 from ..losses import LossWeights
-from .gauss_newton import OPT_WEIGHTS, GaussNewton, Observation
+from .problem import OPT_WEIGHTS, Observation
 from .refine import RefineSettings, refine
 
 STAGE_NAMES = ("landmarks", "opt", "refine")
@@ -46,6 +53,9 @@ class FitSettings:
             raise ConfigError(f"optimizer must be 'gn' or 'adam', got {self.optimizer!r}")
         if self.opt_iterations < 0 or self.pose_iterations < 0:
             raise ConfigError("iteration counts must be >= 0")
+        if self.samples is not None and self.samples < 1:
+            raise ConfigError(f"the vertex samples must be at least 1 (or all), got "
+                              f"{self.samples}")
         if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
                               f"{self.sigma_px}")
@@ -56,7 +66,7 @@ class FitResult:
     x: np.ndarray  # (B, size) final codes
     vertices: list  # per image (N, 3) model-frame vertices (refined when Refine ran)
     log: list = field(default_factory=list)  # per stage: name, energy, seconds, ...
-    landmark_vertices: list = field(default_factory=list)
+    landmark_vertices: list = field(default_factory=list)  # per image (68,) or None
     snapshots: dict = field(default_factory=dict)  # stage -> (x (B, size), vertices list)
 
 
@@ -69,96 +79,112 @@ def _visible_or_fail(model, camera: Camera, x: np.ndarray) -> None:
                             "check the landmarks and the field of view (--fov)")
 
 
+class Fitter:
+    """The pipeline for one model and camera; keeps its solvers between calls."""
+
+    def __init__(self, model, camera: Camera):
+        self.model, self.camera = model, camera
+        self._solvers: dict = {}
+
+    def solver(self, weights: LossWeights, samples: int | None):
+        """The Gauss-Newton solver for these settings, reseeded: the same samples for the
+        same input, every call."""
+        from .gauss_newton import GaussNewton
+
+        key = (weights, samples)
+        if key not in self._solvers:
+            self._solvers[key] = GaussNewton(self.model, self.camera, weights, samples)
+        gn = self._solvers[key]
+        gn.sampler.reseed(0)
+        return gn
+
+    def fit(self, observations: list[Observation], settings: FitSettings = FitSettings(),
+            init=None, progress=print) -> FitResult:
+        """Fit the model to the observations; `init` (B, size) codes replace the mean face."""
+        from .adam import adam
+        from .landmark_init import contour_landmark_vertices, fit_landmarks
+
+        model, camera = self.model, self.camera
+        lay = model.layout()
+        B = len(observations)
+        X = np.stack([lay.join(lay.default()) for _ in range(B)]) if init is None else \
+            np.atleast_2d(np.asarray(init, dtype=np.float64)).copy()
+        log, snapshots = [], {}
+        t_all = time.perf_counter()
+        obs_used = list(observations)
+        if "landmarks" in settings.stages:
+            t0 = time.perf_counter()
+            rms = []
+            for b, obs in enumerate(observations):
+                if not obs.has_landmarks:
+                    raise LandmarkError("the landmarks stage needs landmarks for every image "
+                                        "(--landmarks FILE ...), or leave it out of --stages")
+                # From an encoder's prediction (init) the landmark solve starts at its pose
+                # and shape instead of searching the pose of the mean face.
+                f = fit_landmarks(model, camera, obs.landmarks, obs.confidence,
+                                  settings.sigma_px, code=lay.split(X[b]), warm=init is not None)
+                X[b] = lay.join(f.code)
+                obs_used[b] = dataclasses.replace(obs, landmark_vertices=f.vertices)
+                rms.append(f.rms_px)
+            if B > 1:  # one person: start from the mean of the per-image identities
+                s = lay.slices()["alpha"]
+                X[:, s] = X[:, s].mean(0)
+            log.append({"stage": "landmarks", "seconds": time.perf_counter() - t0,
+                        "landmark_rms_px": rms})
+            snapshots["landmarks"] = (X.copy(), _shapes(model, X))
+            progress(f"  landmarks: reprojection RMS {', '.join(f'{r:.2f}' for r in rms)} px "
+                     f"({log[-1]['seconds']:.2f} s)")
+        else:
+            for b, obs in enumerate(observations):
+                if obs.has_landmarks and obs.landmark_vertices is None:
+                    obs_used[b] = dataclasses.replace(obs, landmark_vertices=(
+                        contour_landmark_vertices(model, camera, lay.split(X[b]),
+                                                  obs.landmarks, obs.confidence)))
+        for b in range(B):
+            _visible_or_fail(model, camera, X[b])
+        if "opt" in settings.stages:
+            t0 = time.perf_counter()
+            if settings.optimizer == "gn":
+                gn = self.solver(settings.weights, settings.samples)
+                obs = obs_used if B > 1 else obs_used[0]
+                r1 = gn.run(X if B > 1 else X[0], obs, settings.pose_iterations, "pose",
+                            progress=progress)
+                r2 = gn.run(r1.x, obs, settings.opt_iterations, "all", progress=progress)
+                X = np.atleast_2d(r2.x)
+                energies = r1.energies + r2.energies[1:]
+            else:
+                energies = []
+                for b, obs in enumerate(obs_used):
+                    r = adam(model, camera, X[b], obs, settings.adam_iterations,
+                             weights=settings.weights, samples=settings.samples,
+                             progress=progress)
+                    X[b] = r.x
+                    energies.append(r.energies)
+            log.append({"stage": "opt", "optimizer": settings.optimizer, "energies": energies,
+                        "seconds": time.perf_counter() - t0})
+            snapshots["opt"] = (X.copy(), _shapes(model, X))
+            progress(f"  opt ({settings.optimizer}): {log[-1]['seconds']:.2f} s")
+        vertices = _shapes(model, X)
+        if "refine" in settings.stages:
+            t0 = time.perf_counter()
+            refined = []
+            for b, obs in enumerate(obs_used):
+                rr = refine(model, camera, X[b], obs.image, settings.refine, progress=progress)
+                refined.append(rr.vertices)
+            vertices = refined
+            snapshots["refine"] = (X.copy(), refined)
+            log.append({"stage": "refine", "seconds": time.perf_counter() - t0})
+            progress(f"  refine: {log[-1]['seconds']:.2f} s")
+        log.append({"stage": "total", "seconds": time.perf_counter() - t_all})
+        return FitResult(x=X, vertices=vertices, log=log,
+                         landmark_vertices=[o.landmark_vertices for o in obs_used],
+                         snapshots=snapshots)
+
+
 def fit(model, camera: Camera, observations: list[Observation],
         settings: FitSettings = FitSettings(), init=None, progress=print) -> FitResult:
-    """Fit the model to the observations; `init` (B, size) codes replace the mean face."""
-    from .adam import adam
-    from .landmark_init import fit_landmarks
-
-    lay = model.layout()
-    B = len(observations)
-    X = np.stack([lay.join(lay.default()) for _ in range(B)]) if init is None else \
-        np.atleast_2d(np.asarray(init, dtype=np.float64)).copy()
-    log, snapshots = [], {}
-    t_all = time.perf_counter()
-    if "landmarks" in settings.stages:
-        t0 = time.perf_counter()
-        rms = []
-        for b, obs in enumerate(observations):
-            if obs.landmarks is None:
-                raise LandmarkError("the landmarks stage needs landmarks for every image "
-                                    "(--landmarks FILE ...), or leave it out of --stages")
-            # From an encoder's prediction (init) the landmark solve starts at its pose and
-            # shape instead of searching the pose of the mean face.
-            f = fit_landmarks(model, camera, obs.landmarks, obs.confidence, settings.sigma_px,
-                              code=lay.split(X[b]), warm=init is not None)
-            X[b] = lay.join(f.code)
-            obs.landmark_vertices = f.vertices
-            rms.append(f.rms_px)
-        if B > 1:  # one person: start from the mean of the per-image identities
-            s = lay.slices()["alpha"]
-            X[:, s] = X[:, s].mean(0)
-        log.append({"stage": "landmarks", "seconds": time.perf_counter() - t0,
-                    "landmark_rms_px": rms})
-        snapshots["landmarks"] = (X.copy(), _shapes(model, X))
-        progress(f"  landmarks: reprojection RMS {', '.join(f'{r:.2f}' for r in rms)} px "
-                 f"({log[-1]['seconds']:.2f} s)")
-    for b in range(B):
-        _visible_or_fail(model, camera, X[b])
-    if "opt" in settings.stages:
-        t0 = time.perf_counter()
-        if settings.optimizer == "gn":
-            gn = _solver(model, camera, settings.weights, settings.samples)
-            obs = observations if B > 1 else observations[0]
-            r1 = gn.run(X if B > 1 else X[0], obs, settings.pose_iterations, "pose",
-                        progress=progress)
-            r2 = gn.run(r1.x, obs, settings.opt_iterations, "all", progress=progress)
-            X = np.atleast_2d(r2.x)
-            energies = r1.energies + r2.energies[1:]
-        else:
-            energies = []
-            for b, obs in enumerate(observations):
-                r = adam(model, camera, X[b], obs, settings.adam_iterations,
-                         weights=settings.weights, samples=settings.samples,
-                         progress=progress)
-                X[b] = r.x
-                energies.append(r.energies)
-        log.append({"stage": "opt", "optimizer": settings.optimizer, "energies": energies,
-                    "seconds": time.perf_counter() - t0})
-        snapshots["opt"] = (X.copy(), _shapes(model, X))
-        progress(f"  opt ({settings.optimizer}): {log[-1]['seconds']:.2f} s")
-    vertices = _shapes(model, X)
-    if "refine" in settings.stages:
-        t0 = time.perf_counter()
-        refined = []
-        for b, obs in enumerate(observations):
-            rr = refine(model, camera, X[b], obs.image, settings.refine, progress=progress)
-            refined.append(rr.vertices)
-        vertices = refined
-        snapshots["refine"] = (X.copy(), refined)
-        log.append({"stage": "refine", "seconds": time.perf_counter() - t0})
-        progress(f"  refine: {log[-1]['seconds']:.2f} s")
-    log.append({"stage": "total", "seconds": time.perf_counter() - t_all})
-    return FitResult(x=X, vertices=vertices, log=log,
-                     landmark_vertices=[o.landmark_vertices for o in observations],
-                     snapshots=snapshots)
-
-
-_SOLVERS: dict = {}
-
-
-def _solver(model, camera: Camera, weights: LossWeights, samples) -> GaussNewton:
-    """A Gauss-Newton solver per (model, camera, weights, samples), kept for the next image:
-    it holds the model's device arrays and the frozen energy kernels, which take a few
-    hundred milliseconds to set up (the first image of a batch pays for them once)."""
-    key = (id(model), camera, weights, samples)
-    if key not in _SOLVERS:
-        if len(_SOLVERS) >= 4:
-            _SOLVERS.pop(next(iter(_SOLVERS)))
-        _SOLVERS[key] = GaussNewton(model, camera, weights, samples)
-    gn = _SOLVERS[key]
-    gn.rng = np.random.default_rng(0)  # the same samples for the same input, every time
-    return gn
+    """`Fitter(model, camera).fit(...)` once (see the module docstring)."""
+    return Fitter(model, camera).fit(observations, settings, init, progress)
 
 
 def _shapes(model, X) -> list:
@@ -166,23 +192,11 @@ def _shapes(model, X) -> list:
     return [model.shape(lay.split(x).alpha, lay.split(x).delta) for x in X]
 
 
-def rendered(model, camera: Camera, x: np.ndarray, vertices: np.ndarray, kind: str):
-    """Point or raster image of the fitted (possibly refined) face."""
-    from ..integrators.render import render_image
-    from ..model.face_model import FaceModel
-
-    lay = model.layout()
-    c = lay.split(x)
-    rigid = FaceModel.rigid(model.name, vertices, model.triangles, model.albedo(c.beta))
-    rc = rigid.layout().default()
-    rc.rotation, rc.translation, rc.gamma = c.rotation, c.translation, c.gamma
-    return render_image(rigid, rc, camera, kind)
-
-
 def write_outputs(out_dir, model, camera: Camera, observations: list[Observation],
                   result: FitResult, names: list[str], settings: FitSettings) -> dict:
     from ..data.images import write_exr, write_png
     from ..fileio import atomic_write_text
+    from ..integrators.render import render_fitted
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -197,7 +211,7 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
         model.export_mesh(out / f"{name}.obj", V, albedo)
         files += [f"{name}.code.json", f"{name}.ply", f"{name}.obj"]
         for kind in ("point", "raster"):
-            img = rendered(model, camera, result.x[b], V, kind)
+            img = render_fitted(model, result.x[b], V, camera, kind)
             write_exr(out / f"{name}_{kind}.exr", img)
             write_png(out / f"{name}_{kind}.png", img)
             files += [f"{name}_{kind}.exr", f"{name}_{kind}.png"]

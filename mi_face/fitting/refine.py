@@ -8,9 +8,10 @@ vertices outside the model's span, V^F = V^C + D, minimising
 with the l2,1 photometric term of eq. 4.20 over the visible face vertices, the gradient
 alignment term of eq. 4.21 over mesh edges (i, j) with both ends visible,
 ||(c_i - c_j) - (I(u_i) - I(u_j))||^2, and the Laplacian regulariser of eq. 4.22,
-1/N sum_i ||sum_j (d_i - d_j)||^2 (uniform one-ring weights). All three are written in Dr.Jit
-and differentiated by reverse-mode AD; D follows Adam (the thesis uses plain gradient descent,
-250 steps; Adam needs no per-model step size). Displacements are limited to the face area.
+1/N sum_i ||sum_j (d_i - d_j)||^2 (uniform one-ring weights): the terms and the weighted sum
+of `losses.energy` with `REFINE_WEIGHTS`, differentiated by reverse-mode AD; D follows Adam
+(the thesis uses plain gradient descent, 250 steps; Adam needs no per-model step size).
+Displacements are limited to the face area.
 """
 
 from __future__ import annotations
@@ -24,15 +25,17 @@ from ..backend import dr, mi
 from ..camera import Camera
 from ..geometry import edges as mesh_edges
 from ..integrators.point import PointIntegrator, PointRender, shade_points
-from ..losses import bilinear, image_tensor, photometric
+from ..losses import LossWeights, SurfaceTerms, energy, image_tensor
+
+# E_photo + 1.0 E_grad + 0.5 E_lap (per mm^2 of Laplacian; docs/fitting.md has the sweep).
+REFINE_WEIGHTS = LossWeights(photo=1.0, land=0.0, reg=0.0, grad=1.0, lap=0.5)
 
 
 @dataclass(frozen=True)
 class RefineSettings:
     iterations: int = 100
     learning_rate: float = 0.05  # mm per step (Adam)
-    w_grad: float = 1.0
-    w_lap: float = 0.5  # per mm^2 of Laplacian; see the README's sweep
+    weights: LossWeights = REFINE_WEIGHTS
     max_displacement: float = 5.0  # mm; a safety clamp, not a prior
 
 
@@ -54,7 +57,7 @@ def refine(model, camera: Camera, x: np.ndarray, image: np.ndarray,
     c = lay.split(np.asarray(x, dtype=np.float64))
     VC = model.shape(c.alpha, c.delta).astype(np.float32)
     R = model.albedo(c.beta).astype(np.float32)
-    face = model.regions.get("face", np.ones(N, bool))
+    face = model.face_mask
     E = mesh_edges(model.triangles)
     E = E[face[E[:, 0]] & face[E[:, 1]]]
     ei, ej = (mi.UInt32(E[:, k].astype(np.uint32)) for k in range(2))
@@ -74,26 +77,11 @@ def refine(model, camera: Camera, x: np.ndarray, image: np.ndarray,
                          lay, 1, N, dm.max_valence, 3 * N, 3 * N)
         r["visible"] = r["visible"] & face_mask
         render = PointRender(**r, vertex_ids=None, batch=1, per_image=N)
-        e_photo = photometric(render, target)
-        # Gradient alignment over edges with both ends visible (eq. 4.21).
-        lane0 = dr.zeros(mi.UInt32, N)
-        observed = bilinear(target, render.uv, lane0)
-        g = render.color - observed  # c_i - I(u_i)
-        both = dr.gather(mi.Bool, render.visible, ei) & dr.gather(mi.Bool, render.visible, ej)
-        diff = dr.gather(mi.Color3f, dr.ravel(g), ei) - dr.gather(mi.Color3f, dr.ravel(g), ej)
-        n_vis = dr.maximum(dr.sum(dr.select(render.visible, 1.0, 0.0)), 1.0)
-        e_grad = dr.sum(dr.select(both, dr.squared_norm(diff), 0.0)) / n_vis
-        # Uniform Laplacian of the displacements (eq. 4.22).
         dv = mi.Vector3f(*(dr.gather(mi.Float, d, 3 * vid + k) for k in range(3)))
-        di, dj = dr.gather(mi.Vector3f, dr.ravel(dv), ei), dr.gather(mi.Vector3f, dr.ravel(dv), ej)
-        lap = dr.zeros(mi.Vector3f, N)
-        dr.scatter_add(lap, di - dj, ei)
-        dr.scatter_add(lap, dj - di, ej)
-        e_lap = dr.sum(dr.squared_norm(lap)) / N
-        energy = e_photo + settings.w_grad * e_grad + settings.w_lap * e_lap
-        dr.backward(energy)
+        e = energy(render, target, settings.weights, surface=SurfaceTerms(dv, (ei, ej)))
+        dr.backward(e)
         opt.step()
-        out.energies.append(float(energy[0]))
+        out.energies.append(float(e[0]))
         if progress and (it + 1) % max(1, settings.iterations // 5) == 0:
             progress(f"    Refine {it + 1}/{settings.iterations}: energy "
                      f"{out.energies[-1]:.5f}")

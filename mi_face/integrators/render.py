@@ -59,3 +59,16 @@ def render_image(model, code, camera: Camera, integrator: str = "path", environm
     out = RasterIntegrator(model).render(x, camera)
     dr.eval(out.image)
     return np.array(out.image, dtype=np.float32)[0]
+
+
+def render_fitted(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
+                  integrator: str = "raster") -> np.ndarray:
+    """(H, W, 3) image of a fitted face: the code x's albedo, pose and light on `vertices`
+    (N, 3), e.g. Refine's displaced vertices, which no code of the model reaches."""
+    from ..model.face_model import FaceModel
+
+    c = model.layout().split(x)
+    rigid = FaceModel.rigid(model.name, vertices, model.triangles, model.albedo(c.beta))
+    rc = rigid.layout().default()
+    rc.rotation, rc.translation, rc.gamma = c.rotation, c.translation, c.gamma
+    return render_image(rigid, rc, camera, integrator)

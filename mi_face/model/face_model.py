@@ -147,6 +147,19 @@ class FaceModel:
         """(68,) bool: which iBUG landmarks this model has a vertex for."""
         return self.landmarks >= 0
 
+    # -- regions ----------------------------------------------------------------------------
+    @property
+    def face_mask(self) -> np.ndarray:
+        """(N,) bool: the face area, where fitting samples and errors are measured (every
+        vertex for a model that defines no "face" region)."""
+        face = self.regions.get("face")
+        return np.ones(self.n_vertices, bool) if face is None else face
+
+    @property
+    def face_vertices(self) -> np.ndarray:
+        """Indices of the face area's vertices (see `face_mask`)."""
+        return np.flatnonzero(self.face_mask)
+
     @property
     def n_id(self) -> int:
         return self.id_basis.shape[0]

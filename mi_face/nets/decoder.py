@@ -11,13 +11,13 @@ reference `nets.torch_decoder.TorchDecoder` in tests/nets.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from ..backend import dr
 from ..camera import Camera
-from ..integrators.point import PointIntegrator, sample_vertices
-from ..losses import LossWeights, landmarks, photometric, regulariser
+from ..energy import LaneSampler
+from ..integrators.point import PointIntegrator
+from ..losses import LossWeights, energy
 
 
 class MoFADecoder(torch.nn.Module):
@@ -28,15 +28,7 @@ class MoFADecoder(torch.nn.Module):
         self.w = weights or LossWeights()
         self.integ = PointIntegrator(model)
         self.layout = model.layout()
-        self.samples = samples
-        self.rng = np.random.default_rng(seed)
-        face = model.regions.get("face", np.ones(model.n_vertices, bool))
-        self.candidates = np.flatnonzero(face)
-
-    def vertex_ids(self, B: int) -> np.ndarray:
-        if self.samples is None or self.samples >= len(self.candidates):
-            return np.broadcast_to(self.candidates, (B, len(self.candidates)))
-        return sample_vertices(self.candidates, B, self.samples, self.rng)
+        self.sampler = LaneSampler(model.face_vertices, samples, seed)
 
     def forward(self, codes: torch.Tensor, images: torch.Tensor,
                 landmarks_uv: torch.Tensor | None = None,
@@ -44,27 +36,19 @@ class MoFADecoder(torch.nn.Module):
         """codes (B, size), images (B, H, W, 3) linear RGB; optional landmarks (B, 68, 2) px
         and confidences (B, 68) for the surrogate landmark term (eq. 4.9)."""
         B = codes.shape[0]
-        ids = self.vertex_ids(B)
-        lm = None
         if landmarks_uv is not None and self.w.land:
-            ok = self.model.landmarks >= 0
-            lm_ids = self.model.landmarks[ok]
-            ids = np.concatenate([ids, np.broadcast_to(lm_ids, (B, len(lm_ids)))], 1)
-            S = ids.shape[1]
-            lanes = np.arange(B)[:, None] * S + (S - len(lm_ids)) + np.arange(len(lm_ids))
-            lm = (landmarks_uv.detach().numpy()[:, ok], landmarks_conf.detach().numpy()[:, ok],
-                  lanes)
-        return _energy(self, codes.float().contiguous(), images.float().contiguous(), ids, lm)
+            lanes = self.sampler.draw(B, self.model.landmarks, landmarks_uv.detach().numpy(),
+                                      landmarks_conf.detach().numpy())
+        else:
+            lanes = self.sampler.draw(B)
+        return _energy(self, codes.float().contiguous(), images.float().contiguous(), lanes)
 
 
-def _energy(dec: MoFADecoder, codes, images, ids, lm):
+def _energy(dec: MoFADecoder, codes, images, lanes):
     @dr.wrap(source="torch", target="drjit")
-    def energy(x, img):
-        r = dec.integ.render(x, dec.camera, ids)
-        e = dec.w.photo * photometric(r, img, dec.w.eps, off_frame=True) + \
-            dec.w.reg * regulariser(x, dec.layout, dec.w)
-        if lm is not None:
-            e = e + dec.w.land * landmarks(r, lm[0], lm[1], lm[2], dec.camera.width)
-        return e
+    def wrapped(x, img):
+        r = dec.integ.render(x, dec.camera, lanes.vertex_ids)
+        return energy(r, img, dec.w, code=(x, dec.layout),
+                      landmark_targets=lanes.landmark_targets, off_frame=True)
 
-    return energy(codes, images)
+    return wrapped(codes, images)

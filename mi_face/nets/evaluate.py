@@ -20,7 +20,7 @@ import time
 import numpy as np
 import torch
 
-from ..fitting.benchmark import geometric_error, landmark_error, photometric_error
+from ..metrics import depth_error, geometric_error, landmark_error, photometric_error
 
 
 def geometry_parts(model, code, truth, V_true: np.ndarray) -> dict:
@@ -58,7 +58,7 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
     lay = model.layout()
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
     geo, base, photo, lmk, ms, depth, depth_base = [], [], [], [], [], [], []
-    mean_z = lay.default().translation[2]
+    mean_translation = lay.default().translation
     blendshapes = model.expression_kind == "blendshape"
     parts = {k: [] for k in ("identity_mm", "identity_baseline_mm", "expression_mm",
                              "expression_baseline_mm")
@@ -73,8 +73,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
-            depth.append(abs(c.translation[2] - truth.translation[2]))
-            depth_base.append(abs(mean_z - truth.translation[2]))
+            depth.append(depth_error(c.translation, truth.translation))
+            depth_base.append(depth_error(mean_translation, truth.translation))
             for key, value in geometry_parts(model, c, truth, V_true).items():
                 parts[key].append(value)
             mean_face = mean_face_errors(model, truth, V_true)

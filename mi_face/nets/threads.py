@@ -1,9 +1,10 @@
-"""Thread settings for torch beside Dr.Jit (CONVENTIONS.md: they fight otherwise).
+"""Thread settings for torch beside Dr.Jit (docs/conventions.md: they fight otherwise).
 
 torch's OpenMP workers spin-wait between parallel regions by default, starving Dr.Jit's own
-thread pool on the same cores (torch ops were measured up to 70x slower at random). mi_face sets
-``OMP_WAIT_POLICY=PASSIVE`` at import (before torch loads its OpenMP runtime) and gives torch an
-explicit thread count: ``MI_FACE_TORCH_THREADS``, default all cores.
+thread pool on the same cores (torch ops were measured up to 70x slower at random). The backend
+sets ``OMP_WAIT_POLICY=PASSIVE`` when it starts (`mi_face.nets` starts it before torch loads
+its OpenMP runtime), and torch gets an explicit thread count: ``MI_FACE_TORCH_THREADS``
+(`backend.settings`), default all cores.
 """
 
 from __future__ import annotations
@@ -15,8 +16,9 @@ def configure() -> int:
     """Apply the torch thread count once; returns it."""
     import torch
 
-    want = os.environ.get("MI_FACE_TORCH_THREADS")
-    n = int(want) if want else (os.cpu_count() or 1)
+    from ..backend import settings
+
+    n = settings().torch_threads or os.cpu_count() or 1
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
     return torch.get_num_threads()

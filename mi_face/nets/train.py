@@ -338,7 +338,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
         t0 = time.perf_counter()
         b = training_batch(cfg, corpus, step, camera.width, rank, world)
         # Vertex samples from (seed, step, rank) as well: a resumed run repeats them exactly.
-        decoder.rng = np.random.default_rng([cfg.seed, step, rank])
+        decoder.sampler.reseed([cfg.seed, step, rank])
         _set_learning_rate(cfg, optimizer, step)
         weights = loss_weights(cfg, step)
         if weights != decoder.w:

@@ -58,7 +58,7 @@ def run_model(model, out, yaws, size: int, spp: int, envmap_file, tag: str) -> d
     point = PointIntegrator(model)
     raster = RasterIntegrator(model, point)
     regions = part_regions(model.mean_shape, model.landmarks)
-    face = model.regions.get("face", np.ones(model.n_vertices, bool))
+    face = model.face_mask
     layout = model.layout()
     rows = []
     for yaw in yaws:

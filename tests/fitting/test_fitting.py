@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from mi_face.camera import Camera
+from mi_face.data.synthetic import make_case
 from mi_face.errors import ConfigError, LandmarkError
 from mi_face.fitting import FitSettings, GaussNewton, Observation, RefineSettings, fit, refine
 from mi_face.fitting.adam import adam
-from mi_face.fitting.benchmark import geometric_error
 from mi_face.fitting.landmark_init import fit_landmarks
-from mi_face.fitting.synthetic import make_case
 from mi_face.losses import image_tensor
+from mi_face.metrics import geometric_error
 
 CAM = Camera.from_fov(96, 96, 25)
 
@@ -106,9 +106,9 @@ def test_jacobian_is_consistent_with_the_energy_gradient(small, case):
     x = lay.join(f.code)
     x[lay.slices()["gamma"]] = lay.join(case.code)[lay.slices()["gamma"]]
     target = image_tensor(case.image)
-    ids = gn.vertex_ids(obs)
-    F, J = gn.linearise(x, obs, target, ids, np.arange(lay.size))
-    e, g = gn.energy.value_and_grad(x[None], target, ids[None], gn.landmark_terms(obs, ids))
+    lanes = gn.lanes(obs)
+    F, J = gn.linearise(x, target, lanes, np.arange(lay.size))
+    e, g = gn.energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets)
     assert np.allclose(2 * J.T @ F, g[0], rtol=1e-3, atol=1e-4 * np.abs(g).max())
 
 
@@ -119,19 +119,19 @@ def test_jacobian_matches_finite_differences(small, case):
     lay = small.layout()
     x = lay.join(case.code)
     target = image_tensor(case.image)
-    ids = gn.vertex_ids(obs)
+    lanes = gn.lanes(obs)
     s = lay.slices()
     free = np.array([s["alpha"].start, s["delta"].start, s["beta"].start, s["rotation"].start + 1,
                      s["translation"].start, s["gamma"].start + 2])
-    F0, J = gn.linearise(x, obs, target, ids, free)
+    F0, J = gn.linearise(x, target, lanes, free)
     scale = gn.last_scale  # the IRLS weights of x, held fixed at x +- h
     for j, k in enumerate(free):
         h = 1e-3 if s["rotation"].start <= k < s["rotation"].stop else 1e-2
         xp, xm = x.copy(), x.copy()
         xp[k] += h
         xm[k] -= h
-        Fp, _ = gn.linearise(xp, obs, target, ids, free, irls_scale=scale)
-        Fm, _ = gn.linearise(xm, obs, target, ids, free, irls_scale=scale)
+        Fp, _ = gn.linearise(xp, target, lanes, free, irls_scale=scale)
+        Fm, _ = gn.linearise(xm, target, lanes, free, irls_scale=scale)
         fd = (Fp - Fm) / (2 * h)
         cos = fd @ J[:, j] / (np.linalg.norm(fd) * np.linalg.norm(J[:, j]) + 1e-30)
         assert cos > 0.99, (k, cos)
@@ -189,3 +189,75 @@ def test_bad_settings_and_landmarks_are_refused(small, case):
         fit(small, CAM, [Observation(case.image, far, case.confidence.copy())],
             dataclasses.replace(FitSettings(), stages=("landmarks", "opt")),
             progress=lambda m: None)
+
+
+def _spy(monkeypatch, name, factor=1.0):
+    """Wrap the term mi_face.losses.<name>: count its calls and scale its value."""
+    from mi_face import losses
+
+    calls = []
+    original = getattr(losses, name)
+
+    def wrapped(*args, **kwargs):
+        calls.append(1)
+        return factor * original(*args, **kwargs)
+
+    monkeypatch.setattr(losses, name, wrapped)
+    return calls
+
+
+def test_one_energy_definition_reaches_every_caller(small, case, monkeypatch):
+    """A change to one term of `losses` (here: the photometric term, doubled) is seen by Opt,
+    Adam, Refine and the dr.wrap decoder: they all evaluate `losses.energy`."""
+    import torch
+
+    from mi_face.nets.decoder import MoFADecoder
+
+    lay = small.layout()
+    f = fit_landmarks(small, CAM, case.landmarks, case.confidence)
+    obs = Observation(case.image, case.landmarks, case.confidence, f.vertices)
+    x = lay.join(f.code)
+    x[lay.slices()["gamma"]] = lay.join(case.code)[lay.slices()["gamma"]]
+    target = image_tensor(case.image)
+    codes = torch.tensor(x[None], dtype=torch.float32)
+    images = torch.tensor(case.image[None], dtype=torch.float32)
+
+    def energies():
+        gn = GaussNewton(small, CAM, samples=None)
+        return {"opt": gn.energy_of(x, target, gn.lanes(obs)),
+                "adam": adam(small, CAM, x, obs, iterations=1, samples=None).energies[0],
+                "refine": refine(small, CAM, x, case.image,
+                                 RefineSettings(iterations=1)).energies[0],
+                "decoder": float(MoFADecoder(small, CAM)(codes, images)[0])}
+
+    before = energies()
+    calls = _spy(monkeypatch, "photometric", factor=2.0)
+    after = energies()
+    assert len(calls) >= 4
+    for name in before:
+        assert after[name] > before[name] * 1.05, name
+
+
+def test_opt_without_the_landmark_stage_uses_the_landmarks(small, case, monkeypatch):
+    """`fit --stages opt` (e.g. from an encoder's start) keeps the landmark term: the model's
+    landmark vertices with the contour slid at the start pose; the caller's observation is
+    not modified."""
+    calls = _spy(monkeypatch, "landmarks")
+    lay = small.layout()
+    start = lay.join(case.code)
+    start[lay.slices()["rotation"]] += np.radians([4.0, -6.0, 3.0])
+    start[lay.slices()["alpha"]] = 0.0
+    obs = Observation(case.image, case.landmarks, case.confidence.copy())
+    settings = FitSettings(stages=("opt",), opt_iterations=3, samples=800)
+    r = fit(small, CAM, [obs], settings, init=start[None], progress=lambda m: None)
+    assert calls, "Opt evaluated no landmark term"
+    assert obs.landmark_vertices is None
+    lv = r.landmark_vertices[0]
+    assert lv is not None and np.all(lv[case.confidence > 0] >= 0)
+    # the landmarks pull the start's pose error out, as they do after the landmark stage
+    from mi_face.metrics import landmark_error
+
+    x, V = r.x[0], r.vertices[0]
+    V0 = small.shape(np.zeros(small.n_id), lay.split(start).delta)
+    e0 = landmark_error(small, CAM, start, V0, case.landmarks, case.confidence)
+    assert landmark_error(small, CAM, x, V, case.landmarks, case.confidence) < 0.7 * e0

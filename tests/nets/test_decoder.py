@@ -36,7 +36,7 @@ def test_matches_the_pure_torch_reference(small):
     e.sum().backward()
     ref = TorchDecoder(small, CAM)
     x2 = torch.from_numpy(X).requires_grad_(True)
-    ids = np.broadcast_to(dec.candidates, (2, len(dec.candidates))).copy()
+    ids = dec.sampler.draw(2).vertex_ids.copy()
     r = ref.loss(x2, img.permute(0, 3, 1, 2).contiguous(), ids, off_frame=True)
     r.backward()
     assert float(e.sum().detach()) == pytest.approx(float(r.detach()), rel=1e-5)

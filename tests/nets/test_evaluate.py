@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mi_face.fitting.benchmark import geometric_error
+from mi_face.metrics import geometric_error
 from mi_face.nets.evaluate import geometry_parts, mean_face_errors
 
 

@@ -92,7 +92,7 @@ class MeshDataset:
 def face_mesh(model, decimation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """(vertices, triangles): the model's face region (vertices in a triangle), decimated by
     `decimation` with quadric-error half-edge collapses; vertices index the model."""
-    face = model.regions.get("face", np.ones(model.n_vertices, bool))
+    face = model.face_mask
     tri = model.triangles[face[model.triangles].all(1)]
     ids = np.unique(tri)
     index = np.full(model.n_vertices, -1, np.int64)

@@ -25,11 +25,12 @@ import torch
 
 from ...backend import dr
 from ...camera import Camera
+from ...energy import LaneSampler
 from ...errors import ConfigError
 from ...fitting.adam import LEARNING_RATES
-from ...fitting.gauss_newton import OPT_WEIGHTS, Observation
-from ...integrators.point import PointIntegrator, sample_vertices
-from ...losses import LossWeights, image_tensor, landmarks, photometric, regulariser
+from ...fitting.problem import OPT_WEIGHTS, Observation, model_landmark_vertices
+from ...integrators.point import PointIntegrator
+from ...losses import LossWeights, energy, image_tensor
 from .layers import to_torch_sparse
 from .sampling import sampling_matrices
 from .train import latent_gaussian, load_trained
@@ -41,7 +42,7 @@ class AEShapeModel:
     def __init__(self, checkpoint, model):
         trained = load_trained(checkpoint)
         self.net, self.cfg, self.norm, ds = trained.net, trained.cfg, trained.norm, trained.ds
-        face = model.regions.get("face", np.ones(model.n_vertices, bool))
+        face = model.face_mask
         self.face_model = model.restricted(face)
         face_ids = np.flatnonzero(face)
         where = np.searchsorted(face_ids, ds.model_vertices)
@@ -107,13 +108,10 @@ def fit_ae(shape: AEShapeModel, camera: Camera, obs: Observation, x0: np.ndarray
     lay = model.layout()
     s = lay.slices()
     integ = PointIntegrator(model)
-    if obs.landmarks is None or obs.confidence is None:
+    if not obs.has_landmarks:
         raise ConfigError("the mesh-AE fit needs landmarks (for the initial pose)")
-    lm_ok = (model.landmarks >= 0) & (obs.confidence > 0)
-    lm_ids = model.landmarks[lm_ok]
-    face = np.flatnonzero(model.regions.get("face", np.ones(model.n_vertices, bool)))
-    face = np.setdiff1d(face, shape.isolated)
-    rng = np.random.default_rng(seed)
+    landmark_vertices = model_landmark_vertices(model, obs.confidence)
+    sampler = LaneSampler(np.setdiff1d(model.face_vertices, shape.isolated), samples, seed)
     target = image_tensor(obs.image)
     x0 = np.asarray(x0, np.float32).copy()
     x0[s["alpha"]], x0[s["delta"]] = 0.0, 0.0      # the decoder is the shape now
@@ -129,14 +127,10 @@ def fit_ae(shape: AEShapeModel, camera: Camera, obs: Observation, x0: np.ndarray
     opt = torch.optim.Adam([{"params": [u], "lr": lr_latent}, {"params": [d], "lr": 1.0}])
     energies = []
     for _ in range(iterations):
-        ids = face if samples is None or samples >= len(face) else \
-            sample_vertices(face, 1, samples, rng)[0]
-        ids = np.concatenate([ids, lm_ids])[None]
-        lanes = np.arange(ids.shape[1] - len(lm_ids), ids.shape[1])[None]
+        lanes = sampler.draw(1, landmark_vertices, obs.landmarks[None], obs.confidence[None])
         V = shape.vertices(u).reshape(-1)
         x = base + rate * d
-        e = _energy(integ, camera, lay, weights, ids, target, obs.landmarks[lm_ok][None],
-                    obs.confidence[lm_ok][None], lanes, V, x)
+        e = _energy(integ, camera, lay, weights, lanes, target, V, x)
         e = e.sum() + weights.reg * (u * u).sum()
         if not torch.isfinite(e):
             raise ConfigError("the mesh-AE fit diverged (non-finite energy)")
@@ -151,13 +145,10 @@ def fit_ae(shape: AEShapeModel, camera: Camera, obs: Observation, x0: np.ndarray
                        energies, time.perf_counter() - t0)
 
 
-def _energy(integ, camera, lay, w, ids, target, uv, conf, lanes, V, x):
+def _energy(integ, camera, lay, w, lanes, target, V, x):
     @dr.wrap(source="torch", target="drjit")
-    def energy(V, x):
-        r = integ.render(x, camera, ids, vertices=V.array)
-        e = w.photo * photometric(r, target, w.eps) + w.reg * regulariser(x, lay, w)
-        if w.land:
-            e = e + w.land * landmarks(r, uv, conf, lanes, camera.width)
-        return e
+    def wrapped(V, x):
+        r = integ.render(x, camera, lanes.vertex_ids, vertices=V.array)
+        return energy(r, target, w, code=(x, lay), landmark_targets=lanes.landmark_targets)
 
-    return energy(V, x)
+    return wrapped(V, x)

@@ -5,9 +5,11 @@ import pytest
 import torch
 
 from mi_face.camera import Camera
+from mi_face.data.synthetic import make_case
+from mi_face.energy import LaneSampler
 from mi_face.errors import ConfigError
-from mi_face.fitting.gauss_newton import OPT_WEIGHTS, Observation
-from mi_face.fitting.synthetic import make_case
+from mi_face.fitting import OPT_WEIGHTS, Observation
+from mi_face.fitting.problem import model_landmark_vertices
 from mi_face.integrators.point import PointIntegrator
 from mi_face.losses import image_tensor
 from mi_face.nets.mesh.fit import AEShapeModel, _energy, fit_ae
@@ -49,13 +51,12 @@ def test_energy_gradient_matches_finite_differences(builtin, shape):
     lay = model.layout()
     x = torch.tensor(lay.join(case.code)[None], dtype=torch.float32)
     x[0, lay.slices()["alpha"]] = 0
-    ok = (model.landmarks >= 0) & (case.confidence > 0)
-    ids = np.concatenate([np.arange(0, model.n_vertices, 7), model.landmarks[ok]])[None]
-    lanes = np.arange(ids.shape[1] - ok.sum(), ids.shape[1])[None]
+    lanes = LaneSampler(np.arange(0, model.n_vertices, 7)).draw(
+        1, model_landmark_vertices(model, case.confidence), case.landmarks[None],
+        case.confidence[None])
 
     def E(u):
-        return _energy(integ, CAM, lay, OPT_WEIGHTS, ids, image_tensor(case.image),
-                       case.landmarks[ok][None], case.confidence[ok][None], lanes,
+        return _energy(integ, CAM, lay, OPT_WEIGHTS, lanes, image_tensor(case.image),
                        shape.vertices(u).reshape(-1), x).sum()
 
     u = torch.zeros(shape.latent, requires_grad=True)

@@ -64,9 +64,9 @@ def random_sh(rng: np.random.Generator) -> np.ndarray:
 def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
               kind: str = "path", spp: int = 256, id_scale: float = 0.8,
               expression_scale: float = 0.5, landmark_noise_px: float = 2.0) -> Case:
-    from ..data.images import read_image
     from ..integrators import path
     from ..integrators.render import code_under, render_image
+    from .images import read_image
 
     lay = model.layout()
     c = lay.default()

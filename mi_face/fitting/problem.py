@@ -1,0 +1,66 @@
+"""What a fit takes and gives: the observations, Opt's weights and parts, and the results of
+its solvers (shared by the landmark stage, Gauss-Newton, Adam and the pipeline)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..losses import LossWeights
+
+# Thesis ch. 4.8 (w_photo 0.44, w_reg 0.01, w_beta 0.11, w_delta 0.01), with w_reg divided by
+# 255: the thesis' colours are 8-bit values, ours linear [0, 1], and the l2,1 photometric term
+# scales linearly with the colour unit. Landmarks are in image-width units (losses.py).
+OPT_WEIGHTS = LossWeights(photo=0.44, land=1.0, reg=0.01 / 255.0, beta=0.11, delta=0.01)
+
+# The code parts each Opt stage changes.
+STAGES = {"pose": ("rotation", "translation", "gamma"),
+          "all": ("alpha", "delta", "beta", "rotation", "translation", "gamma")}
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One image to fit: linear RGB (H, W, 3), optional landmarks (68, 2) px + confidences,
+    and the model vertex of each landmark (68,), -1 where unused (default: the model's, see
+    `landmark_vertices_of`; the pipeline passes the ones with the jaw contour slid)."""
+
+    image: np.ndarray
+    landmarks: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+    landmark_vertices: np.ndarray | None = None
+
+    @property
+    def has_landmarks(self) -> bool:
+        return self.landmarks is not None and self.confidence is not None
+
+
+def model_landmark_vertices(model, confidence: np.ndarray) -> np.ndarray:
+    """(68,) the model's landmark vertices where the detection has confidence, else -1."""
+    return np.where(np.asarray(confidence) > 0, model.landmarks, -1)
+
+
+def landmark_vertices_of(model, obs: Observation) -> np.ndarray | None:
+    """The vertices the landmark term of `obs` uses: its own (the landmark stage's, with the
+    contour slid) or the model's; None for an observation without landmarks."""
+    if not obs.has_landmarks:
+        return None
+    if obs.landmark_vertices is not None:
+        return obs.landmark_vertices
+    return model_landmark_vertices(model, obs.confidence)
+
+
+@dataclass
+class StepLog:
+    energy: float
+    lam: float
+    accepted: bool
+    seconds: float
+
+
+@dataclass
+class OptResult:
+    x: np.ndarray
+    energies: list = field(default_factory=list)
+    steps: list = field(default_factory=list)
+    seconds: float = 0.0
