@@ -9,7 +9,8 @@ work), the interpolated shading normal, and irradiance from 3-band SH radiance,
 i.e. no shadows, no interreflection and a band-limited light: exactly the assumptions whose
 cost the validation study measures. The SH radiance is a parameter (27 values, channel-major
 R, G, B x 9, world frame) given as `radiance_sh` (a comma-separated string), or projected from
-the scene's environment emitter on the first render. It is exposed to `mi.traverse` as
+the environment emitter of the scene being rendered (projected once per emitter: the same
+integrator on another scene projects that scene's light). A given `radiance_sh` is exposed to `mi.traverse` as
 differentiable, and the plugin is differentiable through `mi.render(scene, params=...)`.
 
     import mi_face.integrators.sh_plugin  # registers the plugin
@@ -68,6 +69,9 @@ class SHLambertianIntegrator(mi.SamplingIntegrator):
                 raise ValueError(f"{NAME}: radiance_sh needs 27 finite values, got "
                                  f"{values.size}")
             self.radiance_sh = mi.Float(values.astype(np.float32))
+        # (emitter, its SH): the projection of the last environment rendered. The reference
+        # keeps the emitter alive, so `is` cannot mistake a new emitter for a freed one.
+        self._projected = (None, None)
 
     def traverse(self, callback):
         if self.radiance_sh is not None:
@@ -77,9 +81,15 @@ class SHLambertianIntegrator(mi.SamplingIntegrator):
         pass
 
     def _lighting(self, scene: mi.Scene) -> mi.Float:
-        if self.radiance_sh is None:
-            self.radiance_sh = mi.Float(environment_sh(scene).ravel().astype(np.float32))
-        return self.radiance_sh
+        """The given SH, else the projection of this scene's environment."""
+        if self.radiance_sh is not None:
+            return self.radiance_sh
+        env = scene.environment()
+        emitter, sh = self._projected
+        if sh is None or emitter is not env:
+            sh = mi.Float(environment_sh(scene).ravel().astype(np.float32))
+            self._projected = (env, sh)
+        return sh
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         L_sh = self._lighting(scene)

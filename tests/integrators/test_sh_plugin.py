@@ -72,3 +72,16 @@ def test_differentiable_with_respect_to_the_sh_radiance():
 def test_bad_radiance_values_are_refused():
     with pytest.raises(Exception, match="27 finite values"):
         mi.load_dict({"type": sh_plugin.NAME, "radiance_sh": "1 2 3"})
+
+
+def test_one_integrator_follows_each_scenes_environment():
+    """Reused on a second scene, the plugin shades with that scene's light, not the first's."""
+    integrator = mi.load_dict({"type": sh_plugin.NAME})
+    bright, dim = gamma(), 0.25 * gamma()
+    images = []
+    for g in (bright, dim, bright):
+        scene = mi.load_dict(sphere_scene({"type": "path"}, Environment.from_gamma(g, 32, 64)))
+        images.append(np.array(mi.render(scene, integrator=integrator, spp=4)))
+    centre = [img[24, 24].mean() for img in images]
+    assert centre[1] == pytest.approx(0.25 * centre[0], rel=0.02)
+    assert centre[2] == pytest.approx(centre[0], rel=1e-4)
