@@ -10,8 +10,9 @@ i.e. no shadows, no interreflection and a band-limited light: exactly the assump
 cost the validation study measures. The SH radiance is a parameter (27 values, channel-major
 R, G, B x 9, world frame) given as `radiance_sh` (a comma-separated string), or projected from
 the environment emitter of the scene being rendered (projected once per emitter: the same
-integrator on another scene projects that scene's light). A given `radiance_sh` is exposed to `mi.traverse` as
-differentiable, and the plugin is differentiable through `mi.render(scene, params=...)`.
+integrator on another scene projects that scene's light). A given `radiance_sh` is exposed
+to `mi.traverse` as differentiable, and the plugin is differentiable through
+`mi.render(scene, params=...)`.
 
     import mi_face.integrators.sh_plugin  # registers the plugin
     scene = mi.load_dict({..., "integrator": {"type": "sh_lambertian"}})

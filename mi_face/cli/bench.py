@@ -1,0 +1,63 @@
+"""`mi-face bench fit`: the synthetic fitting benchmark."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ConfigError
+from .common import print_json, progress_printer
+
+
+def register(sub) -> None:
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="bench_command", required=True)
+    bf = bsub.add_parser("fit", help="synthetic fitting benchmark (path-traced cases with "
+                         "known truth)")
+    bf.add_argument("--model", nargs="+", help="models (default builtin; e.g. builtin ict)")
+    bf.add_argument("--cases", type=int, default=10)
+    bf.add_argument("--size", type=int, default=240)
+    bf.add_argument("--spp", type=int, default=256)
+    bf.add_argument("--iterations", type=int, default=5)
+    bf.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
+    bf.add_argument("--samples", type=int, default=2000)
+    bf.add_argument("--seed", type=int, default=0)
+    bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
+                    "HDR maps")
+    bf.add_argument("--renderer", choices=["path", "raster"], default="path",
+                    help="what renders the cases: Mitsuba path tracing (the ground truth) or "
+                    "the raster reference of mi_face's own image formation (no model error)")
+    bf.add_argument("-o", "--output", help="folder for fit_<model>.json")
+    bf.add_argument("--json", action="store_true")
+    bf.set_defaults(func=cmd_bench_fit)
+
+
+def cmd_bench_fit(args) -> int:
+    from ..fitting import FitSettings
+    from ..fitting.benchmark import run, table
+    from ..model.importers import load_model
+    from ..resources import shared_data_dir
+
+    if args.cases < 1 or args.spp < 1:
+        raise ConfigError("--cases and --spp must be at least 1")
+    data = shared_data_dir()
+    envmaps = sorted((data / "envmaps").glob("*.hdr")) if data and not args.sh_only else []
+    settings = FitSettings(opt_iterations=args.iterations, optimizer=args.optimizer,
+                           samples=None if args.samples <= 0 else args.samples)
+    progress = progress_printer(args.json)
+    models = args.model or ["builtin"]
+    results = []
+    for name in models:
+        model = load_model(name)
+        tag = "" if args.renderer == "path" else f"_{args.renderer}"
+        out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
+            if args.output else None
+        progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "
+                 f"{args.renderer}" + (f" {args.spp} spp" if args.renderer == "path" else ""))
+        res = run(model, args.cases, args.size, args.spp, envmaps, args.seed, settings,
+                  progress, out, renderer=args.renderer)
+        results.append(res)
+        if not args.json:
+            print(table(res))
+    if args.json:
+        print_json([{k: v for k, v in r.items() if k != "rows"} for r in results])
+    return 0

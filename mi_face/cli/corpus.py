@@ -1,0 +1,31 @@
+"""`mi-face corpus`: render a synthetic training corpus."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    from ..data.corpus import RENDERERS
+
+    c = sub.add_parser("corpus", help="render a synthetic training corpus (resumable)")
+    c.add_argument("-o", "--output", required=True)
+    c.add_argument("--images", type=int, default=256)
+    c.add_argument("--model", default="builtin")
+    c.add_argument("--size", type=int, default=240)
+    c.add_argument("--spp", type=int, default=64)
+    c.add_argument("--shard-size", type=int, default=32)
+    c.add_argument("--workers", type=int, default=1, help="rendering processes")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--sh-only", action="store_true", help="random SH light only")
+    c.add_argument("--renderer", default="path", choices=RENDERERS,
+                   help="raster: mi_face's own SH-Lambertian image formation, no model error "
+                        "(the thesis' synthetic experiment); path: Mitsuba path tracing")
+    c.set_defaults(func=cmd_corpus)
+
+
+def cmd_corpus(args) -> int:
+    from ..data.corpus import generate
+
+    m = generate(args.output, args.images, args.model, args.size, args.spp, args.shard_size,
+                 args.seed, args.workers, envmaps=not args.sh_only, renderer=args.renderer)
+    print(f"corpus of {m['images']} images in {args.output}")
+    return 0

@@ -1,0 +1,77 @@
+"""`mi-face model import|info|export`: face-model files."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .common import code_for, print_json
+
+
+def register(sub) -> None:
+    m = sub.add_parser("model", help="import, inspect and export face models")
+    msub = m.add_subparsers(dest="model_command", required=True)
+    mi_ = msub.add_parser("import", help="convert a face model to mi_face's .npz")
+    mi_.add_argument("format", choices=["ict", "bfm2009", "bfm2017", "flame", "sfm"])
+    mi_.add_argument("path", help="model file or folder")
+    mi_.add_argument("-o", "--output", required=True, type=Path)
+    mi_.add_argument("--landmarks", help="landmark index file (BFM, FLAME, SFM)")
+    mi_.add_argument("--blendshapes", help="eos expression blendshapes .bin (SFM)")
+    mi_.add_argument("--units", choices=["mm", "cm", "m", "um"], help="override unit detection")
+    mi_.add_argument("--area", choices=["full", "narrow"], help="ICT: keep only a face area")
+    mi_.add_argument("--json", action="store_true")
+    mi_.set_defaults(func=cmd_model_import)
+    mn = msub.add_parser("info", help="counts, units and landmarks of a model")
+    mn.add_argument("model", help="builtin, ict, or an mi_face .npz")
+    mn.add_argument("--json", action="store_true")
+    mn.set_defaults(func=cmd_model_info)
+    me = msub.add_parser("export", help="write a face of the model as PLY/OBJ")
+    me.add_argument("model", help="builtin, ict, or an mi_face .npz")
+    me.add_argument("-o", "--output", required=True)
+    me.add_argument("--code", help="code JSON (default: the mean face)")
+    me.add_argument("--yaw", type=float, help=argparse.SUPPRESS)
+    me.set_defaults(func=cmd_model_export)
+
+
+def cmd_model_import(args) -> int:
+    from ..model.importers import import_model
+
+    model = import_model(args.format, args.path, landmarks=args.landmarks,
+                         blendshapes=args.blendshapes, units=args.units, area=args.area)
+    model.save(args.output)
+    info = model.info()
+    if args.json:
+        print_json({"output": str(args.output), **info})
+    else:
+        print(f"wrote {args.output}: {info['vertices']} vertices, {info['triangles']} triangles, "
+              f"{info['identity_modes']}/{info['expression_modes']}/{info['albedo_modes']} "
+              f"identity/expression/albedo modes (from {info['source_units']})")
+        if not model.landmarks_defined.all():
+            print(f"note: {int((~model.landmarks_defined).sum())} of 68 landmarks undefined; "
+                  "pass --landmarks FILE to define them")
+    return 0
+
+def cmd_model_info(args) -> int:
+    from ..model.importers import load_model
+
+    info = load_model(args.model).info()
+    if args.json:
+        print_json(info)
+        return 0
+    for k, v in info.items():
+        if k == "landmarks":
+            v = f"{sum(i >= 0 for i in v)} of 68 defined"
+        elif k == "expression_names":
+            v = ", ".join(v) if len(v) <= 12 else ", ".join(v[:12]) + f", ... ({len(v)})"
+        print(f"{k:>20}: {v}")
+    return 0
+
+def cmd_model_export(args) -> int:
+    from ..model.importers import load_model
+
+    model = load_model(args.model)
+    code = code_for(model, args)
+    V = model.shape(code.alpha, code.delta)
+    model.export_mesh(args.output, V, model.albedo(code.beta))
+    print(f"wrote {args.output}")
+    return 0

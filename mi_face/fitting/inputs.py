@@ -1,0 +1,38 @@
+"""The images and landmark files of a fit, read and checked: `read_observations`."""
+
+from __future__ import annotations
+
+from ..camera import Camera
+from ..errors import ConfigError
+from .problem import Observation
+
+MIN_IMAGE_PX = 16
+
+
+def read_observations(images: list, landmark_files: list | None = None,
+                      fov_y_deg: float = 25.0) -> tuple[list[Observation], Camera]:
+    """One Observation per image file (sRGB PNG/JPEG or linear EXR), with the landmarks of
+    the matching file (iBUG .pts, (68, 2) text or JSON) when given, and the camera of their
+    common size at the vertical field of view `fov_y_deg`."""
+    from ..data.images import read_image
+    from ..data.landmarks2d import check_landmarks, read_landmarks
+
+    if landmark_files and len(landmark_files) != len(images):
+        raise ConfigError(f"{len(images)} images but {len(landmark_files)} landmark files; "
+                          "give one landmark file per image")
+    observations, camera = [], None
+    for i, path in enumerate(images):
+        img = read_image(path)
+        H, W = img.shape[:2]
+        if min(H, W) < MIN_IMAGE_PX:
+            raise ConfigError(f"{path}: {W}x{H} is too small to fit a face")
+        cam = Camera.from_fov(W, H, fov_y_deg)
+        if camera is not None and (cam.width, cam.height) != (camera.width, camera.height):
+            raise ConfigError("all images of one fit must have the same size")
+        camera = cam
+        pts = conf = None
+        if landmark_files:
+            pts, conf = read_landmarks(landmark_files[i])
+            pts, conf = check_landmarks(pts, conf, landmark_files[i], img.shape)
+        observations.append(Observation(img, pts, conf))
+    return observations, camera
