@@ -12,7 +12,7 @@ Importing this module initialises the backend once, before any Dr.Jit kernel run
    when a CUDA device is usable, else ``llvm_ad_rgb``.
 3. Thread counts: ``MI_FACE_THREADS`` (default: all cores) for Dr.Jit's pool, and
    ``OMP_WAIT_POLICY=PASSIVE`` so that torch's OpenMP workers sleep instead of spinning against
-   Dr.Jit's pool (CONVENTIONS.md measured up to 70x slow-downs otherwise).
+   Dr.Jit's pool (docs/conventions.md measured up to 70x slow-downs otherwise).
 
 Modules that run Dr.Jit code do ``from mi_face.backend import dr, mi``, which initialises the
 backend on first use; pure numpy modules (the face model, importers, geometry) never do, so they
@@ -255,6 +255,13 @@ def _thread_count(name: str, default: int | None) -> int | None:
     return n
 
 
+def prepare_torch() -> None:
+    """Before torch loads its OpenMP runtime: idle OpenMP workers must sleep, not spin against
+    Dr.Jit's pool (docs/conventions.md). `mi_face.nets` calls this before importing torch;
+    a value the user set is kept."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
 def settings() -> Settings:
     """The settings of this process (read from the environment on the first call)."""
     global _SETTINGS
@@ -281,9 +288,7 @@ def init() -> BackendState:
     if _STATE is not None:
         return _STATE
     config = settings()
-    # Before torch (if mi_face imports it later) loads OpenMP: its idle workers must sleep,
-    # not spin against Dr.Jit's pool. `mi_face.nets` initialises the backend before torch.
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    prepare_torch()
     if "drjit" in sys.modules:
         # Someone imported Dr.Jit first: we can no longer choose the library, only check it.
         loaded = _loaded_llvm()

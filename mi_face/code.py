@@ -11,8 +11,8 @@
   v_cam = MODEL_TO_OPENCV @ (R v) + t.
 - gamma (27): MoFA's shading coefficients in the *view frame* (x right, y up, z towards the
   camera), channel-major: gamma[c * 9 + b] multiplies SH basis function b of colour channel c, and
-  the shaded radiance is c_i = r_i * sum_b gamma_b Y_b(R n_i) (CONVENTIONS.md; conversion to
-  radiance SH in `mi_face.lighting`).
+  the shaded radiance is c_i = r_i * sum_b gamma_b Y_b(R n_i) (docs/conventions.md; conversion
+  to radiance SH in `mi_face.lighting`).
 
 Codes on disk are JSON with named parts, never bare vectors.
 """

@@ -1,6 +1,6 @@
 """Spherical-harmonics lighting: basis, irradiance, MoFA gamma <-> radiance, envmap <-> SH.
 
-Conventions (CONVENTIONS.md, checked numerically in the tests):
+Conventions (docs/conventions.md, checked numerically in the tests):
 - Real SH without the Condon-Shortley phase, 3 bands, order i = l*l + l + m:
   [Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22]. (`dr.sh_eval` uses the Condon-Shortley
   phase; never mix the two.)

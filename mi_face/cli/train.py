@@ -7,7 +7,7 @@ from .common import print_metrics
 
 def register(sub) -> None:
     t = sub.add_parser("train", help="self-supervised MoFA training from a config")
-    t.add_argument("--config", required=True, help="TOML (or YAML) file, see README")
+    t.add_argument("--config", required=True, help="TOML (or YAML) file, see docs/mofa.md")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     t.add_argument("--steps", type=int, help="override the config's steps")
     t.add_argument("-o", "--output", help="override the config's output folder")

@@ -2,8 +2,8 @@
 
 torch's OpenMP workers spin-wait between parallel regions by default, starving Dr.Jit's own
 thread pool on the same cores (torch ops were measured up to 70x slower at random). The backend
-sets ``OMP_WAIT_POLICY=PASSIVE`` when it starts (`mi_face.nets` starts it before torch loads
-its OpenMP runtime), and torch gets an explicit thread count: ``MI_FACE_TORCH_THREADS``
+sets ``OMP_WAIT_POLICY=PASSIVE`` (`backend.prepare_torch`, called by `mi_face.nets` before torch
+loads its OpenMP runtime), and torch gets an explicit thread count: ``MI_FACE_TORCH_THREADS``
 (`backend.settings`), default all cores.
 """
 

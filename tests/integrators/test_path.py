@@ -6,7 +6,7 @@ from mi_face.integrators import path
 
 
 def test_path_traced_sphere_matches_sh_lambertian():
-    """rho * E(n) / pi, CONVENTIONS.md: Mitsuba agrees within Monte Carlo noise."""
+    """rho * E(n) / pi, docs/conventions.md: Mitsuba agrees within Monte Carlo noise."""
     import trimesh
 
     from mi_face.geometry import vertex_normals

@@ -340,15 +340,14 @@ def test_distributed_data_parallel_two_processes(corpus, tmp_path):
     assert state["step"] == 3
 
 
-@pytest.mark.parametrize("run", ["run_y", "run_xz128k"])
-def test_the_committed_ict_encoders_load_and_predict(ict_npz, run):
-    """The encoders the README and the MoFA diagnostics point at load from the tree alone."""
+def test_the_committed_ict_encoder_loads_and_predicts(ict_npz):
+    """The encoder the README and the MoFA diagnostics point at loads from the tree alone."""
     from mi_face.nets.train import load_encoder
 
-    path = ROOT / "benchmarks" / "results" / f"mofa_ict_encoder_{run}.pt"
+    path = ROOT / "benchmarks" / "results" / "mofa_ict_encoder_run_xz128k.pt"
     encoder, model, camera, cfg = load_encoder(path)
     assert (camera.width, camera.height) == (240, 240)
-    assert cfg.part_lr == ({"translation_z": 1.0} if run == "run_xz128k" else {})
+    assert cfg.part_lr == {"translation_z": 1.0}
     with torch.no_grad():
         code = encoder(torch.full((2, 3, 240, 240), 0.5))
     assert code.shape == (2, model.layout().size)

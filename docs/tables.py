@@ -1,0 +1,324 @@
+"""Regenerate every results table in docs/*.md from benchmarks/results/*.json.
+
+    python docs/tables.py           # rewrite the tables in place
+    python docs/tables.py --check   # exit 1 if a page's table differs from its JSON (CI)
+
+A page marks a generated table with `<!-- table: NAME -->` ... `<!-- /table -->`; NAME is a
+key of TABLES below, which says which JSON file(s) it reads and how it is laid out, so a
+number in the docs cannot drift from the file it was measured into. Text outside the markers
+is the page's own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import importlib.util
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+DOCS = ROOT / "docs"
+MARKER = re.compile(r"(<!-- table: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)(<!-- /table -->)",
+                    re.S)
+
+
+def load(name: str):
+    return json.loads((RESULTS / name).read_text())
+
+
+def benchmark(script: str):
+    """A benchmarks/ script as a module (for its table function)."""
+    spec = importlib.util.spec_from_file_location(f"_bench_{script}",
+                                                  ROOT / "benchmarks" / f"{script}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def md(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+# -- fitting -------------------------------------------------------------------------------
+def fit_table(name: str) -> str:
+    from mi_face.fitting.benchmark import table
+
+    return table(load(name))
+
+
+def opt_settings() -> str:
+    d = load("opt_settings_ict.json")
+    return md(["Opt setting", "mean face (mm)", "landmarks (mm)", "opt (mm)", "Opt time"],
+              [[r["setting"], f"{r['mean face']:.2f}", f"{r['landmarks']:.2f}",
+                f"{r['opt']:.2f}", f"{1e3 * r['opt_seconds']:.0f} ms"] for r in d["rows"]])
+
+
+def opt_step() -> str:
+    rows = load("opt_step.json")
+    return md(["model", "samples", "J: rows x columns (geometric)", "linearise",
+               "J^T J, J^T F", "energy", "Opt (2 + 5 steps)"],
+              [[r["model"], r["samples"],
+                f"{r['rows']} x {r['columns']} ({r['geometric_columns']})",
+                f"{r['linearise_ms']:.1f} ms", f"{r['normal_equations_ms']:.1f} ms",
+                f"{r['energy_ms']:.1f} ms", f"{r['opt_ms']:.0f} ms"] for r in rows])
+
+
+def landmark_precision() -> str:
+    d = load("landmark_precision_ict.json")
+    fits = d["summary"]["fits"]
+    sigmas = sorted({f["sigma_px"] for f in fits})
+    noises = sorted({f["noise"] for f in fits})
+    rows = []
+    for n in noises:
+        row = [f"{n} px ({next(f['noise_px'] for f in fits if f['noise'] == n):.2f})"]
+        for s in sigmas:
+            f = next(f for f in fits if f["noise"] == n and f["sigma_px"] == s)
+            row.append(f"{f['geometric_mm']:.2f} / {f['identity_mm']:.2f} / "
+                       f"{f['expression_mm']:.2f}, {100 * f['removed_share']:.0f} %")
+        rows.append(row)
+    return md(["landmark noise per coordinate (mean distance)",
+               *[f"sigma_px {s}" for s in sigmas]], rows)
+
+
+# -- image formation -----------------------------------------------------------------------
+def image_formation() -> str:
+    return benchmark("image_formation").table(load("image_formation.json"))
+
+
+# -- MoFA ----------------------------------------------------------------------------------
+# One line per run: what it tried. The numbers come from mofa_ict_<run>.json.
+MOFA_RUNS = {
+    "run_a": "self-supervised, thesis weights",
+    "run_b": "+ the landmark surrogate loss",
+    "run_c": "+ landmarks, w_reg 1e-3",
+    "run_s500": "run_c with 500 sampled vertices",
+    "run_sall": "run_c with all vertices",
+    "run_d": "run_c for 4000 steps",
+    "run_f": "run_c for 10000 steps",
+    "run_g": "4 x 4 grid pooling, 120 px input",
+    "run_h": "+ mirroring, cosine schedule",
+    "run_j": "+ blendshape weights that can revive (inward clamp)",
+    "run_k": "+ w_land 10",
+    "run_l": "w_land 30 instead",
+    "run_m": "run_k's flags on 3008 faces, 25000 steps",
+    "run_n": "run_m, 8000 more steps",
+    "run_r": "run_m fine-tuned on raster images of the same faces",
+    "run_p": "run_m fine-tuned at w_photo 0.5",
+    "run_q": "run_m fine-tuned at w_photo 0.15",
+    "run_t": "run_m fine-tuned at w_photo 0.05",
+    "run_u": "run_q + shifts (8 px) and colour gains (0.15)",
+    "run_v": "run_u + 6016 raster images",
+    "run_x": "run_q's weights and run_u's augmentation from scratch",
+    "run_y": "run_x restarted from lr 1e-4",
+    "run_z": "run_x, w_photo 1.92 for 8000 steps, then 0.15",
+    "run_w": "run_y at 240 px input",
+    "run_sx": "run_x + a supervised identity term (a reference, not MoFA)",
+    "run_si": "run_y + a supervised identity term",
+    "run_xz": "run_x with the depth learnt at the base rate",
+    "run_yz": "run_xz restarted from lr 1e-4",
+    "run_xz64k": "run_xz for 64000 steps",
+    "run_xz96k": "run_xz64k restarted for 32000 steps from lr 1e-4",
+    "run_xz128k": "run_xz96k restarted the same way (the committed encoder)",
+    "run_xz160k": "run_xz128k restarted from lr 3e-4",
+}
+
+
+def _flags(d: dict) -> str:
+    out = [f"{d['train_images']} faces", f"{d['steps']} steps"]
+    if d.get("renderer") == "raster":
+        out.append("raster")
+    if d.get("landmarks"):
+        out.append(f"w_land {d.get('land', 1.0):g}")
+    out.append(f"w_reg {d['reg']:g}")
+    if d.get("photo", 1.92) != 1.92:
+        out.append(f"w_photo {d['photo']:g}")
+    if d.get("weight_schedule"):
+        out.append("staged " + ", ".join(f"{k} {v}" for k, v in d["weight_schedule"].items()))
+    if d.get("mirror"):
+        out.append("mirror")
+    if d.get("lr_schedule") == "cosine":
+        out.append("cosine")
+    if d.get("lr", 3e-4) != 3e-4:
+        out.append(f"lr {d['lr']:g}")
+    if d.get("shift"):
+        out.append(f"shift {d['shift']}, gain {d.get('gain', 0):g}")
+    for part, m in (d.get("part_lr") or {}).items():
+        out.append(f"{part} x{m:g}")
+    if d.get("input_size") == 0:
+        out.append("240 px input")
+    if d.get("supervised_identity"):
+        out.append(f"supervised identity {d['supervised_identity']:g}")
+    if d.get("also"):
+        out.append("+ " + ", ".join(Path(a).name for a in d["also"]))
+    init = d.get("init") or ""
+    if init:
+        out.append("from " + (Path(init).parent.name if init.endswith("checkpoint.pt")
+                              else Path(init).stem.replace("mofa_ict_encoder_", "")))
+    return ", ".join(out)
+
+
+def mofa_runs() -> str:
+    rows, baseline = [], None
+    for run, what in MOFA_RUNS.items():
+        d = load(f"mofa_ict_{run}.json")
+        a = d["after"]
+        baseline = a["baseline_mm"]
+        identity = f"{a['identity_mm']:.2f}" if "identity_mm" in a else "-"
+        removed = 100 * (1 - a["geometric_mm"] / a["baseline_mm"])
+        rows.append([run, what, _flags(d), f"{a['geometric_mm']:.2f}", f"{removed:.0f} %",
+                     identity, f"{a['photometric']:.3f}", f"{a['landmark_px']:.2f}",
+                     f"{d['training_seconds'] / 60:.0f} min"])
+    return md(["run", "what it tried", "settings", "geometric (mm)", "removed", "identity (mm)",
+               "photometric", "landmarks (px)", "training"], rows) + \
+        f"\n\nMean face on these 80 held-out images: {baseline:.2f} mm."
+
+
+def mofa_opt() -> str:
+    d = load("mofa_opt_ict_run_xz128k.json")["summary"]
+    rows = [["mean face (baseline)", f"{d['baseline_mm']:.2f}", "-",
+             f"{d['baseline_identity_mm']:.2f}", f"{d['baseline_expression_mm']:.2f}", "-", "-",
+             "-"]]
+    for name, v in d.items():
+        if not isinstance(v, dict):
+            continue
+        rows.append([name, f"{v['geometric_mm']:.2f}", f"{100 * v['removed_share']:.0f} %",
+                     f"{v['identity_mm']:.2f}", f"{v['expression_mm']:.2f}",
+                     f"{v['photometric']:.3f}", f"{v['landmark_px']:.1f}",
+                     f"{1e3 * v['seconds']:.0f} ms"])
+    return md(["start, method", "geometric (mm)", "removed vs mean face", "identity (mm)",
+               "expression (mm)", "photometric", "landmarks (px)", "time / image"], rows)
+
+
+def mofa_photometric() -> str:
+    path, raster = load("mofa_photometric_ict.json"), load("mofa_photometric_ict_raster.json")
+    cols = [(f"{r}", v) for r, v in path["runs"].items()] + \
+        [(f"{r}, raster images", v) for r, v in raster["runs"].items()]
+    keys = list(cols[0][1])
+    return md(["code", *[c for c, _ in cols]],
+              [[k.replace("true code", "the true code"), *[f"{v[k]:.3f}" for _, v in cols]]
+               for k in keys])
+
+
+def mofa_identity_steps() -> str:
+    d = load("mofa_identity_ict_steps.json")
+    runs = d["runs"]
+    names = [Path(r).parent.name if r.endswith("checkpoint.pt")
+             else Path(r).stem.replace("mofa_ict_encoder_", "") for r in runs]
+
+    def span(v):
+        return f"{min(v):.2f}-{max(v):.2f}"
+
+    rows = [["identity modes 1-5: correlation", *[span(r["correlation"][1:6])
+                                                  for r in runs.values()]],
+            ["identity modes 1-5: slope", *[span(r["slope"][1:6]) for r in runs.values()]],
+            ["modes 8 and up: mean correlation",
+             *[f"{sum(r['correlation'][8:]) / len(r['correlation'][8:]):.2f}"
+               for r in runs.values()]],
+            ["identity error (mm), predicted identity scaled " +
+             " / ".join(f"x {s}" for s in next(iter(runs.values()))["scaled_identity_mm"]),
+             *[" / ".join(f"{v:.2f}" for v in r["scaled_identity_mm"].values())
+               for r in runs.values()]],
+            ["identity error (mm), true leading modes swapped in: " +
+             " / ".join(f"0-{int(k) - 1}" for k in next(iter(runs.values()))[
+                 "true_modes_identity_mm"]),
+             *[" / ".join(f"{v:.2f}" for v in r["true_modes_identity_mm"].values())
+               for r in runs.values()]]]
+    return md(["", *names], rows)
+
+
+def mofa_signal() -> str:
+    rows = load("mofa_signal.json")
+    out = []
+    for r in rows:
+        t = r["train"]
+        out.append([r["trained on"], r["encoder"], r["steps"],
+                    f"{r['held_out_before']:.4f} -> {r['held_out_after']:.4f}",
+                    f"{sum(t[:30]) / len(t[:30]):.4f} -> {sum(t[-30:]) / len(t[-30:]):.4f}"])
+    return md(["trained on", "encoder", "steps", "held-out landmark loss, before -> after",
+               "training batches, first 30 -> last 30 steps"], out)
+
+
+def mofa_throughput() -> str:
+    d = load("mofa_throughput.json")
+    return md(["vertices per image", "grid", "input (px)", "data (ms)", "encoder fwd+bwd (ms)",
+               "decoder + loss fwd+bwd (ms)", "Adam (ms)", "step (ms)", "images / s"],
+              [[r["samples"] if r["samples"] else f"all ({r['vertices']})", r["grid"],
+                r["input_px"], f"{r['data_ms']:.1f}", f"{r['encoder_ms']:.1f}",
+                f"{r['decoder_ms']:.1f}", f"{r['optimizer_ms']:.1f}", f"{r['step_ms']:.1f}",
+                f"{r['images_per_s']:.1f}"] for r in d["rows"]])
+
+
+# -- mesh autoencoders ---------------------------------------------------------------------
+def mesh_ae(model: str) -> str:
+    text = benchmark("mesh_autoencoders")._tables(load(f"mesh_ae_{model}.json"))
+    return re.sub(r"^## ", "#### ", text, flags=re.M)  # headings below the page's own
+
+
+def mesh_ae_fitting() -> str:
+    return benchmark("mesh_ae_fitting").table(load("mesh_ae_fitting_builtin.json"))
+
+
+TABLES = {
+    "fit_builtin": lambda: fit_table("fit_builtin.json"),
+    "fit_ict": lambda: fit_table("fit_ict.json"),
+    "fit_builtin_raster": lambda: fit_table("fit_builtin_raster.json"),
+    "fit_ict_raster": lambda: fit_table("fit_ict_raster.json"),
+    "opt_settings": opt_settings,
+    "opt_step": opt_step,
+    "landmark_precision": landmark_precision,
+    "image_formation": image_formation,
+    "mofa_runs": mofa_runs,
+    "mofa_opt": mofa_opt,
+    "mofa_photometric": mofa_photometric,
+    "mofa_identity_steps": mofa_identity_steps,
+    "mofa_signal": mofa_signal,
+    "mofa_throughput": mofa_throughput,
+    "mesh_ae_builtin": lambda: mesh_ae("builtin"),
+    "mesh_ae_ict": lambda: mesh_ae("ict"),
+    "mesh_ae_fitting": mesh_ae_fitting,
+}
+
+
+def regenerate(text: str, page: str) -> str:
+    def fill(m: re.Match) -> str:
+        name = m.group("name")
+        if name not in TABLES:
+            raise SystemExit(f"{page}: unknown table {name!r}; known: {', '.join(TABLES)}")
+        return f"{m.group(1)}{TABLES[name]().rstrip()}\n{m.group(4)}"
+
+    return MARKER.sub(fill, text)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 on a stale "
+                    "table")
+    args = ap.parse_args(argv)
+    stale = []
+    for page in sorted(DOCS.glob("*.md")):
+        old = page.read_text()
+        new = regenerate(old, page.name)
+        if new == old:
+            continue
+        if args.check:
+            stale.append(page.name)
+            sys.stdout.writelines(difflib.unified_diff(
+                old.splitlines(True), new.splitlines(True), f"{page.name} (committed)",
+                f"{page.name} (from the JSON)", n=1))
+        else:
+            page.write_text(new)
+            print(f"updated {page.relative_to(ROOT)}")
+    if stale:
+        print(f"stale tables in {', '.join(stale)}: run python docs/tables.py", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
