@@ -35,6 +35,8 @@ Y00 = 0.282095
 UNIT_AMBIENT = 1.0 / Y00
 DEFAULT_DISTANCE_MM = 600.0
 
+MAX_SIGMA = 10.0  # coefficients beyond this many prior standard deviations are refused
+
 
 @dataclass
 class Code:
@@ -123,6 +125,17 @@ class CodeLayout:
             bad = [k for k, s in self.slices().items() if not np.all(np.isfinite(x[..., s]))]
             raise CodeError(f"code holds NaN or inf in {', '.join(bad)}")
         return self.split(x)
+
+    def check_plausible(self, code: Code, max_sigma: float = MAX_SIGMA) -> Code:
+        """`validate`, and refuse coefficients beyond `max_sigma` prior standard deviations
+        (a face no prior would produce: a typo or a corrupt code, not a person)."""
+        code = self.validate(code)
+        for part in ("alpha", "delta", "beta"):
+            v = np.asarray(getattr(code, part))
+            if v.size and np.abs(v).max() > max_sigma:
+                raise CodeError(f"code {part} reaches {np.abs(v).max():.3g} prior standard "
+                                f"deviations (at most {max_sigma:g} are plausible)")
+        return code
 
     # -- files --------------------------------------------------------------------------
     def to_dict(self, code: Code) -> dict:

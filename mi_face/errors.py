@@ -1,6 +1,6 @@
 """The exceptions a user can trigger, one per kind of mistake.
 
-`cli.py` catches `MiFaceError` and prints its message as one line with a non-zero exit code;
+`mi_face.cli` catches `MiFaceError` and prints its message as one line with a non-zero exit code;
 library users catch the specific subclass they care about.
 """
 
@@ -35,3 +35,8 @@ class LandmarkError(MiFaceError):
 
 class ConfigError(MiFaceError):
     """An option or configuration value is invalid."""
+
+
+class OutputError(MiFaceError):
+    """An output cannot be written: it exists (and replacing it was not asked for), it is not
+    a folder, its place is not writable, or another process is writing it."""

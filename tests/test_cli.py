@@ -301,7 +301,7 @@ def test_mesh_ae_data_train_resume_eval_sample_interpolate(tmp_path):
     assert r.returncode == 0 and "part 3:" in r.stdout, r.stdout + r.stderr
     rep = json.loads((tmp_path / "i" / "locality.json").read_text())
     assert len(rep["parts"]) == 4 and (tmp_path / "i" / "interpolation.png").is_file()
-    for args, message in ((["eval", tmp_path / "none.pt"], "no such checkpoint"),
+    for args, message in ((["eval", tmp_path / "none.pt"], "no such mesh-AE checkpoint"),
                           (["interpolate", ckpt, "--source", 99, "-o", tmp_path / "j"],
                            "test-mesh numbers below 4"),
                           (["train", "--config", tmp_path / "none.toml"], "no such config")):
@@ -318,3 +318,114 @@ def test_bench_fit_raster_cases(tmp_path):
     assert res["renderer"] == "raster" and (tmp_path / "fit_builtin_raster.json").is_file()
     assert res["summary"]["exact"]["opt"]["photometric"] < \
         res["summary"]["exact"]["landmarks"]["photometric"]
+
+
+# -- nothing lost, nothing silent (outputs, degenerate input) ------------------------------
+def _one_line_error(r, message, code=2):
+    assert r.returncode == code, (r.returncode, r.stderr[-2000:])
+    assert message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_fit_refuses_a_folder_with_an_earlier_fit_unless_overwrite(tmp_path, fit_inputs):
+    args = ("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts", "--stages",
+            "landmarks", "-o", tmp_path / "out")
+    assert run(*args).returncode == 0
+    before = sorted(p.name for p in (tmp_path / "out").iterdir())
+    _one_line_error(run(*args), "already holds files")
+    r = run(*args, "--overwrite")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temporaries, no lock
+
+
+def test_fit_checks_its_output_before_the_work(tmp_path, fit_inputs):
+    f = tmp_path / "taken"
+    f.write_text("a file")
+    _one_line_error(run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts",
+                        "-o", f), "is a file, not a folder")
+    _one_line_error(run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts",
+                        "-o", "/proc/mi_face_fit"), "cannot")
+
+
+@pytest.mark.parametrize("pts, message", [
+    (lambda p: np.repeat(p[:1], 68, 0), "degenerate"),
+    (lambda p: np.stack([np.linspace(10, 80, 68), np.full(68, 40.0)], 1), "degenerate"),
+    (lambda p: p[np.random.default_rng(0).permutation(68)], "do not look like a face"),
+])
+def test_fit_refuses_landmarks_no_face_makes(tmp_path, fit_inputs, pts, message):
+    from mi_face.data.landmarks2d import read_landmarks, write_pts
+
+    good, _ = read_landmarks(fit_inputs / "face.pts")
+    write_pts(tmp_path / "bad.pts", pts(good))
+    _one_line_error(run("fit", fit_inputs / "face.png", "--landmarks", tmp_path / "bad.pts",
+                        "-o", tmp_path / "out"), message)
+    assert not (tmp_path / "out").exists()
+
+
+def test_fit_leaves_out_far_outliers_and_stays_plausible(tmp_path, fit_inputs, builtin):
+    from mi_face.data.landmarks2d import read_landmarks, write_pts
+
+    good, _ = read_landmarks(fit_inputs / "face.pts")
+    bad = good.copy()
+    bad[20:30] += 5000.0  # ten of 68 points far outside the image
+    write_pts(tmp_path / "bad.pts", bad)
+    r = run("fit", fit_inputs / "face.png", "--landmarks", tmp_path / "bad.pts", "--stages",
+            "landmarks", "-o", tmp_path / "out", "--json")
+    assert r.returncode == 0, r.stderr
+    log = json.loads(r.stdout)["log"][0]
+    assert log["landmarks_left_out"][0] == list(range(20, 30))
+    assert log["landmark_rms_px"][0] < 2.0
+    code = builtin.layout().load(tmp_path / "out" / "face.code.json")
+    assert np.abs(code.alpha).max() < 5
+
+
+@pytest.mark.parametrize("part, value, message", [
+    ("translation", [0.0, 0.0, -600.0], "behind the camera"),
+    ("translation", [0.0, 0.0, 1.0], "nearer than"),
+    ("alpha", 1e30, "prior standard deviations"),
+    ("translation", [5000.0, 0.0, 600.0], "outside the image"),
+])
+def test_render_and_export_refuse_implausible_codes(tmp_path, builtin, part, value, message):
+    lay = builtin.layout()
+    c = lay.default()
+    setattr(c, part, np.full(lay.n_id, value) if part == "alpha" else np.array(value))
+    lay.save(c, tmp_path / "c.json")
+    _one_line_error(run("render", "--code", tmp_path / "c.json", "--integrator", "point",
+                        "-o", tmp_path / "x.png"), message)
+    assert not (tmp_path / "x.png").exists()
+    if part == "alpha":
+        _one_line_error(run("model", "export", "builtin", "--code", tmp_path / "c.json", "-o",
+                            tmp_path / "x.ply"), message)
+
+
+def test_outputs_are_not_replaced_without_being_asked(tmp_path):
+    out = tmp_path / "x.png"
+    out.write_text("mine")
+    _one_line_error(run("render", "--integrator", "point", "-o", out), "exists; pass --overwrite")
+    assert out.read_text() == "mine"
+    assert run("render", "--integrator", "point", "-o", out, "--overwrite").returncode == 0
+    _one_line_error(run("model", "export", "builtin", "-o", tmp_path / "x.stl"), ".ply or .obj")
+    _one_line_error(run("render", "-o", tmp_path / "x.tif"), ".exr or .png")
+
+
+def test_unreadable_inputs_are_one_line(tmp_path, fit_inputs):
+    from PIL import Image
+
+    _one_line_error(run("fit", tmp_path, "--landmarks", fit_inputs / "face.pts", "-o",
+                        tmp_path / "o"), "unsupported image type")
+    folder_png = tmp_path / "folder.png"
+    folder_png.mkdir()
+    _one_line_error(run("fit", folder_png, "--landmarks", fit_inputs / "face.pts", "-o",
+                        tmp_path / "o"), "is a folder, not an image")
+    Image.open(fit_inputs / "face.png").convert("RGB").save(tmp_path / "face.jpg", quality=95)
+    data = (tmp_path / "face.jpg").read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(data[:len(data) // 2])
+    _one_line_error(run("fit", tmp_path / "cut.jpg", "--landmarks", fit_inputs / "face.pts",
+                        "-o", tmp_path / "o"), "truncated")
+    pts = json.loads((fit_inputs / "face.json").read_text())["landmarks"]
+    (tmp_path / "t.json").write_text(json.dumps(np.asarray(pts).T.tolist()))
+    _one_line_error(run("fit", fit_inputs / "face.png", "--landmarks", tmp_path / "t.json",
+                        "-o", tmp_path / "o"), f"{tmp_path / 't.json'}: landmarks must be")
+    (tmp_path / "text.npz").write_text("not a model")
+    _one_line_error(run("model", "info", tmp_path / "text.npz"), "not an mi_face model")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..fileio import output_folder
 from .common import print_json, progress_printer
 
 
@@ -27,18 +29,27 @@ def register(sub) -> None:
                    "balances them against the model's prior: 2 for exact or sub-pixel "
                    "landmarks, 4 for detections 2-4 px off (benchmarks/landmark_precision.py)")
     f.add_argument("--fov", type=float, default=25.0, help="vertical field of view (degrees)")
+    f.add_argument("--max-size", type=int, metavar="PX", help="fit larger photos with their "
+                   "longer side reduced to this (default 1024; 0: never)")
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction "
                    "starts the fit (MoFA + Opt; the landmark stage starts from it too)")
-    f.add_argument("-o", "--output", required=True, help="output folder")
+    f.add_argument("-o", "--output", required=True, help="output folder (written as a whole "
+                   "when the fit ends)")
+    f.add_argument("--overwrite", action="store_true", help="replace an output folder that "
+                   "already holds files")
     f.add_argument("--json", action="store_true", help="print fit.json to stdout")
     f.set_defaults(func=cmd_fit)
 
 
 def cmd_fit(args) -> int:
     from ..fitting import FitSettings, RefineSettings, fit, read_observations, write_outputs
+    from ..fitting.inputs import MAX_FIT_PX
     from ..model.importers import load_model
 
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    if args.max_size is not None and (args.max_size < 0 or 0 < args.max_size < 16):
+        raise ConfigError(f"--max-size must be 0 (never reduce) or at least 16, got "
+                          f"{args.max_size}")
     if args.samples < 0:
         raise ConfigError(f"--samples must be 0 (all vertices) or a positive count, got "
                           f"{args.samples}")
@@ -47,19 +58,26 @@ def cmd_fit(args) -> int:
                            samples=None if args.samples == 0 else args.samples,
                            refine=RefineSettings(iterations=args.refine_iterations),
                            sigma_px=args.landmark_noise)
-    model = load_model(args.model)
-    observations, camera = read_observations(args.images, args.landmarks, args.fov)
-    init = None
-    if args.init:
-        from ..nets.inference import predict_codes
+    with output_folder(args.output, args.overwrite) as out:  # checked and locked first
+        model = load_model(args.model)
+        max_size = MAX_FIT_PX if args.max_size is None else (args.max_size or None)
+        observations, camera, scales = read_observations(args.images, args.landmarks, args.fov,
+                                                         max_size)
+        for path, scale in zip(args.images, scales, strict=True):
+            if scale != 1.0:
+                print(f"{path}: fitted at {camera.width}x{camera.height} (scale {scale:.3g}); "
+                      "the outputs are at that size", file=sys.stderr)
+        init = None
+        if args.init:
+            from ..nets.inference import predict_codes
 
-        init = predict_codes(args.init, model, camera, [o.image for o in observations])
-    result = fit(model, camera, observations, settings, init=init,
-                 progress=progress_printer(args.json))
-    names = [Path(p).stem for p in args.images]
-    if len(set(names)) != len(names):
-        names = [f"{n}_{i}" for i, n in enumerate(names)]
-    summary = write_outputs(args.output, model, camera, observations, result, names, settings)
+            init = predict_codes(args.init, model, camera, [o.image for o in observations])
+        result = fit(model, camera, observations, settings, init=init,
+                     progress=progress_printer(args.json))
+        names = [Path(p).stem for p in args.images]
+        if len(set(names)) != len(names):
+            names = [f"{n}_{i}" for i, n in enumerate(names)]
+        summary = write_outputs(out, model, camera, observations, result, names, settings)
     if args.json:
         print_json(summary)
     else:

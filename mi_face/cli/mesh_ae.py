@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from ..fileio import output_folder
 from .common import print_json, print_metrics, progress_printer
 
 
@@ -22,11 +23,14 @@ def register(sub) -> None:
                      help="per identity, --intensities expressions drawn from the model's "
                      "prior at this scale (several at once) instead of the named ones")
     mad.add_argument("--seed", type=int, default=0)
+    mad.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     mad.add_argument("-o", "--output", required=True, help="dataset .npz")
     mad.set_defaults(func=cmd_mesh_ae_data)
     mat = masub.add_parser("train", help="train one model from a config (resumable)")
     mat.add_argument("--config", required=True, help="TOML (or YAML) [mesh_ae] table")
     mat.add_argument("--resume", action="store_true")
+    mat.add_argument("--overwrite", action="store_true", help="start over in a folder that "
+                     "holds a run")
     mat.add_argument("--epochs", type=int, help="override the config's epochs")
     mat.add_argument("-o", "--output", help="override the config's output folder")
     mat.add_argument("--json", action="store_true", help="print the test metrics as JSON")
@@ -40,6 +44,7 @@ def register(sub) -> None:
     mas.add_argument("checkpoint")
     mas.add_argument("-n", type=int, default=8)
     mas.add_argument("--seed", type=int, default=0)
+    mas.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     mas.add_argument("-o", "--output", required=True)
     mas.add_argument("--json", action="store_true")
     mas.set_defaults(func=cmd_mesh_ae_sample)
@@ -50,12 +55,14 @@ def register(sub) -> None:
     mai.add_argument("--target", type=int, default=1, help="test-mesh number")
     mai.add_argument("--steps", type=int, default=9)
     mai.add_argument("--part", type=int, help="one part only (LWAE)")
+    mai.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     mai.add_argument("-o", "--output", required=True)
     mai.add_argument("--json", action="store_true")
     mai.set_defaults(func=cmd_mesh_ae_interpolate)
 
 
 def cmd_mesh_ae_data(args) -> int:
+    from ..fileio import check_output_file
     from ..model.importers import load_model
     from ..nets.mesh.data import generate
 
@@ -63,6 +70,7 @@ def cmd_mesh_ae_data(args) -> int:
         if i == n or i % max(1, n // 10) == 0:
             print(f"  {i}/{n} identities", file=sys.stderr)
 
+    check_output_file(args.output, args.overwrite)  # before the work, not after it
     ds = generate(load_model(args.model), args.identities, args.intensities,
                   args.identity_scale, args.decimation, args.seed, progress,
                   args.prior_expressions)
@@ -70,6 +78,7 @@ def cmd_mesh_ae_data(args) -> int:
     print(f"{len(ds)} meshes of {ds.n_vertices} vertices, {len(ds.label_names)} expression "
           f"classes -> {args.output}")
     return 0
+
 
 def cmd_mesh_ae_train(args) -> int:
     import dataclasses
@@ -80,11 +89,12 @@ def cmd_mesh_ae_train(args) -> int:
     overrides = {k: v for k, v in (("epochs", args.epochs), ("out", args.output)) if v}
     cfg = dataclasses.replace(cfg, **overrides)
     cfg.check()
-    res = train(cfg, resume=args.resume,
+    res = train(cfg, resume=args.resume, overwrite=args.overwrite,
                 progress=progress_printer(args.json))
     if args.json:
         print_json(res)
     return 0
+
 
 def cmd_mesh_ae_eval(args) -> int:
     from ..nets.mesh.train import evaluate
@@ -93,18 +103,22 @@ def cmd_mesh_ae_eval(args) -> int:
     print_metrics(res, args.json)
     return 0
 
+
 def cmd_mesh_ae_sample(args) -> int:
     from ..nets.mesh.outputs import write_samples
 
-    res = write_samples(args.checkpoint, args.output, args.n, args.seed)
+    with output_folder(args.output, args.overwrite) as out:
+        res = write_samples(args.checkpoint, out, args.n, args.seed)
     print_json(res) if args.json else print(f"{res['meshes']} samples -> {args.output}")
     return 0
+
 
 def cmd_mesh_ae_interpolate(args) -> int:
     from ..nets.mesh.outputs import write_interpolation
 
-    res = write_interpolation(args.checkpoint, args.output, args.source, args.target,
-                              args.steps, args.part)
+    with output_folder(args.output, args.overwrite) as out:
+        res = write_interpolation(args.checkpoint, out, args.source, args.target, args.steps,
+                                  args.part)
     if args.json:
         print_json(res)
         return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..errors import ConfigError
 from .common import code_for, print_json
 
 
@@ -29,6 +30,7 @@ def register(sub) -> None:
     me.add_argument("model", help="builtin, ict, or an mi_face .npz")
     me.add_argument("-o", "--output", required=True)
     me.add_argument("--code", help="code JSON (default: the mean face)")
+    me.add_argument("--overwrite", action="store_true", help="replace an existing file")
     me.add_argument("--yaw", type=float, help=argparse.SUPPRESS)
     me.set_defaults(func=cmd_model_export)
 
@@ -51,6 +53,7 @@ def cmd_model_import(args) -> int:
                   "pass --landmarks FILE to define them")
     return 0
 
+
 def cmd_model_info(args) -> int:
     from ..model.importers import load_model
 
@@ -66,11 +69,16 @@ def cmd_model_info(args) -> int:
         print(f"{k:>20}: {v}")
     return 0
 
+
 def cmd_model_export(args) -> int:
+    from ..fileio import check_output_file
     from ..model.importers import load_model
 
+    if Path(args.output).suffix.lower() not in (".ply", ".obj"):
+        raise ConfigError(f"{args.output}: export .ply or .obj")
+    check_output_file(args.output, args.overwrite)
     model = load_model(args.model)
-    code = code_for(model, args)
+    code = model.layout().check_plausible(code_for(model, args))
     V = model.shape(code.alpha, code.delta)
     model.export_mesh(args.output, V, model.albedo(code.beta))
     print(f"wrote {args.output}")

@@ -25,20 +25,28 @@ def register(sub) -> None:
     r.add_argument("--yaw", type=float, help="extra yaw in degrees")
     r.add_argument("--expose", action="store_true", help="auto-expose the PNG")
     r.add_argument("-o", "--output", required=True, help="OUT.exr, OUT.png, or OUT for both")
+    r.add_argument("--overwrite", action="store_true", help="replace existing output files")
     r.set_defaults(func=cmd_render)
 
 
 def cmd_render(args) -> int:
     from ..camera import Camera
     from ..data.images import auto_expose, write_image
-    from ..integrators.render import render_image
+    from ..fileio import check_output_file
+    from ..integrators.render import check_renderable, render_image
     from ..model.importers import load_model
 
     if args.spp < 1 or args.max_depth < 1 or args.size < 8:
         raise ConfigError("--spp and --max-depth must be at least 1, --size at least 8")
+    out = Path(args.output)
+    if out.suffix and out.suffix.lower() not in (".exr", ".png"):
+        raise ConfigError(f"{out}: write .exr or .png, or give a name without a suffix for both")
+    targets = [out] if out.suffix else [out.with_suffix(".exr"), out.with_suffix(".png")]
+    for t in targets:  # before the work, not after it
+        check_output_file(t, args.overwrite)
     model = load_model(args.model)
-    code = code_for(model, args)
     camera = Camera.from_fov(args.size, args.size, fov_y_deg=args.fov)
+    code = check_renderable(model, code_for(model, args), camera)
     env = None
     if args.envmap:
         from ..integrators import path
@@ -46,8 +54,6 @@ def cmd_render(args) -> int:
         env = path.Environment.from_file(args.envmap, scale=args.envmap_scale)
     img = render_image(model, code, camera, args.integrator, env, spp=args.spp,
                        max_depth=args.max_depth, seed=args.seed)
-    out = Path(args.output)
-    targets = [out] if out.suffix else [out.with_suffix(".exr"), out.with_suffix(".png")]
     for t in targets:
         write_image(t, auto_expose(img) if t.suffix.lower() == ".png" and args.expose else img)
     print("wrote " + ", ".join(map(str, targets)))

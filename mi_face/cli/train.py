@@ -9,6 +9,8 @@ def register(sub) -> None:
     t = sub.add_parser("train", help="self-supervised MoFA training from a config")
     t.add_argument("--config", required=True, help="TOML (or YAML) file, see docs/mofa.md")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    t.add_argument("--overwrite", action="store_true", help="start over in a folder that holds "
+                   "a run")
     t.add_argument("--steps", type=int, help="override the config's steps")
     t.add_argument("-o", "--output", help="override the config's output folder")
     t.set_defaults(func=cmd_train)
@@ -35,10 +37,11 @@ def cmd_train(args) -> int:
     cfg = TrainConfig.load(args.config)
     overrides = {k: v for k, v in (("steps", args.steps), ("out", args.output)) if v}
     cfg = dataclasses.replace(cfg, **overrides)
-    summary = train(cfg, resume=args.resume)
+    summary = train(cfg, resume=args.resume, overwrite=args.overwrite)
     print(f"trained {summary['steps']} steps in {summary['seconds']:.1f} s; "
           f"checkpoint {summary['checkpoint']}")
     return 0
+
 
 def cmd_eval(args) -> int:
     from ..data.corpus import Corpus
@@ -49,6 +52,7 @@ def cmd_eval(args) -> int:
     res = evaluate(encoder, model, camera, Corpus(args.data), args.images)
     print_metrics(res, args.json)
     return 0
+
 
 def cmd_export_encoder(args) -> int:
     from ..nets.train import export_encoder

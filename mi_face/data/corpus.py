@@ -19,13 +19,14 @@ folder:
 from __future__ import annotations
 
 import json
+import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..fileio import atomic_path, atomic_write_text
+from ..errors import ConfigError, OutputError
+from ..fileio import atomic_path, atomic_write_text, folder_lock
 
 FORMAT = "mi_face.corpus"
 RENDERERS = ("path", "raster")  # the `data.synthetic.make_case` kinds a corpus renders with
@@ -70,7 +71,19 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
     if renderer not in RENDERERS:
         raise ConfigError(f"--renderer must be one of {', '.join(RENDERERS)}, not {renderer!r}")
     root = Path(out_dir)
-    root.mkdir(parents=True, exist_ok=True)
+    if root.exists() and not root.is_dir():
+        raise OutputError(f"{root} is a file; a corpus is a folder")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create {root}: {e.strerror}") from None
+    with folder_lock(root):  # a second `mi-face corpus` into this folder fails at once
+        return _generate(root, n_images, model_spec, size, spp, shard_size, seed, workers,
+                         envmaps, renderer, progress)
+
+
+def _generate(root: Path, n_images, model_spec, size, spp, shard_size, seed, workers, envmaps,
+              renderer, progress) -> dict:
     manifest = {"format": FORMAT, "model": model_spec, "size": size, "spp": spp,
                 "images": n_images, "shard_size": shard_size, "seed": seed,
                 "fov_y_deg": 25.0, "envmaps": envmaps, "renderer": renderer}
@@ -85,7 +98,12 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
     atomic_write_text(mpath, json.dumps(manifest, indent=1))
     n_shards = -(-n_images // shard_size)
     count = [min(shard_size, n_images - k * shard_size) for k in range(n_shards)]
-    todo = [k for k in range(n_shards) if not _valid_shard(shard_path(root, k), count[k])]
+    state = {k: _shard_state(shard_path(root, k), count[k]) for k in range(n_shards)}
+    todo = [k for k, st in state.items() if st != "complete"]
+    for k in todo:
+        if state[k] == "damaged":
+            progress(f"  {shard_path(root, k).name} is damaged (truncated or unreadable); "
+                     "rendering it again")
     jobs = [(str(root), k, count[k], model_spec, size, spp, seed, envmaps, renderer)
             for k in todo]
     done = n_shards - len(todo)
@@ -128,16 +146,19 @@ def _sigterm_interrupts():
         signal.signal(signal.SIGTERM, old)
 
 
-def _valid_shard(p: Path, n: int) -> bool:
-    """A complete shard of n images (the last shard of a smaller corpus holds fewer)."""
+def _shard_state(p: Path, n: int) -> str:
+    """"complete" (a shard of n images; the last shard of a smaller corpus holds fewer),
+    "missing" (absent, or the smaller last shard of a corpus being grown), or "damaged"
+    (truncated or unreadable)."""
     if not p.is_file():
-        return False
+        return "missing"
     try:
         with np.load(p) as z:
-            return {"images", "codes", "landmarks", "confidence", "masks"} <= set(z.files) \
-                and len(z["codes"]) == n
-    except (OSError, ValueError, EOFError):
-        return False
+            if not {"images", "codes", "landmarks", "confidence", "masks"} <= set(z.files):
+                return "damaged"
+            return "complete" if len(z["codes"]) == n else "missing"
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        return "damaged"
 
 
 def load_manifest(root) -> dict:

@@ -1,7 +1,10 @@
 """Image files: read to linear float RGB, write EXR (linear) and PNG (sRGB), atomically.
 
 Colour handling is explicit: 8/16-bit PNG and JPEG are sRGB-encoded and are linearised on
-read; EXR, HDR and PFM are linear radiance and are read as they are.
+read; EXR, HDR and PFM are linear radiance and are read as they are. PNG and JPEG are decoded
+by Pillow, which refuses a truncated file (libjpeg alone fills the missing part with grey and
+only warns), applies the EXIF orientation, and converts greyscale, palette, RGBA, CMYK and
+16-bit images to RGB.
 """
 
 from __future__ import annotations
@@ -21,21 +24,37 @@ ENCODED_SUFFIXES = {".png", ".jpg", ".jpeg"}
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """(H, W, 3) float32 linear RGB. Grey images are expanded; alpha is dropped."""
+    return read_image_bounded(path, None)[0]
+
+
+def read_image_bounded(path: str | os.PathLike,
+                       max_size: int | None) -> tuple[np.ndarray, float]:
+    """`read_image` with the longer side reduced to at most `max_size` pixels (None: as it
+    is), and the scale applied (new / old size, 1.0 when unchanged). The reduction averages
+    pixel areas in linear RGB, so continuous pixel coordinates scale by the same factor; a
+    large JPEG is decoded at a reduced size in the first place (libjpeg's DCT scaling), so
+    memory and time stay bounded by `max_size`, not by the photo's pixels."""
     from ..backend import mi
 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in LINEAR_SUFFIXES | ENCODED_SUFFIXES:
         raise ImageError(f"{path}: unsupported image type {suffix!r} (PNG, JPEG, EXR, HDR, PFM)")
+    if path.is_dir():
+        raise ImageError(f"{path} is a folder, not an image file")
     if not path.is_file():
         raise ImageError(f"{path}: no such image file")
     if path.stat().st_size == 0:
         raise ImageError(f"{path}: empty file")
-    try:
-        bmp = mi.Bitmap(str(path))
-    except Exception as e:  # noqa: BLE001 - Mitsuba raises RuntimeError subclasses
-        raise ImageError(f"{path}: cannot decode image ({str(e).splitlines()[0]})") from None
-    raw = np.array(bmp, copy=True)
+    if suffix in ENCODED_SUFFIXES:
+        raw, full_size = _decode_encoded(path, max_size)
+    else:
+        try:
+            bmp = mi.Bitmap(str(path))
+        except Exception as e:  # noqa: BLE001 - Mitsuba raises RuntimeError subclasses
+            raise ImageError(f"{path}: cannot decode image ({str(e).splitlines()[0]})") from None
+        raw = np.array(bmp, copy=True)
+        full_size = max(raw.shape[:2]) if raw.ndim >= 2 else 0
     if raw.size == 0:
         raise ImageError(f"{path}: image has no pixels")
     if raw.ndim == 2:
@@ -54,7 +73,41 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         img = srgb_to_linear(img)
     if not np.all(np.isfinite(img)):
         raise ImageError(f"{path}: image holds NaN or inf values")
-    return img.astype(np.float32)
+    img = img.astype(np.float32)
+    if max_size is None or full_size <= max_size:
+        return img, 1.0
+    reduce = max_size / max(img.shape[:2])  # of what was decoded (a JPEG: already smaller)
+    H, W = (max(1, round(n * reduce)) for n in img.shape[:2])
+    return _area_resize(img, W, H), max_size / full_size
+
+
+def _area_resize(img: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) linear image averaged down to (height, width), channel by channel."""
+    from PIL import Image
+
+    return np.stack([np.asarray(Image.fromarray(np.ascontiguousarray(img[..., c])).resize(
+        (width, height), Image.Resampling.BOX), dtype=np.float32) for c in range(3)], -1)
+
+
+def _decode_encoded(path: Path, max_size: int | None) -> tuple[np.ndarray, int]:
+    """PNG / JPEG pixels as uint8 or uint16 (H, W, C), upright, C in (1, 3), and the longer
+    side of the full-size image (a JPEG may be decoded smaller, down to 2 x `max_size`)."""
+    from PIL import Image, ImageOps
+
+    try:
+        with Image.open(path) as im:
+            full = max(im.size)
+            if max_size is not None and im.format == "JPEG" and full > 2 * max_size:
+                im.draft(im.mode, (2 * max_size, 2 * max_size))  # DCT-domain reduction
+            im = ImageOps.exif_transpose(im)  # the camera's orientation tag, applied
+            im.load()  # raises for a truncated file
+            if im.mode in ("I;16", "I;16B", "I;16L", "I"):
+                return np.clip(np.array(im), 0, 65535).astype(np.uint16), full
+            return np.array(im.convert("L" if im.mode in ("1", "L", "LA") else "RGB")), full
+    except Image.DecompressionBombError as e:
+        raise ImageError(f"{path}: too many pixels to read ({e})") from None
+    except (OSError, ValueError, SyntaxError) as e:
+        raise ImageError(f"{path}: cannot decode image ({str(e).splitlines()[0]})") from None
 
 
 def _check(image: np.ndarray) -> np.ndarray:

@@ -27,6 +27,8 @@ N_POINTS = 68
 def read_landmarks(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """(68, 2) float64 pixel positions and (68,) confidences in [0, 1] from a file."""
     p = Path(path)
+    if p.is_dir():
+        raise LandmarkError(f"{p} is a folder, not a landmark file")
     if not p.is_file():
         raise LandmarkError(f"{p}: no such landmark file")
     try:
@@ -39,8 +41,8 @@ def read_landmarks(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
             pts, conf = _split(np.load(p, allow_pickle=False))
         else:
             pts, conf = _split(np.loadtxt(p, ndmin=2))
-    except LandmarkError:
-        raise
+    except LandmarkError as e:
+        raise e if str(e).startswith(str(p)) else LandmarkError(f"{p}: {e}") from None
     except (OSError, ValueError, TypeError, KeyError, json.JSONDecodeError) as e:
         raise LandmarkError(f"{p}: not a readable landmark file ({e})") from None
     return check_landmarks(pts, conf, str(p))

@@ -7,22 +7,29 @@ from ..errors import ConfigError
 from .problem import Observation
 
 MIN_IMAGE_PX = 16
+# Photos are fitted with their longer side at most this long: the fit's accuracy is bounded
+# by the model and the landmarks long before, and memory and time stay bounded (an 8000 px
+# photo took 161 s and 12 GB at full size). docs/fitting.md says what the outputs are then.
+MAX_FIT_PX = 1024
 
 
 def read_observations(images: list, landmark_files: list | None = None,
-                      fov_y_deg: float = 25.0) -> tuple[list[Observation], Camera]:
+                      fov_y_deg: float = 25.0, max_size: int | None = MAX_FIT_PX
+                      ) -> tuple[list[Observation], Camera, list[float]]:
     """One Observation per image file (sRGB PNG/JPEG or linear EXR), with the landmarks of
-    the matching file (iBUG .pts, (68, 2) text or JSON) when given, and the camera of their
-    common size at the vertical field of view `fov_y_deg`."""
-    from ..data.images import read_image
+    the matching file (iBUG .pts, (68, 2) text or JSON) when given, the camera of their
+    common size at the vertical field of view `fov_y_deg`, and each image's scale: images
+    whose longer side exceeds `max_size` are reduced to it (`read_image_bounded`), their
+    landmarks scaled alike, so outputs come at the reduced size."""
+    from ..data.images import read_image_bounded
     from ..data.landmarks2d import check_landmarks, read_landmarks
 
     if landmark_files and len(landmark_files) != len(images):
         raise ConfigError(f"{len(images)} images but {len(landmark_files)} landmark files; "
                           "give one landmark file per image")
-    observations, camera = [], None
+    observations, camera, scales = [], None, []
     for i, path in enumerate(images):
-        img = read_image(path)
+        img, scale = read_image_bounded(path, max_size)
         H, W = img.shape[:2]
         if min(H, W) < MIN_IMAGE_PX:
             raise ConfigError(f"{path}: {W}x{H} is too small to fit a face")
@@ -33,6 +40,7 @@ def read_observations(images: list, landmark_files: list | None = None,
         pts = conf = None
         if landmark_files:
             pts, conf = read_landmarks(landmark_files[i])
-            pts, conf = check_landmarks(pts, conf, landmark_files[i], img.shape)
+            pts, conf = check_landmarks(pts * scale, conf, landmark_files[i], img.shape)
         observations.append(Observation(img, pts, conf))
-    return observations, camera
+        scales.append(scale)
+    return observations, camera, scales

@@ -33,12 +33,28 @@ N_CONTOUR = 17
 WARM_FALLBACK = 0.05
 
 
+# A landmark set whose points spread less than this (px, mean distance from their centroid)
+# or lie on a line is no face's; points farther outside the image than this share of its size
+# are dropped before the fit; after it, points whose residual exceeds OUTLIER_SIGMAS times the
+# robust residual scale (at least sigma_px) are dropped and the fit repeated.
+MIN_SPREAD_PX = 4.0
+MIN_ASPECT = 0.05
+OUTSIDE_MARGIN = 0.5
+OUTLIER_SIGMAS = 6.0
+# A landmark fit whose RMS exceeds this share of the landmarks' spread (and 3 sigma_px) explains
+# no face: measured, exact or 2 px-noisy landmarks of faces 96-240 px tall end at 0.02-0.17 of
+# it, the same points in a random order at 0.8-0.9.
+MAX_RMS_SHARE = 0.4
+
+
 @dataclass
 class LandmarkFit:
     code: object  # Code with pose, alpha, delta set
     vertices: np.ndarray  # (68,) model vertex per landmark (-1 where unused)
     rms_px: float  # reprojection RMS over the used landmarks
     used: np.ndarray  # (68,) bool
+    residual_px: np.ndarray  # (68,) reprojection distance, NaN where unused
+    dropped: np.ndarray | None = None  # (68,) bool: outliers the robust fit left out
 
 
 def slide_contour(model, camera: Camera, V: np.ndarray, rotation, translation,
@@ -178,14 +194,63 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     code.alpha, code.delta = alpha, delta
     V, _, _ = shape_of(p, ids)
     err = np.linalg.norm(camera.project_posed(V, p[:3], p[3:6]) - pts[used], axis=1)
+    residual = np.full(len(pts), np.nan)
+    residual[used] = err
     fit = LandmarkFit(code=code, vertices=np.where(used, vertices, -1),
-                      rms_px=float(np.sqrt(np.mean(err ** 2))), used=used)
+                      rms_px=float(np.sqrt(np.mean(err ** 2))), used=used, residual_px=residual)
     if warm and fit.rms_px > WARM_FALLBACK * _spread(pts[used]):
         # A start in the wrong basin (an encoder off its training distribution): the cold
         # search from the mean face, and the better of the two fits.
         cold = fit_landmarks(model, camera, pts, confidence, sigma_px, iterations, shape, start)
         fit = min(fit, cold, key=lambda f: f.rms_px)
     return fit
+
+
+def check_landmark_set(pts: np.ndarray, confidence: np.ndarray, where: str = "landmarks"):
+    """Refuse a set of landmarks that no face makes: all at one place, or on a line."""
+    used = np.asarray(confidence) > 0
+    P = np.asarray(pts, np.float64)[used]
+    spread = _spread(P) if len(P) else 0.0
+    if spread < MIN_SPREAD_PX:
+        raise LandmarkError(f"{where}: the landmarks are degenerate (they spread {spread:.2f} "
+                            f"px around their centre, a face's spread at least {MIN_SPREAD_PX:g})")
+    s = np.linalg.svd(P - P.mean(0), compute_uv=False)
+    if s[-1] < MIN_ASPECT * s[0]:
+        raise LandmarkError(f"{where}: the landmarks are degenerate (they lie on a line)")
+
+
+def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
+                         sigma_px: float = 2.0, code=None, warm: bool = False,
+                         rounds: int = 3, where: str = "landmarks") -> LandmarkFit:
+    """`fit_landmarks` that survives outliers: a degenerate set is refused, points far outside
+    the image are left out, then after each fit the points whose residual exceeds
+    OUTLIER_SIGMAS times the robust residual scale (1.4826 x the median, at least sigma_px)
+    are left out and the fit repeated. On landmarks without outliers it is `fit_landmarks`."""
+    confidence = np.array(confidence, dtype=np.float64)
+    margin = OUTSIDE_MARGIN * np.array([camera.width, camera.height])
+    far = np.any((pts < -margin) | (pts > np.array([camera.width, camera.height]) + margin), 1)
+    dropped = far & (confidence > 0)
+    if (confidence > 0).sum() - dropped.sum() < 6:
+        raise LandmarkError(f"{where}: {int(dropped.sum())} of the landmarks lie far outside the "
+                            f"{camera.width}x{camera.height} image; is this the right file?")
+    confidence[dropped] = 0.0
+    check_landmark_set(pts, confidence, where)
+    for _ in range(rounds):
+        f = fit_landmarks(model, camera, pts, confidence, sigma_px, code=code, warm=warm)
+        r = f.residual_px
+        scale = max(sigma_px, 1.4826 * float(np.nanmedian(r)))
+        out = f.used & (r > OUTLIER_SIGMAS * scale)
+        if not out.any() or f.used.sum() - out.sum() < 6:
+            break
+        confidence[out] = 0.0
+        dropped |= out
+    f.dropped = dropped
+    spread = _spread(pts[f.used])
+    if f.rms_px > max(MAX_RMS_SHARE * spread, 3 * sigma_px):
+        raise LandmarkError(f"{where}: the landmark fit leaves {f.rms_px:.1f} px RMS for "
+                            f"landmarks that spread {spread:.1f} px: they do not look like a "
+                            "face's 68 iBUG points (wrong order, image or file?)")
+    return f
 
 
 def _pose_search(model, camera: Camera, pts, used, ids, pose_residuals, size: int):

@@ -70,13 +70,23 @@ class FitResult:
     snapshots: dict = field(default_factory=dict)  # stage -> (x (B, size), vertices list)
 
 
-def _visible_or_fail(model, camera: Camera, x: np.ndarray) -> None:
+def _check_plausible(model, camera: Camera, x: np.ndarray, after: str) -> None:
+    """Fail with one line when a stage's result is no picture of a face: coefficients beyond
+    the prior's plausible range, the face behind or at the camera, or no vertex visible."""
+    from ..errors import CodeError
     from ..integrators.point import PointIntegrator, code_tensor
+    from ..integrators.render import check_renderable
 
+    try:
+        check_renderable(model, model.layout().split(x), camera)
+    except CodeError as e:
+        raise LandmarkError(f"after the {after} stage {e}; check the landmarks, the image and "
+                            "the field of view (--fov)") from None
     r = PointIntegrator(model).render(code_tensor(model.layout(), x), camera)
     if not np.array(r.visible).any():
-        raise LandmarkError("the fitted face lies outside the image (no vertex is visible); "
-                            "check the landmarks and the field of view (--fov)")
+        raise LandmarkError(f"after the {after} stage the fitted face lies outside the image "
+                            "(no vertex is visible); check the landmarks and the field of view "
+                            "(--fov)")
 
 
 class Fitter:
@@ -102,7 +112,7 @@ class Fitter:
             init=None, progress=print) -> FitResult:
         """Fit the model to the observations; `init` (B, size) codes replace the mean face."""
         from .adam import adam
-        from .landmark_init import contour_landmark_vertices, fit_landmarks
+        from .landmark_init import contour_landmark_vertices, fit_landmarks_robust
 
         model, camera = self.model, self.camera
         lay = model.layout()
@@ -114,23 +124,31 @@ class Fitter:
         obs_used = list(observations)
         if "landmarks" in settings.stages:
             t0 = time.perf_counter()
-            rms = []
+            rms, dropped = [], []
             for b, obs in enumerate(observations):
                 if not obs.has_landmarks:
                     raise LandmarkError("the landmarks stage needs landmarks for every image "
                                         "(--landmarks FILE ...), or leave it out of --stages")
                 # From an encoder's prediction (init) the landmark solve starts at its pose
                 # and shape instead of searching the pose of the mean face.
-                f = fit_landmarks(model, camera, obs.landmarks, obs.confidence,
-                                  settings.sigma_px, code=lay.split(X[b]), warm=init is not None)
+                f = fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
+                                         settings.sigma_px, code=lay.split(X[b]),
+                                         warm=init is not None, where=f"image {b + 1}")
                 X[b] = lay.join(f.code)
-                obs_used[b] = dataclasses.replace(obs, landmark_vertices=f.vertices)
+                # Opt uses the landmarks the robust fit kept, with the contour it slid.
+                obs_used[b] = dataclasses.replace(
+                    obs, landmark_vertices=f.vertices,
+                    confidence=np.where(f.dropped, 0.0, obs.confidence))
                 rms.append(f.rms_px)
+                dropped.append(np.flatnonzero(f.dropped).tolist())
+                if f.dropped.any():
+                    progress(f"  image {b + 1}: left out {int(f.dropped.sum())} outlying "
+                             f"landmark(s): {', '.join(map(str, dropped[-1]))}")
             if B > 1:  # one person: start from the mean of the per-image identities
                 s = lay.slices()["alpha"]
                 X[:, s] = X[:, s].mean(0)
             log.append({"stage": "landmarks", "seconds": time.perf_counter() - t0,
-                        "landmark_rms_px": rms})
+                        "landmark_rms_px": rms, "landmarks_left_out": dropped})
             snapshots["landmarks"] = (X.copy(), _shapes(model, X))
             progress(f"  landmarks: reprojection RMS {', '.join(f'{r:.2f}' for r in rms)} px "
                      f"({log[-1]['seconds']:.2f} s)")
@@ -141,7 +159,8 @@ class Fitter:
                         contour_landmark_vertices(model, camera, lay.split(X[b]),
                                                   obs.landmarks, obs.confidence)))
         for b in range(B):
-            _visible_or_fail(model, camera, X[b])
+            _check_plausible(model, camera, X[b],
+                             "landmark" if "landmarks" in settings.stages else "starting")
         if "opt" in settings.stages:
             t0 = time.perf_counter()
             if settings.optimizer == "gn":
@@ -162,6 +181,8 @@ class Fitter:
                     energies.append(r.energies)
             log.append({"stage": "opt", "optimizer": settings.optimizer, "energies": energies,
                         "seconds": time.perf_counter() - t0})
+            for b in range(B):
+                _check_plausible(model, camera, X[b], "opt")
             snapshots["opt"] = (X.copy(), _shapes(model, X))
             progress(f"  opt ({settings.optimizer}): {log[-1]['seconds']:.2f} s")
         vertices = _shapes(model, X)
@@ -194,6 +215,8 @@ def _shapes(model, X) -> list:
 
 def write_outputs(out_dir, model, camera: Camera, observations: list[Observation],
                   result: FitResult, names: list[str], settings: FitSettings) -> dict:
+    """Write a fit's files into the folder `out_dir` and return fit.json's content. To make a
+    folder appear whole (as `mi-face fit` does), write into `fileio.output_folder(...)`."""
     from ..data.images import write_exr, write_png
     from ..fileio import atomic_write_text
     from ..integrators.render import render_fitted

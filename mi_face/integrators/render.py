@@ -15,11 +15,35 @@ import dataclasses
 
 import numpy as np
 
-from ..camera import Camera
-from ..errors import ConfigError
+from ..camera import Camera, pose_to_camera
+from ..errors import CodeError, ConfigError
 from ..lighting import envmap_to_sh, radiance_to_gamma
 
 INTEGRATORS = ("point", "raster", "path")
+MIN_DEPTH_MM = 50.0  # nearer than this to the camera, a face is not a picture of one
+
+
+def check_renderable(model, code, camera: Camera):
+    """The code, if it makes a picture of a face: plausible coefficients
+    (`CodeLayout.check_plausible`), every vertex at least MIN_DEPTH_MM in front of the camera,
+    and some of the face inside the image; else one `CodeError` saying which."""
+    code = model.layout().check_plausible(code)
+    V = model.shape(code.alpha, code.delta)
+    R, t = pose_to_camera(code.rotation, code.translation)
+    z = (V @ R.T + t)[:, 2]
+    if z.max() <= 0:
+        raise CodeError(f"the face is behind the camera (translation z = "
+                        f"{code.translation[2]:.4g} mm)")
+    if z.min() < MIN_DEPTH_MM:
+        raise CodeError(f"the face reaches {z.min():.4g} mm from the camera, nearer than "
+                        f"{MIN_DEPTH_MM:g} mm (translation z = {code.translation[2]:.4g} mm)")
+    uv = camera.project_posed(V, code.rotation, code.translation)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & \
+        (uv[:, 1] < camera.height)
+    if not inside.any():
+        raise CodeError("the face lies outside the image (check the code's translation and "
+                        "rotation)")
+    return code
 
 
 def code_under(code, environment):

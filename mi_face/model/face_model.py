@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import geometry
-from ..errors import ModelFileError
+from ..errors import ConfigError, ModelFileError
 from ..fileio import atomic_path
 
 FORMAT_VERSION = 1
@@ -294,7 +294,7 @@ class FaceModel:
         """Write PLY or OBJ (by extension) with per-vertex colours, atomically."""
         suffix = Path(path).suffix.lower()
         if suffix not in (".ply", ".obj"):
-            raise ValueError(f"mesh export supports .ply and .obj, not {suffix!r}")
+            raise ConfigError(f"{path}: mesh export writes .ply or .obj, not {suffix!r}")
         mesh = self.to_trimesh(V, colors)
         with atomic_path(path) as tmp:
             mesh.export(tmp, file_type=suffix[1:])
@@ -318,6 +318,9 @@ class FaceModel:
         path = Path(path)
         if not path.is_file():
             raise ModelFileError(f"{path}: no such model file")
+        with open(path, "rb") as fh:
+            if fh.read(4) != b"PK\x03\x04":  # an .npz is a zip archive
+                raise ModelFileError(f"{path}: not an mi_face model (.npz) file")
         try:
             with np.load(path, allow_pickle=False) as z:
                 if "__meta__" not in z.files:

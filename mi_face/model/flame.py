@@ -4,6 +4,9 @@ FLAME (MPI-IS, licensed, not redistributable): v_template (5023, 3) metres, f (9
 shapedirs (5023, 3, 400) with 300 identity then 100 expression directions, already scaled so
 that coefficients are in standard deviations. The pickle is latin-1 and may hold `chumpy`
 objects; they are read without importing chumpy (their pickled state carries the array).
+The unpickler resolves only the classes such a file needs (numpy arrays and dtypes, scipy
+sparse matrices, plain containers, the chumpy stub): a pickle that names anything else (e.g.
+`os.system` in a crafted `__reduce__`) is refused before any of it runs.
 Landmarks ship separately (e.g. a barycentric embedding); pass them as a landmark file.
 FLAME has no albedo: the built-in spectral albedo model is attached.
 Only the linear part is imported (no skinning/pose correctives): the jaw and neck joints stay
@@ -51,10 +54,28 @@ class _ChumpyStub:
         raise ModelFileError("a chumpy object in the FLAME pickle holds no array")
 
 
+# (module, name) pairs a FLAME pickle may name, in Python 2 and 3 spellings (numpy 1 and 2).
+_ALLOWED = {
+    *((m, n) for m in ("numpy.core.multiarray", "numpy._core.multiarray")
+      for n in ("_reconstruct", "scalar")),
+    ("numpy", "ndarray"), ("numpy", "dtype"),
+    ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
+    ("_codecs", "encode"),  # how protocol 2 stores bytes
+    *((f"scipy.sparse.{p}{kind}", f"{kind}_matrix") for p in ("", "_")
+      for kind in ("csc", "csr", "coo")),
+    ("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor"),
+    ("__builtin__", "object"), ("builtins", "object"),
+    ("collections", "OrderedDict"),
+}
+
+
 class _Unpickler(pickle.Unpickler):
     def find_class(self, module, name):
         if module.split(".")[0] == "chumpy":
             return _ChumpyStub
+        if (module, name) not in _ALLOWED:
+            raise ModelFileError(f"refused: the pickle names {module}.{name}, which a FLAME "
+                                 "model does not hold (a pickle can run code when loaded)")
         return super().find_class(module, name)
 
 
@@ -74,8 +95,8 @@ def _read(path: Path) -> dict:
     try:
         with open(path, "rb") as fh:
             d = _Unpickler(fh, encoding="latin1").load()
-    except ModelFileError:
-        raise
+    except ModelFileError as e:
+        raise ModelFileError(f"{path}: {e}") from None
     except Exception as e:  # noqa: BLE001 - pickle raises many types on bad input
         raise ModelFileError(f"{path}: not a readable FLAME pickle ({e})") from None
     if not isinstance(d, dict):

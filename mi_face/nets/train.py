@@ -29,6 +29,7 @@ from ..errors import ConfigError
 from ..fileio import atomic_path, atomic_write_text
 from ..losses import LossWeights
 from .augment import augment
+from .checkpoints import load_checkpoint, run_folder
 from .config import load_config
 from .encoders import PART_LR
 
@@ -194,7 +195,8 @@ def make_optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
 def _set_learning_rate(cfg: TrainConfig, optimizer, step: int) -> None:
     """The rate of `step` from the schedule: a function of the step alone, so a resumed run
     continues the schedule exactly."""
-    f = 1.0 if cfg.lr_schedule == "constant" else 0.5 * (1 + np.cos(np.pi * step / cfg.steps))
+    f = 1.0 if cfg.lr_schedule == "constant" else \
+        0.5 * (1 + float(np.cos(np.pi * step / cfg.steps)))  # plain float: checkpoints
     for g in optimizer.param_groups:
         g["lr"] = g["initial_lr"] * f
 
@@ -223,16 +225,6 @@ def _save(path: Path, encoder, optimizer, step: int, cfg: TrainConfig,
              "torch_rng": torch.get_rng_state()}
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
-
-
-def load_checkpoint(path):
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"{p}: no such checkpoint")
-    try:
-        return torch.load(p, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - torch raises many types for corrupt files
-        raise ConfigError(f"{p}: not a readable checkpoint ({str(e).splitlines()[0]})") from None
 
 
 def load_encoder_state(encoder, state: dict, path) -> None:
@@ -289,10 +281,18 @@ def _keep_records_up_to(path: Path, step: int) -> None:
     atomic_write_text(path, "".join(line + "\n" for line in keep))
 
 
-def train(cfg: TrainConfig, resume: bool = False, progress=print) -> dict:
+def train(cfg: TrainConfig, resume: bool = False, progress=print,
+          overwrite: bool = False) -> dict:
+    """Train (or with `resume` continue) the run of `cfg` in `cfg.out`; a folder that holds a
+    run is refused unless `resume` or `overwrite`, and locked while this process writes it."""
+    cfg.check()
+    with run_folder(cfg.out, resume, overwrite, "training run", writer=_dist()[0] == 0):
+        return _train(cfg, resume, progress)
+
+
+def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
     from .threads import configure
 
-    cfg.check()
     configure()
     rank, world = _dist()
     corpus, model, camera, encoder, decoder = build(cfg)

@@ -38,3 +38,24 @@ def test_sigterm_stops_the_workers_and_the_corpus_resumes(tmp_path):
     assert 0 < done < 20
     generate(out, 40, "builtin", size=48, spp=2, shard_size=2, progress=lambda m: None)
     assert len(Corpus(out)) == 40
+
+
+def test_a_damaged_shard_is_rendered_again_with_a_line(tmp_path):
+    out = tmp_path / "c"
+    generate(out, 4, "builtin", size=32, spp=1, shard_size=2, progress=lambda m: None)
+    shard = out / "shard_00001.npz"
+    good = shard.read_bytes()
+    shard.write_bytes(good[: len(good) // 3])  # a truncated write
+    messages = []
+    generate(out, 4, "builtin", size=32, spp=1, shard_size=2, progress=messages.append)
+    assert any("shard_00001.npz is damaged" in m for m in messages), messages
+    assert len(Corpus(out)) == 4 and Corpus(out).get([3])["images"].shape[0] == 1
+
+
+def test_a_second_corpus_job_into_one_folder_fails_at_once(tmp_path):
+    from mi_face.errors import OutputError
+    from mi_face.fileio import folder_lock
+
+    out = tmp_path / "c"
+    with folder_lock(out), pytest.raises(OutputError, match="being written by another"):
+        generate(out, 2, "builtin", size=32, spp=1, shard_size=2, progress=lambda m: None)

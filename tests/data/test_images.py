@@ -60,3 +60,74 @@ def test_write_checks(tmp_path):
         write_png(tmp_path / "x.png", np.zeros((0, 3, 3)))
     with pytest.raises(ImageError, match="write .exr or .png"):
         write_image(tmp_path / "x.jpg", np.zeros((2, 2, 3)))
+
+
+def _photo(tmp_path, name, h=600, w=900, **save):
+    from PIL import Image
+
+    rng = np.random.default_rng(5)
+    a = (rng.uniform(0, 255, (h // 30, w // 30, 3))).astype(np.uint8)
+    im = Image.fromarray(a).resize((w, h), Image.Resampling.NEAREST)
+    im.save(tmp_path / name, **save)
+    return np.asarray(im)
+
+
+def test_photo_formats_read_as_rgb(tmp_path):
+    from PIL import Image
+
+    a = _photo(tmp_path, "p.png", 60, 90)
+    Image.fromarray(a).convert("CMYK").save(tmp_path / "cmyk.jpg")
+    Image.fromarray(a).convert("P").save(tmp_path / "palette.png")
+    Image.fromarray(a[..., 0].astype(np.uint16) * 257).save(tmp_path / "grey16.png")
+    for name in ("cmyk.jpg", "palette.png", "grey16.png"):
+        img = read_image(tmp_path / name)
+        assert img.shape == (60, 90, 3) and np.isfinite(img).all() and img.max() > 0.1, name
+    g = read_image(tmp_path / "grey16.png")
+    assert np.allclose(g[..., 0], srgb_to_linear(a[..., 0] / 255.0), atol=1e-4)
+
+
+def test_exif_orientation_is_applied(tmp_path):
+    from PIL import Image
+
+    a = _photo(tmp_path, "p.png", 60, 90)
+    im = Image.fromarray(a)
+    exif = im.getexif()
+    exif[0x0112] = 6  # "rotate 90 CW to display"
+    im.save(tmp_path / "r.jpg", exif=exif, quality=95)
+    assert read_image(tmp_path / "r.jpg").shape == (90, 60, 3)
+
+
+def test_truncated_jpeg_is_an_error(tmp_path):
+    _photo(tmp_path, "p.jpg", quality=95)
+    data = (tmp_path / "p.jpg").read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ImageError, match="truncated"):
+        read_image(tmp_path / "cut.jpg")
+
+
+@pytest.mark.parametrize("name", ["big.jpg", "big.png"])
+def test_large_photos_are_read_reduced_by_area(tmp_path, name):
+    from mi_face.data.images import read_image_bounded
+
+    _photo(tmp_path, name, 1500, 3000, **({"quality": 98} if name.endswith("jpg") else {}))
+    full = read_image(tmp_path / name)
+    small, scale = read_image_bounded(tmp_path / name, 500)
+    assert small.shape == (250, 500, 3) and scale == pytest.approx(500 / 3000)
+    # the area average of the full image, in linear RGB (the JPEG was decoded reduced)
+    ref = full.reshape(250, 6, 500, 6, 3).mean((1, 3))
+    assert np.abs(small - ref).mean() < 0.01
+    same, one = read_image_bounded(tmp_path / name, 4000)
+    assert one == 1.0 and same.shape == full.shape
+
+
+def test_observations_of_a_large_photo_scale_their_landmarks(tmp_path):
+    from mi_face.data.landmarks2d import write_pts
+    from mi_face.fitting import read_observations
+
+    _photo(tmp_path, "big.png", 2000, 2000)
+    pts = np.random.default_rng(0).uniform(400, 1600, (68, 2))
+    write_pts(tmp_path / "big.pts", pts)
+    (obs,), camera, (scale,) = read_observations([tmp_path / "big.png"],
+                                                 [tmp_path / "big.pts"], 25.0, 500)
+    assert (camera.width, camera.height) == (500, 500) and scale == 0.25
+    assert np.allclose(obs.landmarks, pts * 0.25, atol=1e-3)

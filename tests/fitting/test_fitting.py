@@ -185,7 +185,7 @@ def test_bad_settings_and_landmarks_are_refused(small, case):
     with pytest.raises(LandmarkError, match="needs landmarks"):
         fit(small, CAM, [Observation(case.image)], FitSettings(), progress=lambda m: None)
     far = case.landmarks + 5000.0
-    with pytest.raises(LandmarkError, match="outside the image"):
+    with pytest.raises(LandmarkError, match="lie far outside the 96x96 image"):
         fit(small, CAM, [Observation(case.image, far, case.confidence.copy())],
             dataclasses.replace(FitSettings(), stages=("landmarks", "opt")),
             progress=lambda m: None)

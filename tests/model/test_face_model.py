@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mi_face.errors import ModelFileError
+from mi_face.errors import ConfigError, ModelFileError
 from mi_face.model.face_model import FaceModel
 
 
@@ -76,7 +76,7 @@ def test_load_errors(tmp_path):
         FaceModel.load(tmp_path / "missing.npz")
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"this is not a zip file")
-    with pytest.raises(ModelFileError, match="corrupt"):
+    with pytest.raises(ModelFileError, match="not an mi_face model"):
         FaceModel.load(junk)
     m = tiny_model()
     good = tmp_path / "good.npz"
@@ -153,7 +153,7 @@ def test_export_mesh_with_vertex_colours(tmp_path, builtin):
         assert len(mesh.faces) == len(builtin.triangles)
         colours = np.asarray(mesh.visual.vertex_colors)[:, :3]
         assert colours.std() > 0  # real per-vertex colours, not a constant
-    with pytest.raises(ValueError, match="ply"):
+    with pytest.raises(ConfigError, match="ply"):
         builtin.export_mesh(tmp_path / "face.stl")
 
 

@@ -164,6 +164,33 @@ def test_flame_pickle_with_chumpy_objects(tmp_path):
     assert m.albedo_source.startswith("mi_face spectral")
 
 
+class _RunsCode:
+    """Unpickling this creates the marker file: what a crafted model file would do."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_flame_pickle_that_would_run_code_is_refused(tmp_path):
+    import scipy.sparse as sp
+
+    marker = tmp_path / "ran"
+    arrays = dict(flame_arrays(), J_regressor=sp.csc_matrix(np.eye(5, N)))
+    ok = tmp_path / "generic_model.pkl"
+    ok.write_bytes(pickle.dumps(arrays, protocol=2))
+    assert flame.load_flame(ok, n_shape=5).n_id == 5  # numpy + scipy sparse are allowed
+    bad = tmp_path / "crafted.pkl"
+    bad.write_bytes(pickle.dumps(dict(arrays, payload=_RunsCode(marker)), protocol=2))
+    with pytest.raises(ModelFileError, match="refused: the pickle names"):
+        flame.load_flame(bad)
+    assert not marker.exists()
+
+
 def test_flame_npz_and_embedding_landmarks(tmp_path):
     p = tmp_path / "flame.npz"
     np.savez(p, **flame_arrays())

@@ -352,3 +352,42 @@ def test_the_committed_ict_encoder_loads_and_predicts(ict_npz):
         code = encoder(torch.full((2, 3, 240, 240), 0.5))
     assert code.shape == (2, model.layout().size)
     assert torch.isfinite(code).all()
+
+
+class _RunsCode:
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
+    """Checkpoints load with weights_only: a crafted file's __reduce__ never runs."""
+    from mi_face.nets.mesh.train import load_trained
+    from mi_face.nets.train import load_encoder
+
+    marker = tmp_path / "ran"
+    bad = tmp_path / "checkpoint.pt"
+    torch.save({"encoder": {}, "config": {}, "payload": _RunsCode(marker)}, bad)
+    for load in (load_checkpoint, load_encoder, load_trained):
+        with pytest.raises(ConfigError, match="refused: this .*checkpoint holds Python objects"):
+            load(bad)
+    assert not marker.exists()
+    r = subprocess.run([sys.executable, "-m", "mi_face.cli", "eval", str(bad), str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "refused" in r.stderr and "Traceback" not in r.stderr
+    assert not marker.exists()
+
+
+def test_a_run_is_not_replaced_without_resume_or_overwrite(corpus, tmp_path):
+    cfg = config(corpus, tmp_path / "r", steps=2, val_data="")
+    train(cfg, progress=lambda m: None)
+    ckpt = (tmp_path / "r" / "checkpoint.pt").read_bytes()
+    log = (tmp_path / "r" / "log.jsonl").read_text()
+    with pytest.raises(ConfigError, match="holds a training run.*--resume.*--overwrite"):
+        train(dataclasses.replace(cfg, steps=1), progress=lambda m: None)
+    assert (tmp_path / "r" / "checkpoint.pt").read_bytes() == ckpt
+    assert (tmp_path / "r" / "log.jsonl").read_text() == log
+    train(dataclasses.replace(cfg, steps=1), overwrite=True, progress=lambda m: None)
+    assert load_checkpoint(tmp_path / "r" / "checkpoint.pt")["step"] == 1

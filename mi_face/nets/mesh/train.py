@@ -22,6 +22,7 @@ import torch
 
 from ...errors import ConfigError
 from ...fileio import atomic_path, atomic_write_text
+from ..checkpoints import load_checkpoint, run_folder
 from ..config import load_config
 from .data import MeshDataset
 from .local_weights import local_weights
@@ -140,7 +141,7 @@ def _batches(cfg: MeshAEConfig, n: int, epoch: int) -> list[np.ndarray]:
 def _save(path: Path, net, optimizer, step: int, cfg: MeshAEConfig, norm: Normalizer) -> None:
     state = {"model": net.state_dict(), "optimizer": optimizer.state_dict() if optimizer
              else None, "step": step, "config": dataclasses.asdict(cfg),
-             "norm_mean": norm.mean, "norm_scale": norm.scale,
+             "norm_mean": torch.from_numpy(norm.mean), "norm_scale": norm.scale,
              "torch_rng": torch.get_rng_state()}
     if isinstance(net, LocallyWeightedAE):
         state["lwae_gen"] = net.gen.get_state()
@@ -163,15 +164,13 @@ class Trained:
 
 def load_trained(path) -> Trained:
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"{p}: no such checkpoint")
+    state = load_checkpoint(p, "mesh-AE checkpoint")
     try:
-        state = torch.load(p, map_location="cpu", weights_only=False)
         cfg = MeshAEConfig(**state["config"])
-    except Exception as e:  # noqa: BLE001 - torch raises many types for corrupt files
-        raise ConfigError(f"{p}: not a mesh-AE checkpoint ({str(e).splitlines()[0]})") from None
+        norm = Normalizer(state["norm_mean"].numpy(), float(state["norm_scale"]))
+    except (KeyError, TypeError, AttributeError) as e:
+        raise ConfigError(f"{p}: not a mesh-AE checkpoint (no valid {e})") from None
     ds = MeshDataset.load(cfg.data)
-    norm = Normalizer(state["norm_mean"], state["norm_scale"])
     train_idx, _ = ds.split(cfg.split, cfg.seed)
     net = build_model(cfg, ds, train_idx, norm)
     net.load_state_dict(state["model"])
@@ -183,7 +182,15 @@ def _trained(model) -> Trained:
     return model if isinstance(model, Trained) else load_trained(model)
 
 
-def train(cfg: MeshAEConfig, resume: bool = False, progress=print) -> dict:
+def train(cfg: MeshAEConfig, resume: bool = False, progress=print,
+          overwrite: bool = False) -> dict:
+    """Train (or with `resume` continue) the mesh-AE run of `cfg` in `cfg.out`; a folder that
+    holds a run is refused unless `resume` or `overwrite`, and locked while it is written."""
+    with run_folder(cfg.out, resume, overwrite, "mesh-AE run"):
+        return _train(cfg, resume, progress)
+
+
+def _train(cfg: MeshAEConfig, resume: bool, progress) -> dict:
     from ..threads import configure
 
     configure()
@@ -207,7 +214,7 @@ def train(cfg: MeshAEConfig, resume: bool = False, progress=print) -> dict:
     start = 0
     log = out / "log.jsonl"
     if resume and ckpt.is_file():
-        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        state = load_checkpoint(ckpt, "mesh-AE checkpoint")
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])

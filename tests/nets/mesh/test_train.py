@@ -101,8 +101,17 @@ def test_extrapolation_split_and_bad_configs(mesh_data, tmp_path):
     cfg_file.write_text('[mesh_ae]\ndata = "x.npz"\nlearning_rate = 3\n')
     with pytest.raises(ConfigError, match="unknown setting"):
         MeshAEConfig.load(cfg_file)
-    with pytest.raises(ConfigError, match="no such checkpoint"):
+    with pytest.raises(ConfigError, match="no such mesh-AE checkpoint"):
         evaluate(tmp_path / "none.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="not a mesh-AE checkpoint"):
+    with pytest.raises(ConfigError, match="not a readable mesh-AE checkpoint"):
         evaluate(tmp_path / "junk.pt")
+
+
+def test_a_run_is_not_replaced_without_resume_or_overwrite(mesh_data, tmp_path):
+    _, path = mesh_data
+    train(_cfg(path, tmp_path / "r", "pca"), progress=lambda m: None)
+    with pytest.raises(ConfigError, match="holds a mesh-AE run.*--resume.*--overwrite"):
+        train(_cfg(path, tmp_path / "r", "pca"), progress=lambda m: None)
+    assert train(_cfg(path, tmp_path / "r", "pca"), overwrite=True,
+                 progress=lambda m: None)["model"] == "pca"
