@@ -86,6 +86,10 @@ def landmark_precision() -> str:
                *[f"sigma_px {s}" for s in sigmas]], rows)
 
 
+def detection() -> str:
+    return benchmark("detection").table(load("detection.json"))
+
+
 # -- image formation -----------------------------------------------------------------------
 def image_formation() -> str:
     return benchmark("image_formation").table(load("image_formation.json"))
@@ -272,6 +276,9 @@ TABLES = {
     "opt_settings": opt_settings,
     "opt_step": opt_step,
     "landmark_precision": landmark_precision,
+    "detection": detection,
+    "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib.json"),
+    "fit_ict_dlib": lambda: fit_table("fit_ict_dlib.json"),
     "image_formation": image_formation,
     "mofa_runs": mofa_runs,
     "mofa_opt": mofa_opt,

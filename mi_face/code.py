@@ -126,11 +126,12 @@ class CodeLayout:
             raise CodeError(f"code holds NaN or inf in {', '.join(bad)}")
         return self.split(x)
 
-    def check_plausible(self, code: Code, max_sigma: float = MAX_SIGMA) -> Code:
-        """`validate`, and refuse coefficients beyond `max_sigma` prior standard deviations
-        (a face no prior would produce: a typo or a corrupt code, not a person)."""
+    def check_plausible(self, code: Code, max_sigma: float = MAX_SIGMA,
+                        parts=("alpha", "delta", "beta")) -> Code:
+        """`validate`, and refuse coefficients of `parts` beyond `max_sigma` prior standard
+        deviations (a face no prior would produce: a typo or a corrupt code, not a person)."""
         code = self.validate(code)
-        for part in ("alpha", "delta", "beta"):
+        for part in parts:
             v = np.asarray(getattr(code, part))
             if v.size and np.abs(v).max() > max_sigma:
                 raise CodeError(f"code {part} reaches {np.abs(v).max():.3g} prior standard "

@@ -1,8 +1,12 @@
-"""The main job on built-in defaults: render and export the built-in face model.
+"""The main job on built-in defaults: render and export the built-in face model, and
+reconstruct a real photo.
 
 Path-traced renders (Mitsuba) of the mean face and of random faces from the model's prior,
 under a real HDR environment map when the shared data is present (else the code's SH light),
-with meshes (PLY, OBJ), codes (JSON) and images (EXR linear, PNG sRGB) in the output folder.
+with meshes (PLY, OBJ), codes (JSON) and images (EXR linear, PNG sRGB) in the output folder;
+then `mi-face fit` on scikit-image's public-domain astronaut (NASA's portrait of Eileen
+Collins) into `astronaut/`: its face detected when the detector extra is installed, else from
+the 68 landmarks shipped with mi_face (`mi_face/data/astronaut.pts`, dlib's predictor).
 """
 
 from __future__ import annotations
@@ -76,10 +80,53 @@ def run(out_dir, size: int = 256, spp: int = 64, n_samples: int = 3, seed: int =
         files += [f"{name}.{ext}" for ext in ("exr", "png", "ply", "obj", "code.json")]
         progress(f"  {name}: path traced {size}x{size} at {spp} spp in {dt:.2f} s")
     write_png(out / "contact_sheet.png", auto_expose(np.concatenate(renders, axis=1)))
+    files.append("contact_sheet.png")
+    photo = reconstruct_astronaut(model, out / "astronaut", progress)
+    if photo:
+        files += [f"astronaut/{f}" for f in photo["files"] + ["fit.json", "astronaut.png"]]
     summary = {"model": model.name, "vertices": model.n_vertices, "size": size, "spp": spp,
-               "lighting": DEFAULT_ENVMAP if env is not None else "sh", "files": files
-               + ["contact_sheet.png"], "seconds": round(time.perf_counter() - t0, 2)}
+               "lighting": DEFAULT_ENVMAP if env is not None else "sh", "files": files,
+               "astronaut": None if not photo else photo["landmarks_from"],
+               "seconds": round(time.perf_counter() - t0, 2)}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
-    progress(f"wrote {len(files) + 2} files to {out} in {summary['seconds']} s")
+    progress(f"wrote {len(files) + 1} files to {out} in {summary['seconds']} s")
     return summary
+
+
+def reconstruct_astronaut(model, out: Path, progress=print) -> dict | None:
+    """Fit `model` to the astronaut photo into `out`; None (with a line) without
+    scikit-image, which ships the photo."""
+    try:
+        import skimage.data
+    except ImportError:
+        progress("astronaut: skipped (the photo ships with scikit-image: pip install "
+                 "scikit-image)")
+        return None
+    from importlib.resources import files
+
+    from .data.color import srgb_to_linear
+    from .data.images import write_png
+    from .data.landmarks2d import read_landmarks
+    from .detect import available, detector
+    from .fitting import FitSettings, Observation, fit, write_outputs
+
+    image = srgb_to_linear(skimage.data.astronaut() / 255.0).astype(np.float32)
+    camera = Camera.from_fov(image.shape[1], image.shape[0], 25.0)
+    if available():
+        face = detector().detect(image)[0]
+        pts, conf, source = face.landmarks, face.confidence, "detected (dlib)"
+    else:
+        pts, conf = read_landmarks(files("mi_face.data") / "astronaut.pts")
+        source = "shipped with mi_face (mi_face/data/astronaut.pts)"
+    progress(f"astronaut: landmarks {source}")
+    t = time.perf_counter()
+    obs = [Observation(image, pts, conf)]
+    settings = FitSettings()
+    result = fit(model, camera, obs, settings, progress=lambda m: None)
+    out.mkdir(parents=True, exist_ok=True)
+    write_png(out / "astronaut.png", image)
+    summary = write_outputs(out, model, camera, obs, result, ["astronaut"], settings)
+    progress(f"astronaut: fitted (landmarks, Opt, Refine) in {time.perf_counter() - t:.1f} s "
+             f"-> {out}")
+    return {**summary, "landmarks_from": source}
 

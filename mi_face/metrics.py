@@ -1,8 +1,10 @@
 """Error measures against known truth, shared by fitting, the networks, benchmarks and
 validation (one definition each).
 
-- `geometric_error`: per-vertex distance (mm) over the face area after a similarity alignment
-  of the estimate to the truth (scale, rotation and translation are not errors of the shape);
+- `geometric_error`: per-vertex distance (mm) over the face area (or another mask, e.g.
+  `inner_face_mask`: within 95 mm of the nose tip, as the NoW benchmark crops) after a
+  similarity alignment of the estimate to the truth over that area (scale, rotation and
+  translation are not errors of the shape);
 - `photometric_error`: mean RGB L2 distance (linear [0, 1]) between an image and the raster of
   the fit over a mask (pixels the fit does not cover count as black);
 - `landmark_error`: mean 2D distance (px) of the projected landmark vertices to the true
@@ -18,11 +20,25 @@ import numpy as np
 from .camera import Camera
 from .geometry import align
 
+INNER_RADIUS_MM = 95.0
+NOSE_TIP = 30  # iBUG landmark
 
-def geometric_error(model, V: np.ndarray, truth: np.ndarray) -> float:
-    """Mean per-vertex distance (mm) over `model.face_mask` after similarity alignment."""
-    face = model.face_mask
+
+def geometric_error(model, V: np.ndarray, truth: np.ndarray,
+                    mask: np.ndarray | None = None) -> float:
+    """Mean per-vertex distance (mm) over `mask` (default `model.face_mask`) after a
+    similarity alignment over the same vertices."""
+    face = model.face_mask if mask is None else mask
     return float(np.linalg.norm(align(V[face], truth[face]) - truth[face], axis=1).mean())
+
+
+def inner_face_mask(model, truth: np.ndarray, radius: float = INNER_RADIUS_MM) -> np.ndarray:
+    """(N,) the face area's vertices within `radius` mm of the true shape's nose tip (the
+    whole face area for a model without a nose-tip landmark)."""
+    tip = model.landmarks[NOSE_TIP]
+    if tip < 0:
+        return model.face_mask
+    return model.face_mask & (np.linalg.norm(truth - truth[tip], axis=1) <= radius)
 
 
 def photometric_error(model, camera: Camera, x: np.ndarray, V: np.ndarray, image: np.ndarray,

@@ -197,7 +197,7 @@ def test_fit_two_images_with_json_landmarks(tmp_path, fit_inputs):
     (["--landmark-noise", "0"], "landmark noise must be a positive"),
     (["--landmark-noise", "nan"], "landmark noise must be a positive"),
     (["--samples", "-5"], "--samples must be 0 (all vertices) or a positive count"),
-    ([], "needs landmarks"),
+    (["--face", "-1"], "--face picks a detected face"),
 ])
 def test_fit_bad_input(tmp_path, fit_inputs, extra, message):
     args = ["fit", fit_inputs / "face.png", "-o", tmp_path / "o"]

@@ -13,7 +13,8 @@ ROOT = Path(mi_face.__file__).parent
 # Lowest first; a module may import its own layer and the ones below.
 LAYERS = [
     ("errors", "fileio", "resources", "backend", "data.color"),
-    ("geometry", "code", "camera", "lighting", "model", "data.images", "data.landmarks2d"),
+    ("geometry", "code", "camera", "lighting", "model", "data.images", "data.landmarks2d",
+     "detect"),
     ("integrators",),
     ("losses", "energy", "metrics", "data.synthetic", "data.corpus", "validation"),
     ("fitting",),

@@ -11,9 +11,9 @@ import os
 import sys
 
 from ..errors import MiFaceError
-from . import bench, corpus, demo, doctor, fit, mesh_ae, model, render, train, validate
+from . import bench, corpus, demo, detect, doctor, fit, mesh_ae, model, render, train, validate
 
-COMMANDS = (doctor, model, render, fit, bench, corpus, train, mesh_ae, validate, demo)
+COMMANDS = (doctor, model, render, detect, fit, bench, corpus, train, mesh_ae, validate, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

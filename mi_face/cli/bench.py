@@ -26,6 +26,8 @@ def register(sub) -> None:
     bf.add_argument("--renderer", choices=["path", "raster"], default="path",
                     help="what renders the cases: Mitsuba path tracing (the ground truth) or "
                     "the raster reference of mi_face's own image formation (no model error)")
+    bf.add_argument("--detector", help="also fit each case from this face detector's landmarks "
+                    "(dlib; pip install mi_face[detect])")
     bf.add_argument("-o", "--output", help="folder for fit_<model>.json")
     bf.add_argument("--json", action="store_true")
     bf.set_defaults(func=cmd_bench_fit)
@@ -45,16 +47,22 @@ def cmd_bench_fit(args) -> int:
                            samples=None if args.samples <= 0 else args.samples)
     progress = progress_printer(args.json)
     models = args.model or ["builtin"]
+    det = None
+    if args.detector:
+        from ..detect import detector
+
+        det = detector(args.detector)
     results = []
     for name in models:
         model = load_model(name)
-        tag = "" if args.renderer == "path" else f"_{args.renderer}"
+        tag = ("" if args.renderer == "path" else f"_{args.renderer}") + \
+            (f"_{args.detector}" if args.detector else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "
                  f"{args.renderer}" + (f" {args.spp} spp" if args.renderer == "path" else ""))
         res = run(model, args.cases, args.size, args.spp, envmaps, args.seed, settings,
-                  progress, out, renderer=args.renderer)
+                  progress, out, renderer=args.renderer, detector=det)
         results.append(res)
         if not args.json:
             print(table(res))

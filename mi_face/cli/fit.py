@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, LandmarkError
 from ..fileio import output_folder
 from .common import print_json, progress_printer
 
@@ -15,7 +16,10 @@ def register(sub) -> None:
     f.add_argument("images", nargs="+", help="PNG/JPEG (sRGB) or EXR (linear) images of one "
                    "person")
     f.add_argument("--landmarks", nargs="+", help="one iBUG .pts, (68, 2) text or JSON file "
-                   "per image")
+                   "per image (default: detect the faces, `pip install mi_face[detect]`)")
+    f.add_argument("--face", type=int, help="without --landmarks: fit only detected face K "
+                   "(0 = the largest; default: every face of one image, each on its own)")
+    f.add_argument("--detector", default="dlib", help="the face detector (dlib)")
     f.add_argument("--model", default="builtin", help="builtin, ict, or an mi_face .npz")
     f.add_argument("--stages", default="landmarks,opt,refine",
                    help="comma-separated subset of landmarks,opt,refine")
@@ -43,7 +47,7 @@ def register(sub) -> None:
 
 def cmd_fit(args) -> int:
     from ..fitting import FitSettings, RefineSettings, fit, read_observations, write_outputs
-    from ..fitting.inputs import MAX_FIT_PX
+    from ..fitting.inputs import MAX_FIT_PX, detected_people
     from ..model.importers import load_model
 
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
@@ -53,11 +57,15 @@ def cmd_fit(args) -> int:
     if args.samples < 0:
         raise ConfigError(f"--samples must be 0 (all vertices) or a positive count, got "
                           f"{args.samples}")
+    if args.face is not None and (args.face < 0 or args.landmarks):
+        raise ConfigError("--face picks a detected face (0 = the largest); it needs no "
+                          "--landmarks and a number >= 0")
     settings = FitSettings(stages=stages, opt_iterations=args.iterations,
                            optimizer=args.optimizer,
                            samples=None if args.samples == 0 else args.samples,
                            refine=RefineSettings(iterations=args.refine_iterations),
                            sigma_px=args.landmark_noise)
+    progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first
         model = load_model(args.model)
         max_size = MAX_FIT_PX if args.max_size is None else (args.max_size or None)
@@ -67,19 +75,50 @@ def cmd_fit(args) -> int:
             if scale != 1.0:
                 print(f"{path}: fitted at {camera.width}x{camera.height} (scale {scale:.3g}); "
                       "the outputs are at that size", file=sys.stderr)
-        init = None
-        if args.init:
-            from ..nets.inference import predict_codes
-
-            init = predict_codes(args.init, model, camera, [o.image for o in observations])
-        result = fit(model, camera, observations, settings, init=init,
-                     progress=progress_printer(args.json))
         names = [Path(p).stem for p in args.images]
         if len(set(names)) != len(names):
             names = [f"{n}_{i}" for i, n in enumerate(names)]
-        summary = write_outputs(out, model, camera, observations, result, names, settings)
+        if args.landmarks:
+            people = [(names, observations)]
+        else:
+            from ..detect import detector
+
+            people = detected_people(observations, names, detector(args.detector), args.face,
+                                     progress=progress)
+            if args.init and len(people) > 1:
+                raise ConfigError(f"--init starts one face, but {len(people)} were found; pick "
+                                  "one with --face K")
+        summaries, failed = [], []
+        for person_names, person in people:
+            init = None
+            if args.init:
+                from ..nets.inference import predict_codes
+
+                init = predict_codes(args.init, model, camera, [o.image for o in person])
+            if len(people) > 1:
+                progress(f"{person_names[0]}:")
+            try:
+                result = fit(model, camera, person, settings, init=init, progress=progress)
+            except LandmarkError as e:
+                if len(people) == 1:
+                    raise
+                progress(f"  {person_names[0]} not fitted: {e}")
+                failed.append(person_names[0])
+                continue
+            summaries.append(write_outputs(
+                out, model, camera, person, result, person_names, settings,
+                summary_name="fit.json" if len(people) == 1 else f"{person_names[0]}.fit.json"))
+        if len(people) > 1:
+            from ..fileio import atomic_write_text
+
+            if not summaries:
+                raise LandmarkError(f"no face could be fitted ({', '.join(failed)})")
+            atomic_write_text(out / "fit.json", json.dumps(
+                {"faces": summaries, "not_fitted": failed}, indent=1))
     if args.json:
-        print_json(summary)
+        print_json(summaries[0] if len(people) == 1 else {"faces": summaries,
+                                                          "not_fitted": failed})
     else:
-        print(f"wrote {len(summary['files']) + 1} files to {args.output}")
+        files = sum(len(s["files"]) + 1 for s in summaries) + (len(people) > 1)
+        print(f"wrote {files} files to {args.output}")
     return 0

@@ -19,7 +19,7 @@ from ..fileio import atomic_path
 from .color import linear_to_srgb8, srgb_to_linear
 
 LINEAR_SUFFIXES = {".exr", ".hdr", ".pfm", ".rgbe"}
-ENCODED_SUFFIXES = {".png", ".jpg", ".jpeg"}
+ENCODED_SUFFIXES = {".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp"}
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -39,7 +39,8 @@ def read_image_bounded(path: str | os.PathLike,
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in LINEAR_SUFFIXES | ENCODED_SUFFIXES:
-        raise ImageError(f"{path}: unsupported image type {suffix!r} (PNG, JPEG, EXR, HDR, PFM)")
+        raise ImageError(f"{path}: unsupported image type {suffix!r} (PNG, JPEG, PPM, BMP, TIFF, "
+                         "WebP, EXR, HDR, PFM)")
     if path.is_dir():
         raise ImageError(f"{path} is a folder, not an image file")
     if not path.is_file():

@@ -12,6 +12,7 @@ Every row comes with the do-nothing baseline: the mean face, neutral, under the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -20,18 +21,23 @@ import numpy as np
 
 from ..camera import Camera
 from ..data.synthetic import make_case
+from ..errors import MiFaceError
 from ..fileio import atomic_write_text
-from ..metrics import geometric_error, landmark_error, photometric_error
+from ..metrics import geometric_error, inner_face_mask, landmark_error, photometric_error
 from .pipeline import FitSettings, Fitter
 from .problem import Observation
+
+DETECTED_NOISE_PX = 4.0  # the landmark noise the landmark stage assumes for a detector's
 
 
 def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), seed: int = 0,
         settings: FitSettings | None = None, progress=print, out: Path | None = None,
-        renderer: str = "path") -> dict:
+        renderer: str = "path", detector=None) -> dict:
     """`renderer` "raster" renders the cases with mi_face's own image formation (the raster
     reference under the SH of the light) instead of path tracing: what Opt reaches without the
-    model error of the SH-Lambertian simplification."""
+    model error of the SH-Lambertian simplification. With a `detector` each case is also
+    fitted from the detector's 68 points (the face nearest the true landmarks; the landmark
+    stage assuming DETECTED_NOISE_PX of noise), next to the detector's own landmark error."""
     settings = settings or FitSettings()
     camera = Camera.from_fov(size, size, 25)
     rng = np.random.default_rng(seed)
@@ -42,15 +48,36 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
         case = make_case(model, camera, rng, envmaps, kind=renderer, spp=spp)
         render_s = time.perf_counter() - t0
         mean = model.mean_shape.astype(np.float64)
-        base = {"geometric_mm": geometric_error(model, mean, case.vertices)}
-        for variant, pts in (("exact", case.landmarks), ("noisy", case.noisy_landmarks)):
-            r = fitter.fit([Observation(case.image, pts, case.confidence.copy())], settings,
-                           progress=lambda m: None)
+        inner = inner_face_mask(model, case.vertices)
+        base = {"geometric_mm": geometric_error(model, mean, case.vertices),
+                "inner_mm": geometric_error(model, mean, case.vertices, inner)}
+        variants = [("exact", case.landmarks, case.confidence, settings),
+                    ("noisy", case.noisy_landmarks, case.confidence, settings)]
+        detected_px = None
+        if detector is not None:
+            used = case.confidence > 0
+            faces = detector.detect(case.image)
+            if faces:
+                f = min(faces, key=lambda f: np.linalg.norm(
+                    f.landmarks[used] - case.landmarks[used], axis=1).mean())
+                detected_px = float(np.linalg.norm(f.landmarks[used] - case.landmarks[used],
+                                                   axis=1).mean())
+                variants.append(("detected", f.landmarks, f.confidence,
+                                 dataclasses.replace(settings, sigma_px=DETECTED_NOISE_PX)))
+        for variant, pts, conf, how in variants:
+            try:
+                r = fitter.fit([Observation(case.image, pts, conf.copy())], how,
+                               progress=lambda m: None)
+            except MiFaceError as e:  # counted, not hidden: the pipeline refused the case
+                rows.append({"case": i, "landmarks": variant, "refused": str(e),
+                             "baseline": base})
+                continue
             scores = {}
             for name, (X, Vs) in r.snapshots.items():
                 x, V = X[0], Vs[0]
                 scores[name] = {
                     "geometric_mm": geometric_error(model, V, case.vertices),
+                    "inner_mm": geometric_error(model, V, case.vertices, inner),
                     "photometric": photometric_error(model, camera, x, V, case.image,
                                                      case.mask),
                     "landmark_px": landmark_error(model, camera, x, V, case.landmarks,
@@ -58,16 +85,19 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                     "seconds": sum(e["seconds"] for e in r.log if e["stage"] == name)}
             rows.append({"case": i, "landmarks": variant, "light": case.light,
                          "yaw": float(np.degrees(case.code.rotation[1])), "baseline": base,
-                         "stages": scores, "render_seconds": render_s})
-        last = rows[-1]["stages"]
+                         "stages": scores, "render_seconds": render_s,
+                         "detector_error_px": detected_px if variant == "detected" else None})
+        last = rows[-1].get("stages", {})
         progress(f"  case {i + 1}/{n_cases} ({case.light}, yaw "
                  f"{np.degrees(case.code.rotation[1]):+.0f}): baseline "
                  f"{base['geometric_mm']:.2f} mm -> " + ", ".join(
-                     f"{k} {v['geometric_mm']:.2f} mm" for k, v in last.items()) + " (noisy)")
+                     f"{k} {v['geometric_mm']:.2f} mm" for k, v in last.items()) +
+                 f" ({rows[-1]['landmarks']})")
     summary = summarise(rows, settings.stages)
     result = {"model": model.name, "vertices": model.n_vertices, "cases": n_cases,
               "size": size, "renderer": renderer, "spp": spp,
               "lights": sorted({r["light"] for r in rows}),
+              "detector": None if detector is None else detector.name,
               "settings": {"stages": list(settings.stages), "optimizer": settings.optimizer,
                            "opt_iterations": settings.opt_iterations,
                            "samples": settings.samples},
@@ -80,10 +110,22 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
 
 def summarise(rows: list, stages) -> dict:
     out = {}
-    for variant in ("exact", "noisy"):
-        sel = [r for r in rows if r["landmarks"] == variant]
+    for variant in dict.fromkeys(r["landmarks"] for r in rows):
+        sel = [r for r in rows if r["landmarks"] == variant and "stages" in r]
+        refused = sum(1 for r in rows if r["landmarks"] == variant and "refused" in r)
+        if not sel:
+            out[variant] = {"refused": refused}
+            continue
         base = np.array([r["baseline"]["geometric_mm"] for r in sel])
-        out[variant] = {"baseline_mm": [float(base.mean()), float(base.std())]}
+        out[variant] = {"baseline_mm": [float(base.mean()), float(base.std())],
+                        "refused": refused}
+        has_inner = "inner_mm" in sel[0]["baseline"]
+        if has_inner:
+            base_in = np.array([r["baseline"]["inner_mm"] for r in sel])
+            out[variant]["baseline_inner_mm"] = float(base_in.mean())
+        det = [r["detector_error_px"] for r in sel if r.get("detector_error_px") is not None]
+        if det:
+            out[variant]["detector_error_px"] = float(np.mean(det))
         for st in stages:
             g = np.array([r["stages"][st]["geometric_mm"] for r in sel])
             out[variant][st] = {
@@ -93,6 +135,10 @@ def summarise(rows: list, stages) -> dict:
                 "landmark_px": float(np.mean([r["stages"][st]["landmark_px"] for r in sel])),
                 # The median: the first image of a run also pays for compiling the kernels.
                 "seconds": float(np.median([r["stages"][st]["seconds"] for r in sel]))}
+            if has_inner:
+                gi = np.array([r["stages"][st]["inner_mm"] for r in sel])
+                out[variant][st]["inner_mm"] = float(gi.mean())
+                out[variant][st]["inner_removed_share"] = float(1 - gi.mean() / base_in.mean())
     return out
 
 
@@ -101,17 +147,29 @@ def table(result: dict) -> str:
         else "rendered by the raster reference"
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
              f"{result['size']}x{result['size']} px {how}", "",
-             "| landmarks | stage | geometric (mm) | removed vs mean face | photometric | "
-             "landmarks (px) | time / image (median) |", "|---|---|---|---|---|---|---|"]
+             "| landmarks | stage | geometric (mm) | removed vs mean face | inner face (mm) | "
+             "removed | photometric | landmarks (px) | time / image (median) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for variant, s in result["summary"].items():
+        label = variant
+        if "detector_error_px" in s:
+            label = f"{variant} ({result.get('detector')}, {s['detector_error_px']:.1f} px off)"
+        if s.get("refused"):
+            label += f", {s['refused']} refused"
+        if "baseline_mm" not in s:
+            lines.append(f"| {label} | every case refused | - | - | - | - | - | - | - |")
+            continue
         b = s["baseline_mm"]
-        lines.append(f"| {variant} | mean face (baseline) | {b[0]:.2f} +- {b[1]:.2f} | - | - "
-                     "| - | - |")
+        bi = f"{s['baseline_inner_mm']:.2f}" if "baseline_inner_mm" in s else "-"
+        lines.append(f"| {label} | mean face (baseline) | {b[0]:.2f} +- {b[1]:.2f} | - | {bi} "
+                     "| - | - | - | - |")
         for st, v in s.items():
-            if st == "baseline_mm":
+            if not isinstance(v, dict):
                 continue
             g = v["geometric_mm"]
-            lines.append(f"| {variant} | {st} | {g[0]:.2f} +- {g[1]:.2f} | "
-                         f"{100 * v['removed_share']:.0f} % | {v['photometric']:.4f} | "
+            inner = (f"{v['inner_mm']:.2f} | {100 * v['inner_removed_share']:.0f} %"
+                     if "inner_mm" in v else "- | -")
+            lines.append(f"| {label} | {st} | {g[0]:.2f} +- {g[1]:.2f} | "
+                         f"{100 * v['removed_share']:.0f} % | {inner} | {v['photometric']:.4f} | "
                          f"{v['landmark_px']:.2f} | {1e3 * v['seconds']:.0f} ms |")
     return "\n".join(lines)

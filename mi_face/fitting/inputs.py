@@ -44,3 +44,45 @@ def read_observations(images: list, landmark_files: list | None = None,
         observations.append(Observation(img, pts, conf))
         scales.append(scale)
     return observations, camera, scales
+
+
+# A detected face whose box is smaller than this (px) is reported, not fitted: its 68 points
+# are a few pixels apart, below what the landmark stage can resolve into a shape.
+MIN_FACE_PX = 64
+
+
+def detected_people(observations: list[Observation], names: list[str], detector,
+                    face: int | None = None, min_size: float = MIN_FACE_PX,
+                    progress=print) -> list[tuple[list[str], list[Observation]]]:
+    """The people to fit when no landmark file is given: (output names, observations) each.
+
+    One image: every face of at least `min_size` px, largest first, each a person of its own
+    named NAME.face<k> (`face` picks one). Several images (one person): face `face` (default
+    the largest) of each. Faces too small are reported through `progress`; an image without
+    a usable face is a `LandmarkError`."""
+    import dataclasses
+
+    from ..errors import LandmarkError
+
+    per_image = []
+    for name, obs in zip(names, observations, strict=True):
+        faces = detector.detect(obs.image)
+        big = [f for f in faces if f.size >= min_size]
+        for k, f in enumerate(faces):
+            if f.size < min_size:
+                x0, y0, _, _ = f.box
+                progress(f"{name}: face {k} at ({x0:.0f}, {y0:.0f}) is {f.size:.0f} px, too "
+                         f"small to fit (at least {min_size:.0f} px); left out")
+        if not big:
+            raise LandmarkError(f"{name}: no face found" if not faces else
+                                f"{name}: every face found is smaller than {min_size:.0f} px")
+        if face is not None and face >= len(big):
+            raise LandmarkError(f"{name}: --face {face}, but {len(big)} face(s) were found")
+        per_image.append([dataclasses.replace(obs, landmarks=f.landmarks,
+                                              confidence=f.confidence) for f in big])
+    if len(observations) == 1:
+        faces = per_image[0]
+        picked = range(len(faces)) if face is None else [face]
+        return [([f"{names[0]}.face{k}"], [faces[k]]) for k in picked]
+    k = face or 0
+    return [(list(names), [faces[k] for faces in per_image])]

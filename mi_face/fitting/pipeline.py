@@ -70,15 +70,22 @@ class FitResult:
     snapshots: dict = field(default_factory=dict)  # stage -> (x (B, size), vertices list)
 
 
-def _check_plausible(model, camera: Camera, x: np.ndarray, after: str) -> None:
-    """Fail with one line when a stage's result is no picture of a face: coefficients beyond
-    the prior's plausible range, the face behind or at the camera, or no vertex visible."""
+def _check_plausible(model, camera: Camera, x: np.ndarray, after: str, progress) -> None:
+    """Fail with one line when a stage's result is no picture of a face: shape coefficients
+    beyond the prior's plausible range, the face behind or at the camera, or no vertex
+    visible. An albedo beyond that range leaves the shape usable: a warning."""
+    from ..code import MAX_SIGMA
     from ..errors import CodeError
     from ..integrators.point import PointIntegrator, code_tensor
     from ..integrators.render import check_renderable
 
+    beta = np.abs(model.layout().split(x).beta)
+    if beta.size and beta.max() > MAX_SIGMA:
+        progress(f"  warning: after the {after} stage the albedo reaches {beta.max():.3g} prior "
+                 "standard deviations (the light or the photo is outside what the model "
+                 "explains); the shape is kept")
     try:
-        check_renderable(model, model.layout().split(x), camera)
+        check_renderable(model, model.layout().split(x), camera, parts=("alpha", "delta"))
     except CodeError as e:
         raise LandmarkError(f"after the {after} stage {e}; check the landmarks, the image and "
                             "the field of view (--fov)") from None
@@ -160,7 +167,8 @@ class Fitter:
                                                   obs.landmarks, obs.confidence)))
         for b in range(B):
             _check_plausible(model, camera, X[b],
-                             "landmark" if "landmarks" in settings.stages else "starting")
+                             "landmark" if "landmarks" in settings.stages else "starting",
+                             progress)
         if "opt" in settings.stages:
             t0 = time.perf_counter()
             if settings.optimizer == "gn":
@@ -182,7 +190,7 @@ class Fitter:
             log.append({"stage": "opt", "optimizer": settings.optimizer, "energies": energies,
                         "seconds": time.perf_counter() - t0})
             for b in range(B):
-                _check_plausible(model, camera, X[b], "opt")
+                _check_plausible(model, camera, X[b], "opt", progress)
             snapshots["opt"] = (X.copy(), _shapes(model, X))
             progress(f"  opt ({settings.optimizer}): {log[-1]['seconds']:.2f} s")
         vertices = _shapes(model, X)
@@ -214,9 +222,11 @@ def _shapes(model, X) -> list:
 
 
 def write_outputs(out_dir, model, camera: Camera, observations: list[Observation],
-                  result: FitResult, names: list[str], settings: FitSettings) -> dict:
-    """Write a fit's files into the folder `out_dir` and return fit.json's content. To make a
-    folder appear whole (as `mi-face fit` does), write into `fileio.output_folder(...)`."""
+                  result: FitResult, names: list[str], settings: FitSettings,
+                  summary_name: str = "fit.json") -> dict:
+    """Write a fit's files into the folder `out_dir` and its summary as `summary_name`, and
+    return the summary. To make a folder appear whole (as `mi-face fit` does), write into
+    `fileio.output_folder(...)`."""
     from ..data.images import write_exr, write_png
     from ..fileio import atomic_write_text
     from ..integrators.render import render_fitted
@@ -246,7 +256,7 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                "camera": dataclasses.asdict(camera), "stages": list(settings.stages),
                "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
                "log": result.log, "files": files}
-    atomic_write_text(out / "fit.json", json.dumps(summary, indent=1, default=_jsonable))
+    atomic_write_text(out / summary_name, json.dumps(summary, indent=1, default=_jsonable))
     return summary
 
 

@@ -23,11 +23,11 @@ INTEGRATORS = ("point", "raster", "path")
 MIN_DEPTH_MM = 50.0  # nearer than this to the camera, a face is not a picture of one
 
 
-def check_renderable(model, code, camera: Camera):
-    """The code, if it makes a picture of a face: plausible coefficients
+def check_renderable(model, code, camera: Camera, parts=("alpha", "delta", "beta")):
+    """The code, if it makes a picture of a face: plausible coefficients of `parts`
     (`CodeLayout.check_plausible`), every vertex at least MIN_DEPTH_MM in front of the camera,
     and some of the face inside the image; else one `CodeError` saying which."""
-    code = model.layout().check_plausible(code)
+    code = model.layout().check_plausible(code, parts=parts)
     V = model.shape(code.alpha, code.delta)
     R, t = pose_to_camera(code.rotation, code.translation)
     z = (V @ R.T + t)[:, 2]

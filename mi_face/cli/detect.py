@@ -1,0 +1,68 @@
+"""`mi-face detect`: faces and their 68 landmarks in photos, as .pts / JSON and an overlay."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..fileio import output_folder
+from .common import print_json
+
+
+def register(sub) -> None:
+    d = sub.add_parser("detect", help="detect faces and their 68 iBUG landmarks "
+                       "(pip install mi_face[detect])")
+    d.add_argument("images", nargs="+", help="photos (PNG, JPEG, PPM, ...)")
+    d.add_argument("--detector", default="dlib", help="the face detector (dlib)")
+    d.add_argument("-o", "--output", required=True, help="output folder: NAME.face<k>.pts and "
+                   ".json per face, NAME_detect.png, detect.json")
+    d.add_argument("--overwrite", action="store_true", help="replace an output folder that "
+                   "already holds files")
+    d.add_argument("--json", action="store_true", help="print detect.json to stdout")
+    d.set_defaults(func=cmd_detect)
+
+
+def cmd_detect(args) -> int:
+    from ..data.images import read_image, write_png
+    from ..data.landmarks2d import write_pts
+    from ..detect import detector
+    from ..detect.overlay import detection_overlay
+    from ..fileio import atomic_write_text
+    from ..fitting.inputs import MIN_FACE_PX
+
+    with output_folder(args.output, args.overwrite) as out:
+        det = detector(args.detector)
+        report = []
+        for path in args.images:
+            image = read_image(path)
+            faces = det.detect(image)
+            name = Path(path).stem
+            entry = {"image": str(path), "size": [image.shape[1], image.shape[0]],
+                     "faces": []}
+            for k, f in enumerate(faces):
+                stem = f"{name}.face{k}"
+                write_pts(out / f"{stem}.pts", f.landmarks)
+                face = {"box": list(f.box), "score": f.score, "size_px": f.size,
+                        "fittable": f.size >= MIN_FACE_PX, "landmarks": f.landmarks.tolist(),
+                        "confidence": f.confidence.tolist()}
+                atomic_write_text(out / f"{stem}.json", json.dumps(face, indent=1))
+                entry["faces"].append({"file": f"{stem}.pts", **{k_: v for k_, v in face.items()
+                                                                 if k_ != "landmarks"}})
+            # the overlay is an sRGB picture already: written as it is, not re-encoded
+            write_png(out / f"{name}_detect.png", _linear(detection_overlay(image, faces,
+                                                                            MIN_FACE_PX)))
+            report.append(entry)
+            if not args.json:
+                print(f"{path}: {len(faces)} face(s)" + "".join(
+                    f"; face {k}: {f.size:.0f} px, score {f.score:.2f}"
+                    for k, f in enumerate(faces)))
+        atomic_write_text(out / "detect.json", json.dumps(report, indent=1))
+    if args.json:
+        print_json(report)
+    return 0
+
+
+def _linear(srgb8):
+    from ..data.color import srgb_to_linear
+
+    return srgb_to_linear(srgb8 / 255.0)

@@ -1,0 +1,66 @@
+"""Face detection and 68-point iBUG landmarks for real photos: image -> faces.
+
+    from mi_face.detect import detector
+    faces = detector("dlib").detect(image)     # image: (H, W, 3) linear RGB, as read_image
+    faces[0].box, faces[0].landmarks           # largest face first; (68, 2) px, OpenCV coords
+
+A backend is a class with `detect(image) -> list[Face]`; each ships its weights inside a
+package from the registry, so nothing is downloaded at run time. Backends:
+
+- `dlib`: dlib's HOG face detector, each detection confirmed by its CNN detector, and its
+  68-point iBUG shape predictor (the weights of the `face_recognition_models` package; the
+  predictor was trained on the iBUG 300-W data, which is licensed for research use only).
+  `pip install mi_face[detect]`.
+- `dlib-hog`: the same without the CNN's confirmation: faster, more false faces.
+
+Landmarks are in continuous pixel coordinates (the first pixel's centre at 0.5), the
+convention of `mi_face.data.landmarks2d`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+
+BACKENDS = ("dlib", "dlib-hog")
+INSTALL_HINT = "install the detector extra: pip install 'mi_face[detect]'"
+
+
+@dataclass(frozen=True)
+class Face:
+    """One detected face: `box` (x0, y0, x1, y1) px, the detector's `score`, `landmarks`
+    (68, 2) px and their per-point `confidence` (68,) in [0, 1]."""
+
+    box: tuple[float, float, float, float]
+    score: float
+    landmarks: np.ndarray
+    confidence: np.ndarray
+
+    @property
+    def size(self) -> float:
+        """The box's side (px): the geometric mean of its width and height."""
+        x0, y0, x1, y1 = self.box
+        return float(np.sqrt(max(x1 - x0, 0.0) * max(y1 - y0, 0.0)))
+
+
+class DetectorMissing(ConfigError):
+    """The detector's package is not installed."""
+
+
+def detector(name: str = "dlib"):
+    """The detector backend `name` (see the module docstring)."""
+    if name not in BACKENDS:
+        raise ConfigError(f"unknown detector {name!r}; choose from {', '.join(BACKENDS)}")
+    from .dlib_backend import DlibDetector
+
+    return DlibDetector(verify=name == "dlib")
+
+
+def available() -> list[str]:
+    """The backends whose packages are installed."""
+    from importlib.util import find_spec
+
+    return list(BACKENDS) if find_spec("dlib") and find_spec("face_recognition_models") else []
