@@ -73,24 +73,32 @@ class FitResult:
 def _check_plausible(model, camera: Camera, x: np.ndarray, after: str, progress) -> None:
     """Fail with one line when a stage's result is no picture of a face: shape coefficients
     beyond the prior's plausible range, the face behind or at the camera, or no vertex
-    visible. An albedo beyond that range leaves the shape usable: a warning."""
+    visible (front-facing and inside the image, as the point integrator sees it; computed
+    in numpy, so a landmark-only fit needs no Dr.Jit kernel). An albedo beyond that range
+    leaves the shape usable: a warning."""
+    from ..camera import pose_to_camera
     from ..code import MAX_SIGMA
     from ..errors import CodeError
-    from ..integrators.point import PointIntegrator, code_tensor
     from ..integrators.render import check_renderable
 
-    beta = np.abs(model.layout().split(x).beta)
+    code = model.layout().split(x)
+    beta = np.abs(code.beta)
     if beta.size and beta.max() > MAX_SIGMA:
         progress(f"  warning: after the {after} stage the albedo reaches {beta.max():.3g} prior "
                  "standard deviations (the light or the photo is outside what the model "
                  "explains); the shape is kept")
     try:
-        check_renderable(model, model.layout().split(x), camera, parts=("alpha", "delta"))
+        check_renderable(model, code, camera, parts=("alpha", "delta"))
     except CodeError as e:
         raise LandmarkError(f"after the {after} stage {e}; check the landmarks, the image and "
                             "the field of view (--fov)") from None
-    r = PointIntegrator(model).render(code_tensor(model.layout(), x), camera)
-    if not np.array(r.visible).any():
+    V = model.shape(code.alpha, code.delta)
+    R, t = pose_to_camera(code.rotation, code.translation)
+    P, n = V @ R.T + t, model.vertex_normals(V) @ R.T
+    uv = camera.project(P)
+    visible = (np.einsum("ij,ij->i", n, P) < 0) & (uv[:, 0] >= 0) & \
+        (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    if not visible.any():
         raise LandmarkError(f"after the {after} stage the fitted face lies outside the image "
                             "(no vertex is visible); check the landmarks and the field of view "
                             "(--fov)")

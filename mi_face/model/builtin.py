@@ -24,13 +24,9 @@ Construction:
 
 from __future__ import annotations
 
-import hashlib
-from pathlib import Path
-
 import numpy as np
 
 from .. import geometry
-from ..resources import cache_dir
 from .face_model import FaceModel
 from .pca import sigma_scaled_pca
 from .regions import contour_candidates, skin_and_face_regions
@@ -360,20 +356,7 @@ def generate(seed: int = 0) -> FaceModel:
 
 
 def builtin_model(seed: int = 0) -> FaceModel:
-    """The built-in model, generated once and cached as an mi_face `.npz`."""
-    # The key covers the generating source files, so an edited construction never meets a
-    # stale cache.
-    h = hashlib.sha1(f"{VERSION}:{seed}".encode())
-    here = Path(__file__).parent
-    for f in ("builtin.py", "albedo.py", "regions.py", "pca.py", "data/skin_chromophores.json"):
-        h.update((here / f).read_bytes())
-    key = h.hexdigest()
-    path = cache_dir() / f"builtin_{key[:12]}.npz"
-    if path.is_file():
-        try:
-            return FaceModel.load(path)
-        except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, never trusted
-            path.unlink(missing_ok=True)
-    model = generate(seed)
-    model.save(path)
-    return model
+    """The built-in model, generated once and cached as an mi_face `.npz` (`model.cache`)."""
+    from .cache import cached_model
+
+    return cached_model("builtin", [str(VERSION), str(seed)], lambda: generate(seed))

@@ -83,8 +83,18 @@ def _finish(name, neutral, quads, id_deltas, exp_deltas, exp_names, landmarks, u
 
 
 def load_ict_npz(path, area: str | None = None, units: str | None = None) -> FaceModel:
-    """The packed model (`ict_facekit_light.npz`: neutral, identity_deltas, ...)."""
+    """The packed model (`ict_facekit_light.npz`: neutral, identity_deltas, ...), built once
+    and then read from the cache (`model.cache`)."""
     path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"{path}: no such file")
+    from .cache import cached_model, file_key
+
+    return cached_model("ict", [file_key(path), str(area), str(units)],
+                        lambda: _load_ict_npz(path, area, units))
+
+
+def _load_ict_npz(path: Path, area: str | None, units: str | None) -> FaceModel:
     keys = ("neutral", "identity_deltas", "expression_deltas", "expression_names", "quads",
             "landmarks_multipie68")
     try:
