@@ -429,3 +429,26 @@ def test_unreadable_inputs_are_one_line(tmp_path, fit_inputs):
                         "-o", tmp_path / "o"), f"{tmp_path / 't.json'}: landmarks must be")
     (tmp_path / "text.npz").write_text("not a model")
     _one_line_error(run("model", "info", tmp_path / "text.npz"), "not an mi_face model")
+
+
+def test_fit_each_fits_many_people_in_one_process(tmp_path, fit_inputs):
+    import csv
+    import shutil
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for n in ("anna", "ben"):
+        shutil.copy(fit_inputs / "face.png", photos / f"{n}.png")
+    (photos / "notes.txt").write_text("not an image")  # folders are read for images only
+    r = run("fit", "--each", photos, "--landmarks", fit_inputs / "face.pts",
+            fit_inputs / "face.pts", "--stages", "landmarks", "-o", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader((tmp_path / "out" / "summary.csv").open()))
+    assert [(row["face"], row["status"]) for row in rows] == [("anna", "fitted"),
+                                                             ("ben", "fitted")]
+    assert (tmp_path / "out" / "anna" / "anna.ply").is_file()
+    assert (tmp_path / "out" / "contact_sheet.png").is_file()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    _one_line_error(run("fit", "--each", empty, "--landmarks", fit_inputs / "face.pts", "-o",
+                        tmp_path / "o2"), "no image files")

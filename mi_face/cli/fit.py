@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-from ..errors import ConfigError, LandmarkError
+from ..errors import ConfigError
 from ..fileio import output_folder
 from .common import print_json, progress_printer
 
@@ -14,7 +13,9 @@ from .common import print_json, progress_printer
 def register(sub) -> None:
     f = sub.add_parser("fit", help="reconstruct a face from image(s) by analysis-by-synthesis")
     f.add_argument("images", nargs="+", help="PNG/JPEG (sRGB) or EXR (linear) images of one "
-                   "person")
+                   "person (with --each: images or folders, one or more people each)")
+    f.add_argument("--each", action="store_true", help="fit every image on its own, in one "
+                   "process: OUT/NAME/ per image, summary.csv, contact_sheet.png")
     f.add_argument("--landmarks", nargs="+", help="one iBUG .pts, (68, 2) text or JSON file "
                    "per image (default: detect the faces, `pip install mi_face[detect]`)")
     f.add_argument("--face", type=int, help="without --landmarks: fit only detected face K "
@@ -32,7 +33,8 @@ def register(sub) -> None:
                    help="the landmarks' detection noise that the landmark stage assumes, which "
                    "balances them against the model's prior: 2 for exact or sub-pixel "
                    "landmarks, 4 for detections 2-4 px off (benchmarks/landmark_precision.py)")
-    f.add_argument("--fov", type=float, default=25.0, help="vertical field of view (degrees)")
+    f.add_argument("--fov", type=float, help="vertical field of view (degrees; default: the "
+                   "photo's EXIF 35 mm equivalent focal length, else 25)")
     f.add_argument("--max-size", type=int, metavar="PX", help="fit larger photos with their "
                    "longer side reduced to this (default 1024; 0: never)")
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction "
@@ -46,8 +48,9 @@ def register(sub) -> None:
 
 
 def cmd_fit(args) -> int:
-    from ..fitting import FitSettings, RefineSettings, fit, read_observations, write_outputs
-    from ..fitting.inputs import MAX_FIT_PX, detected_people
+    from ..fitting import FitSettings, Fitter, RefineSettings
+    from ..fitting.inputs import MAX_FIT_PX
+    from ..fitting.photos import fit_each, fit_people
     from ..model.importers import load_model
 
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
@@ -69,56 +72,58 @@ def cmd_fit(args) -> int:
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first
         model = load_model(args.model)
         max_size = MAX_FIT_PX if args.max_size is None else (args.max_size or None)
-        observations, camera, scales = read_observations(args.images, args.landmarks, args.fov,
-                                                         max_size)
-        for path, scale in zip(args.images, scales, strict=True):
-            if scale != 1.0:
-                print(f"{path}: fitted at {camera.width}x{camera.height} (scale {scale:.3g}); "
-                      "the outputs are at that size", file=sys.stderr)
-        names = [Path(p).stem for p in args.images]
-        if len(set(names)) != len(names):
-            names = [f"{n}_{i}" for i, n in enumerate(names)]
-        if args.landmarks:
-            people = [(names, observations)]
-        else:
+        det = None
+        if not args.landmarks:
             from ..detect import detector
 
-            people = detected_people(observations, names, detector(args.detector), args.face,
-                                     progress=progress)
-            if args.init and len(people) > 1:
-                raise ConfigError(f"--init starts one face, but {len(people)} were found; pick "
-                                  "one with --face K")
-        summaries, failed = [], []
-        for person_names, person in people:
+            det = detector(args.detector)
+        if args.each:
+            if args.init:
+                raise ConfigError("--init is not available with --each")
+            summary = fit_each(args.images, out, model, settings, args.landmarks, det,
+                               args.face, args.fov, max_size, progress,
+                               show_bar=not args.json)
+        else:
+            people, camera = _people(args, det, max_size, progress)
             init = None
             if args.init:
                 from ..nets.inference import predict_codes
 
-                init = predict_codes(args.init, model, camera, [o.image for o in person])
-            if len(people) > 1:
-                progress(f"{person_names[0]}:")
-            try:
-                result = fit(model, camera, person, settings, init=init, progress=progress)
-            except LandmarkError as e:
-                if len(people) == 1:
-                    raise
-                progress(f"  {person_names[0]} not fitted: {e}")
-                failed.append(person_names[0])
-                continue
-            summaries.append(write_outputs(
-                out, model, camera, person, result, person_names, settings,
-                summary_name="fit.json" if len(people) == 1 else f"{person_names[0]}.fit.json"))
-        if len(people) > 1:
-            from ..fileio import atomic_write_text
+                def init(person):
+                    return predict_codes(args.init, model, camera, [o.image for o in person])
 
-            if not summaries:
-                raise LandmarkError(f"no face could be fitted ({', '.join(failed)})")
-            atomic_write_text(out / "fit.json", json.dumps(
-                {"faces": summaries, "not_fitted": failed}, indent=1))
+            summaries, failed = fit_people(Fitter(model, camera), people, settings, out, init,
+                                           progress)
+            summary = summaries[0] if len(people) == 1 else {"faces": summaries,
+                                                             "not_fitted": failed}
     if args.json:
-        print_json(summaries[0] if len(people) == 1 else {"faces": summaries,
-                                                          "not_fitted": failed})
+        print_json(summary)
+    elif args.each:
+        print(f"fitted {summary['faces_fitted']} face(s) of {summary['images']} image(s) into "
+              f"{args.output} (summary.csv, contact_sheet.png)")
     else:
-        files = sum(len(s["files"]) + 1 for s in summaries) + (len(people) > 1)
-        print(f"wrote {files} files to {args.output}")
+        print(f"wrote the fit of {len(summaries)} face(s) to {args.output}")
     return 0
+
+
+def _people(args, det, max_size, progress):
+    """The people of a (non-batch) run and their camera: one person from the given landmark
+    files, else the detected faces (`fitting.inputs.detected_people`)."""
+    from ..fitting.inputs import detected_people, read_observations
+
+    observations, camera, scales = read_observations(args.images, args.landmarks, args.fov,
+                                                     max_size)
+    for path, scale in zip(args.images, scales, strict=True):
+        if scale != 1.0:
+            print(f"{path}: fitted at {camera.width}x{camera.height} (scale {scale:.3g}); "
+                  "the outputs are at that size", file=sys.stderr)
+    names = [Path(p).stem for p in args.images]
+    if len(set(names)) != len(names):
+        names = [f"{n}_{i}" for i, n in enumerate(names)]
+    if args.landmarks:
+        return [(names, observations)], camera
+    people = detected_people(observations, names, det, args.face, progress=progress)
+    if args.init and len(people) > 1:
+        raise ConfigError(f"--init starts one face, but {len(people)} were found; pick one "
+                          "with --face K")
+    return people, camera

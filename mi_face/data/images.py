@@ -90,6 +90,26 @@ def _area_resize(img: np.ndarray, width: int, height: int) -> np.ndarray:
         (width, height), Image.Resampling.BOX), dtype=np.float32) for c in range(3)], -1)
 
 
+FULL_FRAME_DIAGONAL_MM = float(np.hypot(36.0, 24.0))  # what "35 mm equivalent" refers to
+
+
+def exif_focal_px(path: str | os.PathLike) -> float | None:
+    """The focal length in pixels of the photo's own size from its EXIF 35 mm equivalent
+    focal length (FocalLengthIn35mmFilm, CIPA: scaled to a 36 x 24 mm frame's diagonal), or
+    None when the file has none (the physical focal length alone needs the sensor's size)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            f35 = im.getexif().get_ifd(0x8769).get(0xA405)
+            w, h = im.size
+    except (OSError, ValueError, SyntaxError):
+        return None
+    if not f35 or float(f35) <= 0:
+        return None
+    return float(f35) * float(np.hypot(w, h)) / FULL_FRAME_DIAGONAL_MM
+
+
 def _decode_encoded(path: Path, max_size: int | None) -> tuple[np.ndarray, int]:
     """PNG / JPEG pixels as uint8 or uint16 (H, W, C), upright, C in (1, 3), and the longer
     side of the full-size image (a JPEG may be decoded smaller, down to 2 x `max_size`)."""

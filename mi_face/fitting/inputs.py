@@ -11,17 +11,23 @@ MIN_IMAGE_PX = 16
 # by the model and the landmarks long before, and memory and time stay bounded (an 8000 px
 # photo took 161 s and 12 GB at full size). docs/fitting.md says what the outputs are then.
 MAX_FIT_PX = 1024
+# Without an EXIF focal length: the vertical field of view of a 54 mm lens (35 mm equivalent)
+# on a portrait, 2 atan(12 / 54) = 25 degrees, the usual portrait focal length and the camera
+# of mi_face's synthetic corpora (docs/fitting.md).
+DEFAULT_FOV_DEG = 25.0
 
 
 def read_observations(images: list, landmark_files: list | None = None,
-                      fov_y_deg: float = 25.0, max_size: int | None = MAX_FIT_PX
+                      fov_y_deg: float | None = None, max_size: int | None = MAX_FIT_PX
                       ) -> tuple[list[Observation], Camera, list[float]]:
     """One Observation per image file (sRGB PNG/JPEG or linear EXR), with the landmarks of
-    the matching file (iBUG .pts, (68, 2) text or JSON) when given, the camera of their
-    common size at the vertical field of view `fov_y_deg`, and each image's scale: images
-    whose longer side exceeds `max_size` are reduced to it (`read_image_bounded`), their
-    landmarks scaled alike, so outputs come at the reduced size."""
-    from ..data.images import read_image_bounded
+    the matching file (iBUG .pts, (68, 2) text or JSON) when given, their common camera, and
+    each image's scale: images whose longer side exceeds `max_size` are reduced to it
+    (`read_image_bounded`), their landmarks scaled alike, so outputs come at the reduced size.
+    The camera's focal length is the photo's EXIF 35 mm equivalent when it has one and
+    `fov_y_deg` is None, else the vertical field of view `fov_y_deg` (default
+    DEFAULT_FOV_DEG)."""
+    from ..data.images import exif_focal_px, read_image_bounded
     from ..data.landmarks2d import check_landmarks, read_landmarks
 
     if landmark_files and len(landmark_files) != len(images):
@@ -33,9 +39,12 @@ def read_observations(images: list, landmark_files: list | None = None,
         H, W = img.shape[:2]
         if min(H, W) < MIN_IMAGE_PX:
             raise ConfigError(f"{path}: {W}x{H} is too small to fit a face")
-        cam = Camera.from_fov(W, H, fov_y_deg)
-        if camera is not None and (cam.width, cam.height) != (camera.width, camera.height):
-            raise ConfigError("all images of one fit must have the same size")
+        focal = exif_focal_px(path) if fov_y_deg is None else None
+        cam = Camera(W, H, focal * scale, focal * scale, W / 2, H / 2) if focal else \
+            Camera.from_fov(W, H, fov_y_deg or DEFAULT_FOV_DEG)
+        if camera is not None and cam != camera:
+            raise ConfigError("all images of one fit must have the same size and focal length "
+                              "(give --fov to use one field of view for all)")
         camera = cam
         pts = conf = None
         if landmark_files:

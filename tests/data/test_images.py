@@ -131,3 +131,24 @@ def test_observations_of_a_large_photo_scale_their_landmarks(tmp_path):
                                                  [tmp_path / "big.pts"], 25.0, 500)
     assert (camera.width, camera.height) == (500, 500) and scale == 0.25
     assert np.allclose(obs.landmarks, pts * 0.25, atol=1e-3)
+
+
+def test_the_camera_comes_from_the_exif_focal_length(tmp_path):
+    from PIL import Image
+
+    from mi_face.data.images import exif_focal_px
+    from mi_face.fitting import read_observations
+
+    im = Image.fromarray(np.zeros((600, 900, 3), np.uint8))
+    exif = im.getexif()
+    exif.get_ifd(0x8769)[0xA405] = 50  # FocalLengthIn35mmFilm
+    im.save(tmp_path / "f.jpg", exif=exif)
+    im.save(tmp_path / "plain.jpg")
+    f = 50 * np.hypot(900, 600) / np.hypot(36, 24)  # scaled to the full-frame diagonal
+    assert exif_focal_px(tmp_path / "f.jpg") == pytest.approx(f)
+    assert exif_focal_px(tmp_path / "plain.jpg") is None
+    _, cam, (scale,) = read_observations([tmp_path / "f.jpg"], max_size=450)
+    assert scale == 0.5 and cam.fx == pytest.approx(0.5 * f) and cam.width == 450
+    _, cam, _ = read_observations([tmp_path / "f.jpg"], fov_y_deg=25.0)
+    _, plain, _ = read_observations([tmp_path / "plain.jpg"])
+    assert cam == plain  # --fov, or no EXIF: the 25 degree default

@@ -1,0 +1,170 @@
+"""Fitting photos: the people of one run (`fit_people`) and a batch of photos, one person or
+more per image, in one process (`fit_each`, `mi-face fit --each`).
+
+`fit_people` fits each person (output names, observations) of one camera and writes their
+files into one folder: `fit.json` for one person, else `NAME.fit.json` per person and a
+`fit.json` listing them; a person whose fit is refused is reported and left out, unless it is
+the only one. `fit_each` does that for every image of a batch into `OUT/NAME/`, with a
+progress bar, `summary.csv` / `summary.json` (one row per face: image, face, status, landmark
+RMS, and seconds: the whole image and its reading, detection, stages and writing) and
+`contact_sheet.png` (input | overlay | render per fitted face); the solvers
+and compiled kernels are kept between images of one size.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import LandmarkError, MiFaceError
+from ..fileio import atomic_write_text
+from .pipeline import FitSettings, Fitter, write_outputs
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp",
+                  ".exr", ".hdr", ".pfm"}
+TILE_PX = 160
+
+
+def fit_people(fitter: Fitter, people: list, settings: FitSettings, out: Path,
+               init=None, progress=print) -> tuple[list[dict], list[str]]:
+    """Fit and write every person (see the module docstring); (summaries, names not fitted).
+    `init(observations)` gives the start codes, e.g. an encoder's prediction."""
+    summaries, failed = [], []
+    for names, person in people:
+        if len(people) > 1:
+            progress(f"{names[0]}:")
+        try:
+            result = fitter.fit(person, settings, init=None if init is None else init(person),
+                                progress=progress)
+        except LandmarkError as e:
+            if len(people) == 1:
+                raise
+            progress(f"  {names[0]} not fitted: {e}")
+            failed.append(names[0])
+            continue
+        summary = write_outputs(out, fitter.model, fitter.camera, person, result, names,
+                                settings, "fit.json" if len(people) == 1 else
+                                f"{names[0]}.fit.json")
+        summaries.append(summary)
+    if len(people) > 1:
+        if not summaries:
+            raise LandmarkError(f"no face could be fitted ({', '.join(failed)})")
+        atomic_write_text(out / "fit.json", json.dumps({"faces": summaries,
+                                                        "not_fitted": failed}, indent=1))
+    return summaries, failed
+
+
+def image_files(paths: list) -> list[Path]:
+    """The image files among `paths`, folders expanded to their images (sorted)."""
+    out = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+        else:
+            out.append(p)
+    return out
+
+
+def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_files=None,
+             detector=None, face: int | None = None, fov_y_deg: float | None = None,
+             max_size: int | None = None, progress=print, show_bar: bool = True) -> dict:
+    """Fit every image of `paths` (files or folders) as other people (see the module
+    docstring); returns the summary written as summary.json."""
+    from tqdm import tqdm
+
+    from .inputs import MAX_FIT_PX, detected_people, read_observations
+
+    files = image_files(paths)
+    if not files:
+        raise MiFaceError("no image files to fit")
+    if landmark_files and len(landmark_files) != len(files):
+        raise MiFaceError(f"{len(files)} images but {len(landmark_files)} landmark files")
+    fitters: dict[Camera, Fitter] = {}
+    rows, tiles = [], []
+    names = _unique([f.stem for f in files])
+    bar = tqdm(total=len(files), unit="image", disable=not show_bar, leave=False)
+    for i, (path, name) in enumerate(zip(files, names, strict=True)):
+        t0 = time.perf_counter()
+        try:
+            (obs,), camera, _ = read_observations(
+                [path], [landmark_files[i]] if landmark_files else None, fov_y_deg,
+                MAX_FIT_PX if max_size is None else max_size)
+            t_read = time.perf_counter()
+            people = [([name], [obs])] if landmark_files else \
+                detected_people([obs], [name], detector, face, progress=progress)
+            t_detect = time.perf_counter()
+            fitter = fitters.setdefault(camera, Fitter(model, camera))
+            folder = out / name
+            folder.mkdir(parents=True, exist_ok=True)
+            summaries, failed = fit_people(fitter, people, settings, folder,
+                                           progress=lambda m: None)
+        except MiFaceError as e:
+            rows.append({"image": str(path), "face": "", "status": f"not fitted: {e}",
+                         "landmark_rms_px": "", "seconds": round(time.perf_counter() - t0, 3)})
+            progress(f"{path}: not fitted: {e}")
+            bar.update()
+            continue
+        seconds = round(time.perf_counter() - t0, 3)
+        timing = {"read_seconds": round(t_read - t0, 3),
+                  "detect_seconds": round(t_detect - t_read, 3)}
+        landmarks = {names_k[0]: person[0].landmarks for names_k, person in people}
+        for s in summaries:
+            face_name = s["images"][0]
+            rms = next(e["landmark_rms_px"][0] for e in s["log"] if e["stage"] == "landmarks") \
+                if "landmarks" in settings.stages else ""
+            stages = {f"{e['stage']}_seconds": round(e["seconds"], 3) for e in s["log"]}
+            rows.append({"image": str(path), "face": face_name, "status": "fitted",
+                         "landmark_rms_px": rms, "seconds": seconds, **timing,
+                         **{f"{st}_seconds": stages.get(f"{st}_seconds", "")
+                            for st in ("landmarks", "opt", "refine")},
+                         "fit_seconds": stages.get("total_seconds", "")})
+            tiles.append(_tile_row(folder, face_name, obs.image, landmarks[face_name]))
+        rows += [{"image": str(path), "face": f, "status": "not fitted", "landmark_rms_px": "",
+                  "seconds": seconds} for f in failed]
+        bar.update()
+    bar.close()
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(out / "summary.csv", buf.getvalue())
+    summary = {"images": len(files), "faces_fitted": sum(r["status"] == "fitted" for r in rows),
+               "rows": rows}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    if tiles:
+        from ..data.images import write_png
+
+        write_png(out / "contact_sheet.png", np.concatenate(tiles, 0))
+    return summary
+
+
+def _unique(names: list[str]) -> list[str]:
+    return names if len(set(names)) == len(names) else [f"{n}_{i}" for i, n in enumerate(names)]
+
+
+def _tile_row(folder: Path, name: str, image: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+    """input | overlay | raster render of one fitted face, each cropped to the face (its
+    landmarks' box, doubled) and TILE_PX square (linear RGB)."""
+    from PIL import Image
+
+    from ..data.images import read_image
+
+    H, W = image.shape[:2]
+    centre = (landmarks.min(0) + landmarks.max(0)) / 2
+    half = max(1.0, float((landmarks.max(0) - landmarks.min(0)).max()))
+    x0, y0 = np.clip(np.floor(centre - half), 0, [W - 1, H - 1]).astype(int)
+    x1, y1 = np.clip(np.ceil(centre + half), [x0 + 1, y0 + 1], [W, H]).astype(int)
+    row = []
+    for img in (image, read_image(folder / f"{name}_overlay.png"),
+                read_image(folder / f"{name}_raster.png")):
+        crop = np.ascontiguousarray(img[y0:y1, x0:x1])
+        row.append(np.stack([np.asarray(Image.fromarray(np.ascontiguousarray(crop[..., c]))
+                                        .resize((TILE_PX, TILE_PX), Image.Resampling.BOX))
+                             for c in range(3)], -1))
+    return np.concatenate(row, 1)
