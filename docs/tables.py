@@ -86,6 +86,10 @@ def landmark_precision() -> str:
                *[f"sigma_px {s}" for s in sigmas]], rows)
 
 
+def photo_speed() -> str:
+    return benchmark("photo_speed").table(load("photo_speed.json"))
+
+
 def detection() -> str:
     return benchmark("detection").table(load("detection.json"))
 
@@ -277,6 +281,7 @@ TABLES = {
     "opt_step": opt_step,
     "landmark_precision": landmark_precision,
     "detection": detection,
+    "photo_speed": photo_speed,
     "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib.json"),
     "fit_ict_dlib": lambda: fit_table("fit_ict_dlib.json"),
     "image_formation": image_formation,
