@@ -108,13 +108,18 @@ def check_output_folder(target: str | os.PathLike, overwrite: bool = False) -> P
     if target.is_dir() and any(target.iterdir()) and not overwrite:
         raise OutputError(f"{target} already holds files (an earlier run?); pass --overwrite "
                           "to replace them, or choose another folder")
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"cannot create {target.parent}: {e.strerror}") from None
-    if not os.access(target.parent, os.W_OK | os.X_OK):
-        raise OutputError(f"cannot write to {target.parent}: permission denied")
+    writable_parent(target)
     return target
+
+
+def writable_parent(path: Path) -> None:
+    """Create the folder of `path` if needed; one `OutputError` when it cannot be written."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create {path.parent}: {e.strerror}") from None
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write to {path.parent}: permission denied")
 
 
 @contextlib.contextmanager
@@ -153,10 +158,5 @@ def check_output_file(path: str | os.PathLike, overwrite: bool = False) -> Path:
         raise OutputError(f"{path} is a folder; give a file name for the output")
     if path.exists() and not overwrite:
         raise OutputError(f"{path} exists; pass --overwrite to replace it")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"cannot create {path.parent}: {e.strerror}") from None
-    if not os.access(path.parent, os.W_OK | os.X_OK):
-        raise OutputError(f"cannot write to {path.parent}: permission denied")
+    writable_parent(path)
     return path

@@ -19,6 +19,8 @@ def register(sub) -> None:
     bf.add_argument("--spp", type=int, default=256)
     bf.add_argument("--iterations", type=int, default=5)
     bf.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
+    bf.add_argument("--opt-parts", help="what Opt may change (as for mi-face fit); the JSON's "
+                    "name gains _opt-PARTS")
     bf.add_argument("--samples", type=int, default=2000)
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
@@ -43,8 +45,10 @@ def cmd_bench_fit(args) -> int:
         raise ConfigError("--cases and --spp must be at least 1")
     data = shared_data_dir()
     envmaps = sorted((data / "envmaps").glob("*.hdr")) if data and not args.sh_only else []
+    parts = {} if not args.opt_parts else \
+        {"opt_parts": tuple(p.strip() for p in args.opt_parts.split(",") if p)}
     settings = FitSettings(opt_iterations=args.iterations, optimizer=args.optimizer,
-                           samples=None if args.samples <= 0 else args.samples)
+                           samples=None if args.samples <= 0 else args.samples, **parts)
     progress = progress_printer(args.json)
     models = args.model or ["builtin"]
     det = None
@@ -56,7 +60,8 @@ def cmd_bench_fit(args) -> int:
     for name in models:
         model = load_model(name)
         tag = ("" if args.renderer == "path" else f"_{args.renderer}") + \
-            (f"_{args.detector}" if args.detector else "")
+            (f"_{args.detector}" if args.detector else "") + \
+            (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "

@@ -27,6 +27,10 @@ def register(sub) -> None:
     f.add_argument("--iterations", type=int, default=5, help="Gauss-Newton steps (after 2 "
                    "pose-only steps)")
     f.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
+    f.add_argument("--opt-parts", default="identity,expression,albedo,pose,light",
+                   help="what Opt may change, comma-separated from identity, expression, "
+                   "albedo, pose, light (e.g. albedo,pose,light keeps the landmark stage's "
+                   "shape)")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
@@ -67,7 +71,8 @@ def cmd_fit(args) -> int:
                            optimizer=args.optimizer,
                            samples=None if args.samples == 0 else args.samples,
                            refine=RefineSettings(iterations=args.refine_iterations),
-                           sigma_px=args.landmark_noise)
+                           sigma_px=args.landmark_noise,
+                           opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first
         model = load_model(args.model)

@@ -29,7 +29,7 @@ def adam(model, camera: Camera, x0: np.ndarray, obs: Observation, iterations: in
     energy = Energy(model, camera, weights)
     sampler = LaneSampler(model.face_vertices, samples, seed)
     lr = np.zeros(lay.size)
-    for p in STAGES[stage]:
+    for p in (STAGES[stage] if isinstance(stage, str) else stage):
         lr[s[p]] = LEARNING_RATES[p]
     target = image_tensor(obs.image)
     x = np.asarray(x0, dtype=np.float64).copy()

@@ -193,7 +193,8 @@ class GaussNewton:
     # -- the solver ------------------------------------------------------------------------
     def run(self, x0, obs, iterations: int = 5, stage: str = "all", lam: float = 1e-3,
             progress=None) -> OptResult:
-        """Damped Gauss-Newton from x0 over the parts of `stage` ("pose" or "all").
+        """Damped Gauss-Newton from x0 over the parts of `stage` ("pose", "all", or a tuple
+        of code part names).
 
         x0 and obs may be lists (several images of one person): identity and albedo are then
         shared (one unknown each, one prior), expression, pose and light are per image.
@@ -204,7 +205,8 @@ class GaussNewton:
         X = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()
         B = len(obs)
         s = self.layout.slices()
-        parts = STAGES[stage]
+        parts = STAGES[stage] if isinstance(stage, str) else tuple(stage)
+        label = stage if isinstance(stage, str) else "+".join(stage)
         shared = [p for p in ("alpha", "beta") if p in parts] if B > 1 else []
         own = [p for p in parts if p not in shared]
         idx = lambda ps: np.concatenate(  # noqa: E731
@@ -260,7 +262,7 @@ class GaussNewton:
             out.energies.append(e)
             out.steps.append(StepLog(e, lam, accepted, time.perf_counter() - ts))
             if progress:
-                progress(f"    Opt[{stage}] {it + 1}/{iterations}: energy {e:.5f}"
+                progress(f"    Opt[{label}] {it + 1}/{iterations}: energy {e:.5f}"
                          f"{'' if accepted else ' (no decrease)'}")
             if not accepted:
                 break

@@ -26,7 +26,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import ConfigError, LandmarkError
 from ..losses import LossWeights
-from .problem import OPT_WEIGHTS, Observation
+from .problem import OPT_WEIGHTS, STAGES, Observation, opt_parts
 from .refine import RefineSettings, refine
 
 STAGE_NAMES = ("landmarks", "opt", "refine")
@@ -43,6 +43,8 @@ class FitSettings:
     weights: LossWeights = OPT_WEIGHTS
     refine: RefineSettings = RefineSettings()
     sigma_px: float = 2.0  # landmark detection noise assumed by the landmark stage
+    opt_parts: tuple = STAGES["all"]  # the code parts Opt's full steps change
+
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -56,6 +58,7 @@ class FitSettings:
         if self.samples is not None and self.samples < 1:
             raise ConfigError(f"the vertex samples must be at least 1 (or all), got "
                               f"{self.samples}")
+        object.__setattr__(self, "opt_parts", opt_parts(self.opt_parts))
         if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
                               f"{self.sigma_px}")
@@ -184,15 +187,16 @@ class Fitter:
                 obs = obs_used if B > 1 else obs_used[0]
                 r1 = gn.run(X if B > 1 else X[0], obs, settings.pose_iterations, "pose",
                             progress=progress)
-                r2 = gn.run(r1.x, obs, settings.opt_iterations, "all", progress=progress)
+                r2 = gn.run(r1.x, obs, settings.opt_iterations, settings.opt_parts,
+                            progress=progress)
                 X = np.atleast_2d(r2.x)
                 energies = r1.energies + r2.energies[1:]
             else:
                 energies = []
                 for b, obs in enumerate(obs_used):
                     r = adam(model, camera, X[b], obs, settings.adam_iterations,
-                             weights=settings.weights, samples=settings.samples,
-                             progress=progress)
+                             stage=settings.opt_parts, weights=settings.weights,
+                             samples=settings.samples, progress=progress)
                     X[b] = r.x
                     energies.append(r.energies)
             log.append({"stage": "opt", "optimizer": settings.optimizer, "energies": energies,

@@ -17,6 +17,27 @@ OPT_WEIGHTS = LossWeights(photo=0.44, land=1.0, reg=0.01 / 255.0, beta=0.11, del
 # The code parts each Opt stage changes.
 STAGES = {"pose": ("rotation", "translation", "gamma"),
           "all": ("alpha", "delta", "beta", "rotation", "translation", "gamma")}
+# Names a user gives Opt's parts by (`--opt-parts`), and the code parts they are.
+PART_NAMES = {"identity": ("alpha",), "expression": ("delta",), "albedo": ("beta",),
+              "pose": ("rotation", "translation"), "light": ("gamma",)}
+
+
+def opt_parts(names) -> tuple[str, ...]:
+    """Code parts from user names (`PART_NAMES` keys or code part names), in code order."""
+    from ..errors import ConfigError
+
+    parts = set()
+    for n in names:
+        if n in PART_NAMES:
+            parts.update(PART_NAMES[n])
+        elif n in STAGES["all"]:
+            parts.add(n)
+        else:
+            raise ConfigError(f"unknown Opt part {n!r}; choose from "
+                              f"{', '.join(PART_NAMES)}")
+    if not parts:
+        raise ConfigError("Opt needs at least one part to change")
+    return tuple(p for p in STAGES["all"] if p in parts)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError
-from ..fileio import folder_lock
+from ..fileio import folder_lock, writable_parent
 
 _NUMPY_SCALARS = [np._core.multiarray.scalar, np.dtype,
                   *(type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.bool_))]
@@ -55,10 +55,7 @@ def check_run_folder(out: Path, resume: bool, overwrite: bool, kind: str) -> Non
     if held and not resume and not overwrite:
         raise ConfigError(f"{out} holds a {kind} ({', '.join(held)}); pass --resume to continue "
                           "it or --overwrite to start it over")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"cannot create {out.parent}: {e.strerror}") from None
+    writable_parent(out)
 
 
 @contextlib.contextmanager

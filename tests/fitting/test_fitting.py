@@ -261,3 +261,23 @@ def test_opt_without_the_landmark_stage_uses_the_landmarks(small, case, monkeypa
     V0 = small.shape(np.zeros(small.n_id), lay.split(start).delta)
     e0 = landmark_error(small, CAM, start, V0, case.landmarks, case.confidence)
     assert landmark_error(small, CAM, x, V, case.landmarks, case.confidence) < 0.7 * e0
+
+
+def test_opt_parts_choose_what_opt_changes(small, case):
+    """`opt_parts` without identity and expression keeps the landmark stage's shape exactly
+    and still fits pose, light and albedo; unknown names are refused."""
+    lay = small.layout()
+    s = lay.slices()
+    obs = [Observation(case.image, case.landmarks, case.confidence.copy())]
+    keep = FitSettings(stages=("landmarks", "opt"), samples=500, opt_iterations=2,
+                       opt_parts=("albedo", "pose", "light"))
+    assert keep.opt_parts == ("beta", "rotation", "translation", "gamma")
+    r = fit(small, CAM, obs, keep, progress=lambda m: None)
+    lm, opt = r.snapshots["landmarks"][0][0], r.snapshots["opt"][0][0]
+    for part in ("alpha", "delta"):
+        assert np.array_equal(lm[s[part]], opt[s[part]]), part
+    assert not np.allclose(lm[s["beta"]], opt[s["beta"]])
+    with pytest.raises(ConfigError, match="unknown Opt part"):
+        FitSettings(opt_parts=("nose",))
+    with pytest.raises(ConfigError, match="at least one part"):
+        FitSettings(opt_parts=())
