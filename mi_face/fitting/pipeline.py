@@ -264,12 +264,31 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                 mask = img.sum(-1, keepdims=True) > 0
                 write_png(out / f"{name}_overlay.png", np.where(mask, img, obs.image))
                 files.append(f"{name}_overlay.png")
+        if model.uv is not None and model.uv_triangles is not None:
+            files += _write_textures(out, name, model, result.x[b], V, camera, obs.image)
     summary = {"images": names, "model": model.name, "vertices": model.n_vertices,
                "camera": dataclasses.asdict(camera), "stages": list(settings.stages),
                "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
                "log": result.log, "files": files}
     atomic_write_text(out / summary_name, json.dumps(summary, indent=1, default=_jsonable))
     return summary
+
+
+TEXTURE_PX = 512
+
+
+def _write_textures(out: Path, name: str, model, x, V, camera: Camera, image) -> list[str]:
+    """The photo's colours and the fitted albedo in the model's UV layout, and an OBJ that
+    maps the photo texture (`integrators.texture`)."""
+    from ..data.images import write_png
+    from ..integrators.texture import photo_texture, write_textured_obj
+
+    tex = photo_texture(model, x, V, camera, image, TEXTURE_PX)
+    write_png(out / f"{name}_texture.png", tex.photo)
+    write_png(out / f"{name}_albedo_texture.png", tex.albedo)
+    write_textured_obj(out / f"{name}_textured.obj", model, V, f"{name}_texture.png")
+    return [f"{name}_texture.png", f"{name}_albedo_texture.png", f"{name}_textured.obj",
+            f"{name}_textured.mtl"]
 
 
 def _jsonable(o):

@@ -95,19 +95,23 @@ class RasterIntegrator:
         dr.eval(hit, tri)
         return hit, tri
 
-    def vertex_visibility(self, positions_cv: np.ndarray) -> np.ndarray:
-        """(N,) z-buffer visibility of the mesh's own vertices at these OpenCV-frame
-        positions: True where the ray from the camera centre reaches the vertex (a hit
-        nearer than 0.1 % of its distance counts as occlusion)."""
-        P = np.asarray(positions_cv, dtype=np.float32) * np.array([1, -1, -1], np.float32)
+    def vertex_visibility(self, positions_cv: np.ndarray,
+                          points_cv: np.ndarray | None = None) -> np.ndarray:
+        """z-buffer visibility with the mesh's vertices at these OpenCV-frame positions: of
+        the vertices themselves (N,), or of other points on the surface (M, 3), e.g. texels.
+        True where the ray from the camera centre reaches the point (a hit nearer than 0.1 %
+        of its distance counts as occlusion)."""
+        flip = np.array([1, -1, -1], np.float32)
+        P = np.asarray(positions_cv, dtype=np.float32) * flip
         self._params["face.vertex_positions"] = mi.Float(P.ravel())
         self._params.update()
-        dist = np.linalg.norm(P, axis=1)
-        d = P / np.maximum(dist, 1e-12)[:, None]
+        Q = P if points_cv is None else np.asarray(points_cv, dtype=np.float32) * flip
+        dist = np.linalg.norm(Q, axis=1)
+        d = Q / np.maximum(dist, 1e-12)[:, None]
         ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(np.ascontiguousarray(d.T)))
         pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
         t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
-        return (t > dist * (1 - 1e-3)) & (P[:, 2] < 0)
+        return (t > dist * (1 - 1e-3)) & (Q[:, 2] < 0)
 
     def render(self, x: mi.TensorXf, camera: Camera) -> RasterRender:
         """Render the batch of codes x (B, size) at the camera's resolution."""

@@ -1,0 +1,119 @@
+"""The photo's colours in the model's UV layout: a texture of what the camera saw.
+
+For a model with texture coordinates (ICT-FaceKit, BFM 2017, FLAME) and a fit (code x,
+vertices), every texel of the unit UV square covered by a triangle gets its surface point (the
+triangle's barycentric mix of the posed vertices); where that point faces the camera, lies in
+the image and is not hidden (a ray cast against the posed mesh, `RasterIntegrator`), it takes
+the photo's colour there (bilinear), else it is masked out. The fitted albedo is laid out the
+same way, so the two can be compared texel by texel.
+
+    texture = photo_texture(model, x, V, camera, image, size=512)   # PhotoTexture
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera, pose_to_camera
+
+
+@dataclass(frozen=True)
+class PhotoTexture:
+    photo: np.ndarray  # (S, S, 3) linear RGB sampled from the image, 0 where not seen
+    seen: np.ndarray  # (S, S) bool: texels the camera saw
+    albedo: np.ndarray  # (S, S, 3) the fitted albedo, 0 outside the layout
+    covered: np.ndarray  # (S, S) bool: texels inside the UV layout
+
+
+def uv_texels(uv: np.ndarray, uv_triangles: np.ndarray, size: int):
+    """(texel rows, texel cols, triangle, barycentrics (M, 3)) of the texels whose centres lie
+    in a triangle of the UV layout (unit square, v up: row 0 is v = 1); first triangle wins."""
+    T = uv[uv_triangles] * size  # (F, 3, 2) in texel units, x = u, y = v
+    T[..., 1] = size - T[..., 1]  # rows count down from v = 1
+    lo = np.clip(np.floor(T.min(1) - 0.5).astype(int), 0, size - 1)
+    hi = np.clip(np.ceil(T.max(1) - 0.5).astype(int), 0, size - 1)
+    w, h = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    tri = np.repeat(np.arange(len(T)), w * h)
+    k = np.arange(len(tri)) - np.repeat(np.cumsum(w * h) - w * h, w * h)
+    cols = lo[tri, 0] + k % w[tri]
+    rows = lo[tri, 1] + k // w[tri]
+    p = np.stack([cols + 0.5, rows + 0.5], 1)
+    a, b, c = T[tri, 0], T[tri, 1], T[tri, 2]
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    ok = np.abs(den) > 1e-12
+    den = np.where(ok, den, 1.0)
+    l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    bary = np.stack([1 - l1 - l2, l1, l2], 1)
+    inside = ok & (bary >= -1e-6).all(1)
+    rows, cols, tri, bary = rows[inside], cols[inside], tri[inside], bary[inside]
+    _, first = np.unique(rows * size + cols, return_index=True)
+    return rows[first], cols[first], tri[first], bary[first]
+
+
+def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
+                  image: np.ndarray, size: int = 512) -> PhotoTexture:
+    """See the module docstring; `model` must have texture coordinates."""
+    from ..errors import ConfigError
+    from .raster import RasterIntegrator
+
+    if model.uv is None or model.uv_triangles is None:
+        raise ConfigError(f"{model.name} has no texture coordinates")
+    c = model.layout().split(x)
+    rows, cols, tri, bary = uv_texels(model.uv, model.uv_triangles, size)
+    corners = model.triangles[tri]  # (M, 3) vertex ids
+    R, t = pose_to_camera(c.rotation, c.translation)
+    P = vertices @ R.T + t
+    X = np.einsum("mk,mkd->md", bary, P[corners])
+    n = np.cross(P[corners[:, 1]] - P[corners[:, 0]], P[corners[:, 2]] - P[corners[:, 0]])
+    uvp = camera.project(X)
+    H, W = image.shape[:2]
+    seen = (np.einsum("md,md->m", n, X) < 0) & (X[:, 2] > 0) & (uvp[:, 0] >= 0) & \
+        (uvp[:, 0] < W) & (uvp[:, 1] >= 0) & (uvp[:, 1] < H)
+    if seen.any():
+        seen[seen] = RasterIntegrator(model).vertex_visibility(P, X[seen])
+    photo = np.zeros((size, size, 3), np.float32)
+    photo[rows[seen], cols[seen]] = _bilinear(image, uvp[seen])
+    seen_map = np.zeros((size, size), bool)
+    seen_map[rows[seen], cols[seen]] = True
+    albedo = np.zeros((size, size, 3), np.float32)
+    albedo[rows, cols] = np.einsum("mk,mkd->md", bary, model.albedo(c.beta)[corners])
+    covered = np.zeros((size, size), bool)
+    covered[rows, cols] = True
+    return PhotoTexture(photo, seen_map, albedo, covered)
+
+
+def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Colours at continuous pixel coordinates (pixel centres at +0.5), clamped at the border."""
+    H, W = image.shape[:2]
+    x = np.clip(uv[:, 0] - 0.5, 0, W - 1)
+    y = np.clip(uv[:, 1] - 0.5, 0, H - 1)
+    x0, y0 = np.minimum(x.astype(int), W - 2 if W > 1 else 0), \
+        np.minimum(y.astype(int), H - 2 if H > 1 else 0)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
+    top = image[y0, x0] * (1 - fx) + image[y0, x1] * fx
+    bottom = image[y1, x0] * (1 - fx) + image[y1, x1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def write_textured_obj(path, model, vertices: np.ndarray, texture_png: str) -> None:
+    """An OBJ with the model's texture coordinates and an .mtl beside it naming
+    `texture_png` (a file name in the same folder)."""
+    from pathlib import Path
+
+    from ..fileio import atomic_write_text
+
+    path = Path(path)
+    mtl = path.with_suffix(".mtl")
+    lines = [f"mtllib {mtl.name}", "usemtl photo"]
+    lines += [f"v {a:.5f} {b:.5f} {c:.5f}" for a, b, c in vertices]
+    lines += [f"vt {u:.6f} {v:.6f}" for u, v in model.uv]
+    lines += [f"f {a + 1}/{ta + 1} {b + 1}/{tb + 1} {c + 1}/{tc + 1}"
+              for (a, b, c), (ta, tb, tc) in zip(model.triangles, model.uv_triangles,
+                                                 strict=True)]
+    atomic_write_text(mtl, f"newmtl photo\nKd 1 1 1\nmap_Kd {texture_png}\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
