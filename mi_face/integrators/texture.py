@@ -1,6 +1,6 @@
 """The photo's colours in the model's UV layout: a texture of what the camera saw.
 
-For a model with texture coordinates (ICT-FaceKit, BFM 2017, FLAME) and a fit (code x,
+For a model with texture coordinates (ICT-FaceKit, the Surrey model) and a fit (code x,
 vertices), every texel of the unit UV square covered by a triangle gets its surface point (the
 triangle's barycentric mix of the posed vertices); where that point faces the camera, lies in
 the image and is not hidden (a ray cast against the posed mesh, `RasterIntegrator`), it takes
