@@ -261,8 +261,8 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
             write_png(out / f"{name}_{kind}.png", img)
             files += [f"{name}_{kind}.exr", f"{name}_{kind}.png"]
             if kind == "raster":
-                mask = img.sum(-1, keepdims=True) > 0
-                write_png(out / f"{name}_overlay.png", np.where(mask, img, obs.image))
+                write_png(out / f"{name}_overlay.png", _overlay(model, camera, result, b, obs,
+                                                               img, V))
                 files.append(f"{name}_overlay.png")
         if model.uv is not None and model.uv_triangles is not None:
             files += _write_textures(out, name, model, result.x[b], V, camera, obs.image)
@@ -275,6 +275,33 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
 
 
 TEXTURE_PX = 512
+OVERLAY_BLEND = 0.7  # the render's share where it covers the photo
+
+
+def _overlay(model, camera: Camera, result: FitResult, b: int, obs: Observation, render,
+             V) -> np.ndarray:
+    """The fit at a glance (linear RGB): the shaded model blended over the photo, the given
+    landmarks (green) and where the fit's landmark vertices project (red)."""
+    from PIL import Image, ImageDraw
+
+    from ..data.color import linear_to_srgb8, srgb_to_linear
+
+    mask = render.sum(-1, keepdims=True) > 0
+    mixed = np.where(mask, OVERLAY_BLEND * render + (1 - OVERLAY_BLEND) * obs.image, obs.image)
+    if not obs.has_landmarks:
+        return mixed
+    im = Image.fromarray(linear_to_srgb8(mixed))
+    draw = ImageDraw.Draw(im)
+    r = max(1.0, min(im.size) / 250)
+    lv = result.landmark_vertices[b] if result.landmark_vertices else None
+    lv = model.landmarks if lv is None else lv
+    c = model.layout().split(result.x[b])
+    used = (lv >= 0) & (obs.confidence > 0)
+    fitted = camera.project_posed(V[lv[used]], c.rotation, c.translation)
+    for (x, y), colour in [*((p, (60, 230, 60)) for p in obs.landmarks[used]),
+                           *((p, (240, 50, 50)) for p in fitted)]:
+        draw.ellipse((x - r, y - r, x + r, y + r), fill=colour)
+    return srgb_to_linear(np.asarray(im) / 255.0).astype(np.float32)
 
 
 def _write_textures(out: Path, name: str, model, x, V, camera: Camera, image) -> list[str]:
