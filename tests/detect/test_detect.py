@@ -52,7 +52,7 @@ def test_detects_the_annotated_face_of_a_small_photo(det, takeo):
 
 def test_the_astronaut_is_one_face_and_matches_the_shipped_landmarks(det):
     """The CNN confirmation drops HOG's false face on the suit; the points equal the ones
-    shipped in validation/real_photo (made by the same predictor)."""
+    mi_face ships (made by this detector, validation/real_photo/detect_landmarks.py)."""
     skimage = pytest.importorskip("skimage.data", reason="scikit-image not installed")
     from pathlib import Path
 
@@ -62,10 +62,9 @@ def test_the_astronaut_is_one_face_and_matches_the_shipped_landmarks(det):
     img = srgb_to_linear(skimage.astronaut() / 255.0).astype(np.float32)
     faces = det.detect(img)
     assert len(faces) == 1
-    shipped, _ = read_landmarks(Path(__file__).parents[2] / "validation" / "real_photo" /
+    shipped, _ = read_landmarks(Path(__file__).parents[2] / "mi_face" / "data" /
                                 "astronaut.pts")
-    # astronaut.pts holds dlib's 0-based pixel indices, read as 1-based .pts: 1 px apart
-    assert np.linalg.norm(faces[0].landmarks - (shipped + 1.0), axis=1).mean() < 1.0
+    assert np.linalg.norm(faces[0].landmarks - shipped, axis=1).mean() < 0.01
 
 
 def test_no_face_and_bad_names(det):

@@ -10,7 +10,7 @@ from mi_face.cli import main
 
 skimage_data = pytest.importorskip("skimage.data", reason="scikit-image (dev extra) "
                                    "ships the public-domain astronaut photo")
-PTS = Path(__file__).parents[2] / "validation" / "real_photo" / "astronaut.pts"
+PTS = Path(__file__).parents[2] / "mi_face" / "data" / "astronaut.pts"
 
 
 def test_fit_real_photo(tmp_path, capsys):

@@ -1,34 +1,29 @@
-"""How `astronaut.pts` was made: dlib's 68-point iBUG predictor on scikit-image's astronaut.
+"""How `mi_face/data/astronaut.pts` was made: mi_face's dlib detector (its 68-point iBUG
+predictor) on scikit-image's astronaut, NASA's public-domain portrait of Eileen Collins.
 
-Not part of mi_face (dlib is not a dependency); run it in a separate environment:
+    python validation/real_photo/detect_landmarks.py      # needs mi_face[detect]
 
-    python -m venv /tmp/det && /tmp/det/bin/pip install dlib-bin==20.0.1.post1 \\
-        face_recognition_models==0.3.0 scikit-image numpy
-    /tmp/det/bin/python validation/real_photo/detect_landmarks.py
-
-The photo is NASA's portrait of Eileen Collins (public domain), shipped with scikit-image as
-`skimage.data.astronaut()`. The topmost detection is the face (dlib also fires on a patch of
-the suit, lower down); its 68 points are written in the iBUG .pts format, 0-based pixel coordinates.
+The same as `mi-face detect astronaut.png -o out` (out/astronaut.face0.pts). The file is
+shipped so that the demo and the real-photo validation run without the detector.
 """
 
 from pathlib import Path
 
-import dlib
-import face_recognition_models
 import numpy as np
 import skimage.data
 
+from mi_face.data.color import srgb_to_linear
+from mi_face.data.landmarks2d import write_pts
+from mi_face.detect import detector
+
+OUT = Path(__file__).parents[2] / "mi_face" / "data" / "astronaut.pts"
+
 
 def main() -> None:
-    img = skimage.data.astronaut()
-    faces = dlib.get_frontal_face_detector()(img, 1)
-    face = min(faces, key=lambda r: r.top())
-    predictor = dlib.shape_predictor(face_recognition_models.pose_predictor_model_location())
-    pts = np.array([[p.x, p.y] for p in predictor(img, face).parts()], float)
-    lines = ["version: 1", "n_points: 68", "{", *(f"{x:.1f} {y:.1f}" for x, y in pts), "}"]
-    out = Path(__file__).with_name("astronaut.pts")
-    out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {out}: 68 points in x {pts[:, 0].min():.0f}..{pts[:, 0].max():.0f}, "
+    image = srgb_to_linear(skimage.data.astronaut() / 255.0).astype(np.float32)
+    pts = detector("dlib").detect(image)[0].landmarks
+    write_pts(OUT, pts)
+    print(f"wrote {OUT}: 68 points in x {pts[:, 0].min():.0f}..{pts[:, 0].max():.0f}, "
           f"y {pts[:, 1].min():.0f}..{pts[:, 1].max():.0f}")
 
 

@@ -3,8 +3,8 @@
     python validation/real_photo/run.py [--model builtin|ict] [-o validation/real_photo/out]
 
 Writes the photo (NASA's public-domain portrait of Eileen Collins, `skimage.data.astronaut()`)
-as an sRGB PNG, fits it with the landmarks of `astronaut.pts` (dlib's 68-point predictor, see
-detect_landmarks.py) through all stages, and saves a figure (photo | overlay | raster of the
+as an sRGB PNG, fits it with the landmarks mi_face ships (`mi_face/data/astronaut.pts`, dlib's
+68-point predictor, see detect_landmarks.py) through all stages, and saves a figure (photo | overlay | raster of the
 fit, cropped to the face) to validation/figures/real_photo_astronaut_<model>.png. There is no
 ground truth: the figure and fit.json's energies and landmark residuals are what to look at.
 """
@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).parent
+LANDMARKS = Path(__file__).parents[2] / "mi_face" / "data" / "astronaut.pts"
 
 
 def main() -> int:
@@ -39,20 +40,20 @@ def main() -> int:
     from mi_face.data.landmarks2d import read_landmarks
 
     out = args.output / args.model
-    out.mkdir(parents=True, exist_ok=True)
-    photo = out / "astronaut.png"
+    args.output.mkdir(parents=True, exist_ok=True)
+    photo = args.output / "astronaut.png"
     Image.fromarray(skimage.data.astronaut()).save(photo)
-    rc = cli(["fit", str(photo), "--landmarks", str(HERE / "astronaut.pts"),
-              "--model", args.model, "-o", str(out)])
+    rc = cli(["fit", str(photo), "--landmarks", str(LANDMARKS), "--model", args.model, "-o",
+              str(out), "--overwrite"])
     if rc:
         return rc
-    pts, _ = read_landmarks(HERE / "astronaut.pts")
+    pts, _ = read_landmarks(LANDMARKS)
     lo, hi = pts.min(0), pts.max(0)
     half = 0.95 * (hi - lo).max()
     cx, cy = (lo + hi) / 2 - [0, 0.15 * (hi - lo)[1]]
     box = tuple(int(round(v)) for v in (cx - half, cy - half, cx + half, cy + half))
-    panels = [Image.open(out / f).convert("RGB").crop(box).resize((320, 320), Image.LANCZOS)
-              for f in ("astronaut.png", "astronaut_overlay.png", "astronaut_raster.png")]
+    panels = [Image.open(f).convert("RGB").crop(box).resize((320, 320), Image.LANCZOS)
+              for f in (photo, out / "astronaut_overlay.png", out / "astronaut_raster.png")]
     fig = Image.new("RGB", (3 * 320, 320))
     for i, p in enumerate(panels):
         fig.paste(p, (320 * i, 0))
