@@ -283,6 +283,8 @@ TABLES = {
     "detection": detection,
     "photo_speed": photo_speed,
     "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib.json"),
+    "fit_builtin_envbg": lambda: fit_table("fit_builtin_envbg.json"),
+    "fit_ict_envbg": lambda: fit_table("fit_ict_envbg.json"),
     "fit_builtin_opt_parts": lambda: fit_table("fit_builtin_opt-albedo+pose+light.json"),
     "fit_ict_opt_parts": lambda: fit_table("fit_ict_opt-albedo+pose+light.json"),
     "fit_ict_dlib": lambda: fit_table("fit_ict_dlib.json"),

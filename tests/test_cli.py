@@ -452,3 +452,14 @@ def test_fit_each_fits_many_people_in_one_process(tmp_path, fit_inputs):
     empty.mkdir()
     _one_line_error(run("fit", "--each", empty, "--landmarks", fit_inputs / "face.pts", "-o",
                         tmp_path / "o2"), "no image files")
+
+
+def test_bench_fit_with_the_environment_behind_the_face(tmp_path):
+    r = run("bench", "fit", "--cases", 1, "--size", 64, "--spp", 4, "--sh-only", "--background",
+            "environment", "--opt-parts", "albedo,pose,light", "-o", tmp_path, "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)[0]
+    assert res["background"] == "environment"
+    assert (tmp_path / "fit_builtin_envbg_opt-albedo+pose+light.json").is_file()
+    s = res["summary"]["exact"]
+    assert s["opt"]["geometric_mm"] == s["landmarks"]["geometric_mm"]  # Opt kept the shape

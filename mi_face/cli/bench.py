@@ -28,6 +28,9 @@ def register(sub) -> None:
     bf.add_argument("--renderer", choices=["path", "raster"], default="path",
                     help="what renders the cases: Mitsuba path tracing (the ground truth) or "
                     "the raster reference of mi_face's own image formation (no model error)")
+    bf.add_argument("--background", choices=["noise", "environment"], default="noise",
+                    help="behind the face: random noise, gradients or stripes, or the HDR map "
+                    "itself as the camera sees it (a real scene; needs the HDR maps)")
     bf.add_argument("--detector", help="also fit each case from this face detector's landmarks "
                     "(dlib; pip install mi_face[detect])")
     bf.add_argument("-o", "--output", help="folder for fit_<model>.json")
@@ -61,13 +64,15 @@ def cmd_bench_fit(args) -> int:
         model = load_model(name)
         tag = ("" if args.renderer == "path" else f"_{args.renderer}") + \
             (f"_{args.detector}" if args.detector else "") + \
+            ("_envbg" if args.background == "environment" else "") + \
             (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "
                  f"{args.renderer}" + (f" {args.spp} spp" if args.renderer == "path" else ""))
         res = run(model, args.cases, args.size, args.spp, envmaps, args.seed, settings,
-                  progress, out, renderer=args.renderer, detector=det)
+                  progress, out, renderer=args.renderer, detector=det,
+                  background=args.background)
         results.append(res)
         if not args.json:
             print(table(res))

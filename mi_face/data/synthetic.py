@@ -5,7 +5,9 @@ and noisy 2D landmarks of the visible landmark vertices.
 Pose: yaw in [-45, 45], pitch and roll in [-15, 15] degrees. Lighting: one of the CC0 HDR maps
 (turned about the vertical axis at random, scaled to a comparable exposure) or random SH
 (ambient plus a random key light) when no map is given. Backgrounds: noise, gradients or
-stripes, so that no silhouette is given away by a constant colour.
+stripes, so that no silhouette is given away by a constant colour; or (`background=
+"environment"`) the light's own environment map as the camera sees it, a real scene behind
+the face, path traced with the face so that its silhouette blends into it as in a photo.
 """
 
 from __future__ import annotations
@@ -63,7 +65,8 @@ def random_sh(rng: np.random.Generator) -> np.ndarray:
 
 def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
               kind: str = "path", spp: int = 256, id_scale: float = 0.8,
-              expression_scale: float = 0.5, landmark_noise_px: float = 2.0) -> Case:
+              expression_scale: float = 0.5, landmark_noise_px: float = 2.0,
+              background_kind: str = "noise") -> Case:
     from ..integrators import path
     from ..integrators.render import code_under, render_image
     from .images import read_image
@@ -87,11 +90,27 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
     c = code_under(c, env)  # the SH of the light: what a perfect fit can reach
     # Point and raster images shade with the code's gamma, already the light's SH: passing
     # the light again would project it onto SH a second time.
-    face = render_image(model, c, camera, kind, env if kind == "path" else None, spp=spp,
-                        seed=int(rng.integers(1 << 30)))
-    mask = face.sum(-1) > 0
-    bg = background(rng, camera.height, camera.width)
-    image = np.where(mask[..., None], face, bg).astype(np.float32)
+    seed = int(rng.integers(1 << 30))
+    if background_kind == "environment":
+        mask = render_image(model, c, camera, "raster").sum(-1) > 0  # the face's pixels
+        if kind == "path":  # the map behind the face, in the same path-traced image
+            image = path.render(path.face_scene(model, c, camera, env, spp=spp, integrator={
+                "type": "path", "max_depth": 8, "hide_emitters": False}), seed=seed)
+        else:
+            face = render_image(model, c, camera, kind)
+            image = np.where(mask[..., None], face, path.environment_image(camera, env))
+        image = image.astype(np.float32)
+    elif background_kind == "noise":
+        face = render_image(model, c, camera, kind, env if kind == "path" else None, spp=spp,
+                            seed=seed)
+        mask = face.sum(-1) > 0
+        bg = background(rng, camera.height, camera.width)
+        image = np.where(mask[..., None], face, bg).astype(np.float32)
+    else:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"unknown background {background_kind!r}; choose noise or "
+                          "environment")
     V = model.shape(c.alpha, c.delta)
     defined = model.landmarks >= 0
     pts = np.zeros((68, 2))

@@ -32,12 +32,13 @@ DETECTED_NOISE_PX = 4.0  # the landmark noise the landmark stage assumes for a d
 
 def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), seed: int = 0,
         settings: FitSettings | None = None, progress=print, out: Path | None = None,
-        renderer: str = "path", detector=None) -> dict:
+        renderer: str = "path", detector=None, background: str = "noise") -> dict:
     """`renderer` "raster" renders the cases with mi_face's own image formation (the raster
     reference under the SH of the light) instead of path tracing: what Opt reaches without the
     model error of the SH-Lambertian simplification. With a `detector` each case is also
     fitted from the detector's 68 points (the face nearest the true landmarks; the landmark
-    stage assuming DETECTED_NOISE_PX of noise), next to the detector's own landmark error."""
+    stage assuming DETECTED_NOISE_PX of noise), next to the detector's own landmark error.
+    `background` "environment" puts the light's own map behind the face (`make_case`)."""
     settings = settings or FitSettings()
     camera = Camera.from_fov(size, size, 25)
     rng = np.random.default_rng(seed)
@@ -45,7 +46,8 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
     rows = []
     for i in range(n_cases):
         t0 = time.perf_counter()
-        case = make_case(model, camera, rng, envmaps, kind=renderer, spp=spp)
+        case = make_case(model, camera, rng, envmaps, kind=renderer, spp=spp,
+                         background_kind=background)
         render_s = time.perf_counter() - t0
         mean = model.mean_shape.astype(np.float64)
         inner = inner_face_mask(model, case.vertices)
@@ -98,6 +100,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
               "size": size, "renderer": renderer, "spp": spp,
               "lights": sorted({r["light"] for r in rows}),
               "detector": None if detector is None else detector.name,
+              "background": background,
               "settings": {"stages": list(settings.stages), "optimizer": settings.optimizer,
                            "opt_iterations": settings.opt_iterations,
                            "opt_parts": list(settings.opt_parts),
@@ -146,6 +149,8 @@ def summarise(rows: list, stages) -> dict:
 def table(result: dict) -> str:
     how = f"path traced at {result['spp']} spp" if result["renderer"] == "path" \
         else "rendered by the raster reference"
+    if result.get("background") == "environment":
+        how += ", the environment map behind the face"
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
              f"{result['size']}x{result['size']} px {how}", "",
              "| landmarks | stage | geometric (mm) | removed vs mean face | inner face (mm) | "

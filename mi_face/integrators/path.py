@@ -97,6 +97,13 @@ def face_scene(model, code, camera: Camera, environment: Environment | None = No
                       spp=spp, max_depth=max_depth, integrator=integrator)
 
 
+def environment_image(camera: Camera, environment: Environment, spp: int = 4) -> np.ndarray:
+    """(H, W, 3) the environment map itself as the camera sees it (no face in the scene)."""
+    return render(scene_dict(camera, environment, {}, spp=spp,
+                             integrator={"type": "path", "max_depth": 1,
+                                         "hide_emitters": False}))
+
+
 def render(scene: dict | mi.Scene, spp: int | None = None, seed: int = 0) -> np.ndarray:
     """Render a scene (dict or loaded) to an (H, W, 3) float32 linear image."""
     scene = mi.load_dict(scene) if isinstance(scene, dict) else scene
