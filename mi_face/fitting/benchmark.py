@@ -146,6 +146,22 @@ def summarise(rows: list, stages) -> dict:
     return out
 
 
+def worse_shares(rows: list, variant: str, stages) -> dict:
+    """Per stage, the share of the cases where it left the shape (full face area) worse than
+    the stage before it (the landmark stage: than the mean face)."""
+    sel = [r for r in rows if r["landmarks"] == variant and "stages" in r]
+    out, before = {}, None
+    for st in stages:
+        if not sel or st not in sel[0]["stages"]:
+            continue
+        prev = [r["baseline"]["geometric_mm"] if before is None else
+                r["stages"][before]["geometric_mm"] for r in sel]
+        out[st] = float(np.mean([r["stages"][st]["geometric_mm"] > p
+                                 for r, p in zip(sel, prev, strict=True)]))
+        before = st
+    return out
+
+
 def table(result: dict) -> str:
     how = f"path traced at {result['spp']} spp" if result["renderer"] == "path" \
         else "rendered by the raster reference"
@@ -153,9 +169,9 @@ def table(result: dict) -> str:
         how += ", the environment map behind the face"
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
              f"{result['size']}x{result['size']} px {how}", "",
-             "| landmarks | stage | geometric (mm) | removed vs mean face | inner face (mm) | "
-             "removed | photometric | landmarks (px) | time / image (median) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| landmarks | stage | geometric (mm) | removed vs mean face | worse than the stage "
+             "before | inner face (mm) | removed | photometric | landmarks (px) | time / image "
+             "(median) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for variant, s in result["summary"].items():
         label = variant
         if "detector_error_px" in s:
@@ -163,19 +179,22 @@ def table(result: dict) -> str:
         if s.get("refused"):
             label += f", {s['refused']} refused"
         if "baseline_mm" not in s:
-            lines.append(f"| {label} | every case refused | - | - | - | - | - | - | - |")
+            lines.append(f"| {label} | every case refused | - | - | - | - | - | - | - | - |")
             continue
+        worse = worse_shares(result.get("rows", []), variant, result["settings"]["stages"])
         b = s["baseline_mm"]
         bi = f"{s['baseline_inner_mm']:.2f}" if "baseline_inner_mm" in s else "-"
-        lines.append(f"| {label} | mean face (baseline) | {b[0]:.2f} +- {b[1]:.2f} | - | {bi} "
-                     "| - | - | - | - |")
+        lines.append(f"| {label} | mean face (baseline) | {b[0]:.2f} +- {b[1]:.2f} | - | - | "
+                     f"{bi} | - | - | - | - |")
         for st, v in s.items():
             if not isinstance(v, dict):
                 continue
             g = v["geometric_mm"]
             inner = (f"{v['inner_mm']:.2f} | {100 * v['inner_removed_share']:.0f} %"
                      if "inner_mm" in v else "- | -")
+            w = f"{100 * worse[st]:.0f} %" if st in worse else "-"
             lines.append(f"| {label} | {st} | {g[0]:.2f} +- {g[1]:.2f} | "
-                         f"{100 * v['removed_share']:.0f} % | {inner} | {v['photometric']:.4f} | "
-                         f"{v['landmark_px']:.2f} | {1e3 * v['seconds']:.0f} ms |")
+                         f"{100 * v['removed_share']:.0f} % | {w} | {inner} | "
+                         f"{v['photometric']:.4f} | {v['landmark_px']:.2f} | "
+                         f"{1e3 * v['seconds']:.0f} ms |")
     return "\n".join(lines)
