@@ -112,9 +112,9 @@ def reconstruct_astronaut(model, out: Path, progress=print) -> dict | None:
 
     image = srgb_to_linear(skimage.data.astronaut() / 255.0).astype(np.float32)
     camera = Camera.from_fov(image.shape[1], image.shape[0], 25.0)
-    if available():
-        face = detector().detect(image)[0]
-        pts, conf, source = face.landmarks, face.confidence, "detected (dlib)"
+    faces = detector().detect(image) if available() else []
+    if faces:
+        pts, conf, source = faces[0].landmarks, faces[0].confidence, "detected (dlib)"
     else:
         pts, conf = read_landmarks(files("mi_face.data") / "astronaut.pts")
         source = "shipped with mi_face (mi_face/data/astronaut.pts)"

@@ -20,6 +20,7 @@ from .color import linear_to_srgb8, srgb_to_linear
 
 LINEAR_SUFFIXES = {".exr", ".hdr", ".pfm", ".rgbe"}
 ENCODED_SUFFIXES = {".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp"}
+IMAGE_SUFFIXES = LINEAR_SUFFIXES | ENCODED_SUFFIXES
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -38,7 +39,7 @@ def read_image_bounded(path: str | os.PathLike,
 
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in LINEAR_SUFFIXES | ENCODED_SUFFIXES:
+    if suffix not in IMAGE_SUFFIXES:
         raise ImageError(f"{path}: unsupported image type {suffix!r} (PNG, JPEG, PPM, BMP, TIFF, "
                          "WebP, EXR, HDR, PFM)")
     if path.is_dir():
@@ -79,10 +80,10 @@ def read_image_bounded(path: str | os.PathLike,
         return img, 1.0
     reduce = max_size / max(img.shape[:2])  # of what was decoded (a JPEG: already smaller)
     H, W = (max(1, round(n * reduce)) for n in img.shape[:2])
-    return _area_resize(img, W, H), max_size / full_size
+    return area_resize(img, W, H), max_size / full_size
 
 
-def _area_resize(img: np.ndarray, width: int, height: int) -> np.ndarray:
+def area_resize(img: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H, W, 3) linear image averaged down to (height, width), channel by channel."""
     from PIL import Image
 

@@ -14,7 +14,7 @@ import numpy as np
 from ..camera import Camera
 from ..energy import Energy, LaneSampler
 from ..losses import LossWeights, image_tensor
-from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, landmark_vertices_of
+from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, landmark_lanes_args
 
 LEARNING_RATES = {"alpha": 0.03, "delta": 0.02, "beta": 0.03, "rotation": 0.003,
                   "translation": 0.5, "gamma": 0.01}
@@ -36,8 +36,7 @@ def adam(model, camera: Camera, x0: np.ndarray, obs: Observation, iterations: in
     m1, m2 = np.zeros_like(x), np.zeros_like(x)
     b1, b2, eps = 0.9, 0.999, 1e-8
     out = OptResult(x=x)
-    landmarks = () if not (obs.has_landmarks and weights.land) else \
-        (landmark_vertices_of(model, obs), obs.landmarks[None], obs.confidence[None])
+    landmarks = landmark_lanes_args(model, obs, weights)
     for it in range(iterations):
         lanes = sampler.draw(1, *landmarks)
         e, g = energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets)

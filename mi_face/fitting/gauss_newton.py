@@ -32,7 +32,7 @@ from ..camera import Camera
 from ..energy import Energy, Lanes, LaneSampler
 from ..integrators.point import PointIntegrator, code_tensor, shade_points
 from ..losses import LossWeights, bilinear, image_tensor
-from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_vertices_of
+from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
 
 
 class GaussNewton:
@@ -49,10 +49,7 @@ class GaussNewton:
     # -- pieces ----------------------------------------------------------------------------
     def lanes(self, obs: Observation) -> Lanes:
         """This iteration's lanes: a fresh sample of the face area plus the landmarks'."""
-        if not self.w.land or not obs.has_landmarks:
-            return self.sampler.draw(1)
-        return self.sampler.draw(1, landmark_vertices_of(self.model, obs), obs.landmarks[None],
-                                 obs.confidence[None])
+        return self.sampler.draw(1, *landmark_lanes_args(self.model, obs, self.w))
 
     def energy_of(self, x: np.ndarray, target, lanes: Lanes) -> float:
         e, _ = self.energy.value_and_grad(x[None], target, lanes.vertex_ids,

@@ -22,12 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import Camera
+from ..data.images import IMAGE_SUFFIXES, area_resize, read_image
 from ..errors import LandmarkError, MiFaceError
 from ..fileio import atomic_write_text
 from .pipeline import FitSettings, Fitter, write_outputs
 
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp",
-                  ".exr", ".hdr", ".pfm"}
 TILE_PX = 160
 
 
@@ -99,7 +98,9 @@ def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_file
             people = [([name], [obs])] if landmark_files else \
                 detected_people([obs], [name], detector, face, progress=progress)
             t_detect = time.perf_counter()
-            fitter = fitters.setdefault(camera, Fitter(model, camera))
+            if camera not in fitters:
+                fitters[camera] = Fitter(model, camera)
+            fitter = fitters[camera]
             folder = out / name
             folder.mkdir(parents=True, exist_ok=True)
             summaries, failed = fit_people(fitter, people, settings, folder,
@@ -151,10 +152,6 @@ def _unique(names: list[str]) -> list[str]:
 def _tile_row(folder: Path, name: str, image: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
     """input | overlay | raster render of one fitted face, each cropped to the face (its
     landmarks' box, doubled) and TILE_PX square (linear RGB)."""
-    from PIL import Image
-
-    from ..data.images import read_image
-
     H, W = image.shape[:2]
     centre = (landmarks.min(0) + landmarks.max(0)) / 2
     half = max(1.0, float((landmarks.max(0) - landmarks.min(0)).max()))
@@ -163,8 +160,5 @@ def _tile_row(folder: Path, name: str, image: np.ndarray, landmarks: np.ndarray)
     row = []
     for img in (image, read_image(folder / f"{name}_overlay.png"),
                 read_image(folder / f"{name}_raster.png")):
-        crop = np.ascontiguousarray(img[y0:y1, x0:x1])
-        row.append(np.stack([np.asarray(Image.fromarray(np.ascontiguousarray(crop[..., c]))
-                                        .resize((TILE_PX, TILE_PX), Image.Resampling.BOX))
-                             for c in range(3)], -1))
+        row.append(area_resize(img[y0:y1, x0:x1], TILE_PX, TILE_PX))
     return np.concatenate(row, 1)

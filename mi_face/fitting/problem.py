@@ -61,6 +61,14 @@ def model_landmark_vertices(model, confidence: np.ndarray) -> np.ndarray:
     return np.where(np.asarray(confidence) > 0, model.landmarks, -1)
 
 
+def landmark_lanes_args(model, obs: Observation, weights: LossWeights) -> tuple:
+    """What `energy.LaneSampler.draw` takes after the batch size for this observation's
+    landmark term: (vertices, uv (1, J, 2), confidence (1, J)), or () without one."""
+    if not (weights.land and obs.has_landmarks):
+        return ()
+    return (landmark_vertices_of(model, obs), obs.landmarks[None], obs.confidence[None])
+
+
 def landmark_vertices_of(model, obs: Observation) -> np.ndarray | None:
     """The vertices the landmark term of `obs` uses: its own (the landmark stage's, with the
     contour slid) or the model's; None for an observation without landmarks."""
