@@ -21,6 +21,9 @@ def register(sub) -> None:
     bf.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
     bf.add_argument("--opt-parts", help="what Opt may change (as for mi-face fit); the JSON's "
                     "name gains _opt-PARTS")
+    bf.add_argument("--visibility", choices=["off", "camera", "shadows"],
+                    help="what Opt's shading knows of occlusion (as for mi-face fit); the "
+                    "JSON's name gains _vis-KIND")
     bf.add_argument("--samples", type=int, default=2000)
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
@@ -50,6 +53,8 @@ def cmd_bench_fit(args) -> int:
     envmaps = sorted((data / "envmaps").glob("*.hdr")) if data and not args.sh_only else []
     parts = {} if not args.opt_parts else \
         {"opt_parts": tuple(p.strip() for p in args.opt_parts.split(",") if p)}
+    if args.visibility:
+        parts["visibility"] = args.visibility
     settings = FitSettings(opt_iterations=args.iterations, optimizer=args.optimizer,
                            samples=None if args.samples <= 0 else args.samples, **parts)
     progress = progress_printer(args.json)
@@ -65,7 +70,8 @@ def cmd_bench_fit(args) -> int:
         tag = ("" if args.renderer == "path" else f"_{args.renderer}") + \
             (f"_{args.detector}" if args.detector else "") + \
             ("_envbg" if args.background == "environment" else "") + \
-            (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "")
+            (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "") + \
+            (f"_vis-{args.visibility}" if args.visibility else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "

@@ -31,6 +31,10 @@ def register(sub) -> None:
                    help="what Opt may change, comma-separated from identity, expression, "
                    "albedo, pose, light (e.g. albedo,pose,light keeps the landmark stage's "
                    "shape)")
+    f.add_argument("--visibility", choices=["off", "camera", "shadows"],
+                   help="what Opt's shading knows of occlusion: off (backface culling), "
+                   "camera (+ ray-cast camera visibility), shadows (+ the face's own shadows; "
+                   "the default, docs/fitting.md)")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
@@ -72,6 +76,7 @@ def cmd_fit(args) -> int:
                            samples=None if args.samples == 0 else args.samples,
                            refine=RefineSettings(iterations=args.refine_iterations),
                            sigma_px=args.landmark_noise,
+                           **({"visibility": args.visibility} if args.visibility else {}),
                            opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first

@@ -31,6 +31,7 @@ from ..backend import dr, mi
 from ..camera import Camera
 from ..energy import Energy, Lanes, LaneSampler
 from ..integrators.point import PointIntegrator, code_tensor, shade_points
+from ..integrators.transfer import Occlusion, OcclusionCaster
 from ..losses import LossWeights, bilinear, image_tensor
 from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
 
@@ -39,26 +40,42 @@ class GaussNewton:
     """Opt for one model and camera (see the module docstring)."""
 
     def __init__(self, model, camera: Camera, weights: LossWeights = OPT_WEIGHTS,
-                 samples: int | None = 2000, seed: int = 0):
+                 samples: int | None = 2000, seed: int = 0, visibility: str = "off"):
         self.model, self.camera, self.w = model, camera, weights
         self.integ = PointIntegrator(model)
         self.energy = Energy(model, camera, weights, device_model=self.integ.dm)
         self.layout = model.layout()
         self.sampler = LaneSampler(model.face_vertices, samples, seed)
+        # Visibility-aware shading (integrators/transfer.py): "camera" visibility and, with
+        # "shadows", the face's own shadows, recomputed at the start of every step and held
+        # constant within it.
+        self.shadows = visibility == "shadows"
+        self.caster = None if visibility == "off" else \
+            OcclusionCaster(model.triangles, model.n_vertices)
+
+    def occlusion(self, x: np.ndarray, lanes: Lanes) -> Occlusion | None:
+        """The occlusion of the face at code x at the vertices of `lanes` (None without
+        visibility)."""
+        if self.caster is None:
+            return None
+        r = self.integ.render(code_tensor(self.layout, x), self.camera)
+        return self.caster.occlusion(np.array(r.position).T, np.array(r.normal).T,
+                                     shadows=self.shadows, vertex_ids=lanes.vertex_ids)
 
     # -- pieces ----------------------------------------------------------------------------
     def lanes(self, obs: Observation) -> Lanes:
         """This iteration's lanes: a fresh sample of the face area plus the landmarks'."""
         return self.sampler.draw(1, *landmark_lanes_args(self.model, obs, self.w))
 
-    def energy_of(self, x: np.ndarray, target, lanes: Lanes) -> float:
+    def energy_of(self, x: np.ndarray, target, lanes: Lanes,
+                  occlusion: Occlusion | None = None) -> float:
         e, _ = self.energy.value_and_grad(x[None], target, lanes.vertex_ids,
-                                          lanes.landmark_targets)
+                                          lanes.landmark_targets, occlusion)
         return float(e[0])
 
     def linearise(self, x: np.ndarray, target: mi.TensorXf, lanes: Lanes, free: np.ndarray,
                   prior_parts=("alpha", "delta", "beta"),
-                  irls_scale: np.ndarray | None = None):
+                  irls_scale: np.ndarray | None = None, occlusion: Occlusion | None = None):
         """(F (M,), J (M, P)) at x: residuals and their exact Jacobian over the free entries.
 
         Lighting and albedo enter the colour linearly, so their columns are closed-form
@@ -66,11 +83,13 @@ class GaussNewton:
         from one forward-mode pass over a batch of copies, one per column, each moving along
         its basis row (no basis product is recomputed).
         `irls_scale` (S,) replaces the IRLS row scaling of x (for finite-difference checks);
-        the scaling used is stored in `self.last_scale`."""
+        the scaling used is stored in `self.last_scale`. `occlusion` (held constant) adds
+        camera visibility and shadows to the shading."""
         ids = lanes.vertex_ids[0]
         lay, s, S = self.layout, self.layout.slices(), len(ids)
         N, dm = self.model.n_vertices, self.integ.dm
-        r0 = self.integ.render(code_tensor(lay, x), self.camera, ids[None])
+        r0 = self.integ.render(code_tensor(lay, x), self.camera, ids[None],
+                               occlusion=occlusion)
         observed0 = bilinear(target, r0.uv, dr.zeros(mi.UInt32, S))
         d0 = np.array(observed0 - r0.color).T
         vis0 = np.array(r0.visible)
@@ -93,6 +112,8 @@ class GaussNewton:
         from ..lighting import sh_basis_np
 
         Y = sh_basis_np(n)
+        if occlusion is not None:  # the shading's transfer: Y + shadowing
+            Y = Y + occlusion.shadowing[0][ids]
         for c in range(3):
             for b in range(9):
                 k = s["gamma"].start + 9 * c + b
@@ -110,7 +131,7 @@ class GaussNewton:
         geo = [k for k in free if s["alpha"].start <= k < s["delta"].stop
                or s["rotation"].start <= k < s["translation"].stop]
         if geo:
-            self._geometric_columns(x, target, ids, geo, scale, lm, J, col, S)
+            self._geometric_columns(x, target, ids, geo, scale, lm, J, col, S, occlusion)
         if lm is not None:
             uv_t, conf, lm_lanes = lm
             wl = np.sqrt(self.w.land * conf[0]) / self.camera.width
@@ -127,7 +148,7 @@ class GaussNewton:
         F.append(pf[keep] * x[free][keep])
         return np.concatenate(F), np.concatenate([J, np.diag(pf)[keep]], 0)
 
-    def _geometric_columns(self, x, target, ids, geo, scale, lm, J, col, S):
+    def _geometric_columns(self, x, target, ids, geo, scale, lm, J, col, S, occlusion):
         import torch
 
         lay, s = self.layout, self.layout.slices()
@@ -157,7 +178,9 @@ class GaussNewton:
         directions = (dm.shape_basis.array, mi.UInt32(mode), t) if k_shape else None
         out = shade_points(mi.Float(V0.contiguous()), mi.Float(R0.contiguous()), X, vid,
                            dm.incidence, dm.corners, dm.triangles, self.camera, lay, P, S,
-                           dm.max_valence, 0, 0, directions)
+                           dm.max_valence, 0, 0, directions,
+                           occlusion=None if occlusion is None else
+                           (*occlusion.device_arrays(), 0))  # every copy is the one image
         diff = bilinear(target, out["uv"], dr.zeros(mi.UInt32, P * S)) - out["color"]
         res = [diff.x, diff.y, diff.z]
         if lm is not None:
@@ -215,18 +238,20 @@ class GaussNewton:
         X = np.stack([self._project(x) for x in X])
         out = OptResult(x=X)
 
-        def total(Xc, lanes) -> float:
-            return sum(self.energy_of(Xc[b], targets[b], lanes[b]) for b in range(B))
+        def total(Xc, lanes, occ) -> float:
+            return sum(self.energy_of(Xc[b], targets[b], lanes[b], occ[b]) for b in range(B))
 
         lanes = [self.lanes(o) for o in obs]
-        e = total(X, lanes)
+        occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
+        e = total(X, lanes, occ)
         out.energies.append(e)
         for it in range(iterations):
             ts = time.perf_counter()
             rows_F, blocks = [], []
             for b in range(B):
                 prior = [p for p in ("alpha", "delta", "beta") if p in own or b == 0]
-                F, J = self.linearise(X[b], targets[b], lanes[b], free, prior)
+                F, J = self.linearise(X[b], targets[b], lanes[b], free, prior,
+                                      occlusion=occ[b])
                 rows_F.append(F)
                 blocks.append(J)
             # Global unknowns: shared entries once, then each image's own entries.
@@ -250,7 +275,7 @@ class GaussNewton:
                     trial[b, sh] += step[:n_sh]
                     trial[b, ow] += step[n_sh + b * n_ow: n_sh + (b + 1) * n_ow]
                     trial[b] = self._project(trial[b])
-                e_new = total(trial, lanes)
+                e_new = total(trial, lanes, occ)
                 if np.isfinite(e_new) and e_new < e:
                     X, e, accepted = trial, e_new, True
                     lam = max(lam / 10, 1e-7)
@@ -263,8 +288,10 @@ class GaussNewton:
                          f"{'' if accepted else ' (no decrease)'}")
             if not accepted:
                 break
-            lanes = [self.lanes(o) for o in obs]  # fresh samples for the next step
-            e = total(X, lanes)
+            # Fresh samples and occlusion for the next step.
+            lanes = [self.lanes(o) for o in obs]
+            occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
+            e = total(X, lanes, occ)
         out.x = X[0] if single else X
         out.seconds = time.perf_counter() - t0
         return out

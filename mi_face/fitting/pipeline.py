@@ -30,6 +30,7 @@ from .problem import OPT_WEIGHTS, STAGES, Observation, opt_parts
 from .refine import RefineSettings, refine
 
 STAGE_NAMES = ("landmarks", "opt", "refine")
+VISIBILITY = ("off", "camera", "shadows")
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,9 @@ class FitSettings:
     refine: RefineSettings = RefineSettings()
     sigma_px: float = 2.0  # landmark detection noise assumed by the landmark stage
     opt_parts: tuple = STAGES["all"]  # the code parts Opt's full steps change
-
+    # What Opt's decoder knows of occlusion (integrators/transfer.py): "off" (backface
+    # culling), "camera" (+ a ray-cast camera visibility), "shadows" (+ the face's own shadows)
+    visibility: str = "off"
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -59,6 +62,9 @@ class FitSettings:
             raise ConfigError(f"the vertex samples must be at least 1 (or all), got "
                               f"{self.samples}")
         object.__setattr__(self, "opt_parts", opt_parts(self.opt_parts))
+        if self.visibility not in VISIBILITY:
+            raise ConfigError(f"visibility must be one of {', '.join(VISIBILITY)}, got "
+                              f"{self.visibility!r}")
         if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
                               f"{self.sigma_px}")
@@ -114,14 +120,15 @@ class Fitter:
         self.model, self.camera = model, camera
         self._solvers: dict = {}
 
-    def solver(self, weights: LossWeights, samples: int | None):
+    def solver(self, weights: LossWeights, samples: int | None, visibility: str = "off"):
         """The Gauss-Newton solver for these settings, reseeded: the same samples for the
         same input, every call."""
         from .gauss_newton import GaussNewton
 
-        key = (weights, samples)
+        key = (weights, samples, visibility)
         if key not in self._solvers:
-            self._solvers[key] = GaussNewton(self.model, self.camera, weights, samples)
+            self._solvers[key] = GaussNewton(self.model, self.camera, weights, samples,
+                                             visibility=visibility)
         gn = self._solvers[key]
         gn.sampler.reseed(0)
         return gn
@@ -183,7 +190,7 @@ class Fitter:
         if "opt" in settings.stages:
             t0 = time.perf_counter()
             if settings.optimizer == "gn":
-                gn = self.solver(settings.weights, settings.samples)
+                gn = self.solver(settings.weights, settings.samples, settings.visibility)
                 obs = obs_used if B > 1 else obs_used[0]
                 r1 = gn.run(X if B > 1 else X[0], obs, settings.pose_iterations, "pose",
                             progress=progress)

@@ -125,8 +125,11 @@ class PointIntegrator:
         self._all = np.arange(model.n_vertices)
 
     def render(self, x: mi.TensorXf, camera: Camera, vertex_ids: np.ndarray | None = None,
-               vertices: mi.Float | None = None) -> PointRender:
+               vertices: mi.Float | None = None, occlusion=None) -> PointRender:
         """Render the batch of codes x (B, size) at `vertex_ids` (B, S); default all vertices.
+
+        `occlusion` (a `transfer.Occlusion` of the B images) adds camera visibility and the
+        face's own shadows (held constant).
 
         `vertices` (flat B * N * 3, or N * 3 shared) replaces the linear shape A_s + E alpha:
         any differentiable shape model (a mesh-AE decoder) renders through the same decoder;
@@ -158,14 +161,17 @@ class PointIntegrator:
         vid = mi.UInt32(np.ascontiguousarray(ids.ravel(), dtype=np.uint32))
         V = V.array if isinstance(V, mi.TensorXf) else V
         out = shade_points(V, R_alb.array, x.array, vid, self.dm.incidence, self.dm.corners,
-                           self.dm.triangles, camera, self.layout, B, S, D, row_v, row_r)
+                           self.dm.triangles, camera, self.layout, B, S, D, row_v, row_r,
+                           occlusion=None if occlusion is None else
+                           (*occlusion.device_arrays(), N))
         return PointRender(**out, vertex_ids=ids.ravel(), batch=B, per_image=S)
 
 
 def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
                  incidence: mi.UInt32, corners: mi.UInt32, triangles: mi.UInt32,
                  camera: Camera, layout: CodeLayout, B: int, S: int, D: int, row_v: int,
-                 row_r: int, directions: tuple | None = None) -> dict:
+                 row_r: int, directions: tuple | None = None,
+                 occlusion: tuple | None = None) -> dict:
     """The per-vertex part of the decoder for lanes l = b * S + k at vertex vid[l]: normals,
     pose, projection, shading, visibility, from the flat vertex positions V and albedos R_alb
     (B rows of row_v / row_r values; a stride of 0 shares one row) and the flat codes x.
@@ -177,7 +183,12 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
     image's flat positions):
     V_b = V_b + t[b] E[mode[b]]. With t = 0 and unit tangents on t, a forward-mode pass gives
     the derivative along each basis row (the Gauss-Newton Jacobian) without a tangent array
-    of B x row_v values."""
+    of B x row_v values.
+
+    `occlusion` (camera_visible, shadowing, stride) are `transfer.Occlusion.device_arrays()`
+    of the B images' vertices (stride N; 0 shares one image's among all B): the lanes the
+    camera cannot see are not visible, and the shading gains sum_b gamma_b shadowing_b (the
+    face's own shadows), both held constant (detached)."""
     s = layout.slices()
     lane = dr.arange(mi.UInt32, B * S)
     b = lane // S
@@ -243,6 +254,10 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
     # SH-Lambertian shading with MoFA's gamma in the view frame (channel-major).
     Y = sh_basis(n_view.x, n_view.y, n_view.z)
     g0 = s["gamma"].start
+    if occlusion is not None:
+        camera_visible, shadowing, stride = occlusion
+        at = b * stride + vid
+        Y = [Y[i] + dr.gather(mi.Float, shadowing, at * 9 + i) for i in range(9)]
     shade = [sum(_per_image(flat, g0 + c * 9 + i, size, b) * Y[i] for i in range(9))
              for c in range(3)]
     # Albedo per lane, again through a single gather out of the GEMM result.
@@ -259,12 +274,12 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
         (uvd.y >= 0) & (uvd.y < camera.height)
     front = front & (dr.detach(p.z) > 1e-3)
     visible = front & inside
+    if occlusion is not None:
+        visible &= dr.gather(mi.Bool, camera_visible, at)
     shading = mi.Color3f(*shade)
     dr.eval(uv, color, visible, front, p, n_cam, albedo, shading)
     return {"uv": uv, "color": color, "visible": visible, "front": front, "depth": p.z,
             "position": p, "normal": n_cam, "albedo": albedo, "shading": shading}
-
-
 
 
 def splat(render: PointRender, camera: Camera, radius: int = 1) -> np.ndarray:

@@ -97,9 +97,11 @@ def test_a_warm_start_in_the_wrong_basin_falls_back_to_the_cold_fit(small, case,
     assert f.rms_px == pytest.approx(cold.rms_px, rel=1e-6)
 
 
-def test_jacobian_is_consistent_with_the_energy_gradient(small, case):
-    """2 J^T F of the IRLS sum of squares equals the AD gradient of the l2,1 energy at x."""
-    gn = GaussNewton(small, CAM, samples=None)
+@pytest.mark.parametrize("visibility", ["off", "shadows"])
+def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility):
+    """2 J^T F of the IRLS sum of squares equals the AD gradient of the l2,1 energy at x
+    (with the occlusion of x held constant in both)."""
+    gn = GaussNewton(small, CAM, samples=None, visibility=visibility)
     f = fit_landmarks(small, CAM, case.landmarks, case.confidence)
     obs = Observation(case.image, case.landmarks, case.confidence, f.vertices)
     lay = small.layout()
@@ -107,31 +109,39 @@ def test_jacobian_is_consistent_with_the_energy_gradient(small, case):
     x[lay.slices()["gamma"]] = lay.join(case.code)[lay.slices()["gamma"]]
     target = image_tensor(case.image)
     lanes = gn.lanes(obs)
-    F, J = gn.linearise(x, target, lanes, np.arange(lay.size))
-    e, g = gn.energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets)
+    occ = gn.occlusion(x, lanes)
+    assert (occ is None) == (visibility == "off")
+    F, J = gn.linearise(x, target, lanes, np.arange(lay.size), occlusion=occ)
+    e, g = gn.energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets,
+                                    occ)
     assert np.allclose(2 * J.T @ F, g[0], rtol=1e-3, atol=1e-4 * np.abs(g).max())
 
 
-def test_jacobian_matches_finite_differences(small, case):
-    """Columns of J against central differences of F with the IRLS weights held fixed."""
-    gn = GaussNewton(small, CAM, samples=300, seed=1)
+@pytest.mark.parametrize("visibility", ["off", "shadows"])
+def test_jacobian_matches_finite_differences(small, case, visibility):
+    """Columns of J against central differences of F with the IRLS weights (and the
+    occlusion of x) held fixed."""
+    gn = GaussNewton(small, CAM, samples=300, seed=1, visibility=visibility)
     obs = Observation(case.image)
     lay = small.layout()
     x = lay.join(case.code)
     target = image_tensor(case.image)
     lanes = gn.lanes(obs)
+    occ = gn.occlusion(x, lanes)
+    if occ is not None:  # the test must see shadows to check them
+        assert (occ.shadowing[0][lanes.vertex_ids[0], 0] < -0.01).sum() > 5
     s = lay.slices()
     free = np.array([s["alpha"].start, s["delta"].start, s["beta"].start, s["rotation"].start + 1,
                      s["translation"].start, s["gamma"].start + 2])
-    F0, J = gn.linearise(x, target, lanes, free)
+    F0, J = gn.linearise(x, target, lanes, free, occlusion=occ)
     scale = gn.last_scale  # the IRLS weights of x, held fixed at x +- h
     for j, k in enumerate(free):
         h = 1e-3 if s["rotation"].start <= k < s["rotation"].stop else 1e-2
         xp, xm = x.copy(), x.copy()
         xp[k] += h
         xm[k] -= h
-        Fp, _ = gn.linearise(xp, target, lanes, free, irls_scale=scale)
-        Fm, _ = gn.linearise(xm, target, lanes, free, irls_scale=scale)
+        Fp, _ = gn.linearise(xp, target, lanes, free, irls_scale=scale, occlusion=occ)
+        Fm, _ = gn.linearise(xm, target, lanes, free, irls_scale=scale, occlusion=occ)
         fd = (Fp - Fm) / (2 * h)
         cos = fd @ J[:, j] / (np.linalg.norm(fd) * np.linalg.norm(J[:, j]) + 1e-30)
         assert cos > 0.99, (k, cos)

@@ -1,0 +1,127 @@
+"""Which effect makes Opt move the shape away from the truth? (issue 25's question, measured)
+
+    python benchmarks/opt_effects.py [--model ict] [--cases 8] [--spp 256]
+
+Path-traced cases with the HDR map behind the face (`make_case(background_kind=
+"environment")`, the same random stream as `mi-face bench fit --background environment`).
+Each variant runs Opt (2 pose + light steps, then 5 on all parts, exact landmarks) from two
+starts: the *truth* (the true code: an unbiased energy keeps the shape where it is, so the
+error Opt ends at is the energy's bias) and the *landmark stage* (what a user gets). Reported:
+the geometric error over the face area and the inner face (95 mm), mm, mean over the cases,
+and the share of cases where Opt left the shape worse than its start. The control row fits
+images of mi_face's own image formation (the raster reference under the light's SH): no model
+error, so what remains there is the prior's and the solver's share.
+Writes results/opt_effects_<model>.json and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+# Variant -> changes of FitSettings (and the image the cases are fitted to).
+VARIANTS = {
+    "SH-Lambertian, backface culling (default)": {},
+    "+ camera visibility (ray cast)": {"visibility": "camera"},
+    "+ camera visibility + the face's shadows": {"visibility": "shadows"},
+    "control: image of mi_face's own model": {"image": "raster"},
+}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default="ict")
+    ap.add_argument("--cases", type=int, default=8)
+    ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS),
+                    help="which rows to run (names as in the table)")
+    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
+    args = ap.parse_args()
+
+    from mi_face.camera import Camera
+    from mi_face.data.synthetic import make_case
+    from mi_face.fileio import atomic_write_text
+    from mi_face.fitting import FitSettings, Fitter, Observation
+    from mi_face.integrators.render import render_image
+    from mi_face.metrics import geometric_error, inner_face_mask
+    from mi_face.model.importers import load_model
+    from mi_face.resources import shared_data_dir
+
+    data = shared_data_dir()
+    envmaps = sorted((data / "envmaps").glob("*.hdr")) if data else []
+    model = load_model(args.model)
+    camera = Camera.from_fov(240, 240, 25)
+    fitter = Fitter(model, camera)
+    rng = np.random.default_rng(0)
+    lay = model.layout()
+    cases = []
+    for i in range(args.cases):
+        c = make_case(model, camera, rng, envmaps, spp=args.spp,
+                      background_kind="environment")
+        raster = np.where(c.mask[..., None], render_image(model, c.code, camera, "raster"),
+                          c.image).astype(np.float32)
+        cases.append((c, raster, inner_face_mask(model, c.vertices)))
+        print(f"  case {i + 1}/{args.cases} rendered ({c.light})", flush=True)
+
+    def errors(V, case, inner):
+        return (geometric_error(model, V, case.vertices),
+                geometric_error(model, V, case.vertices, inner))
+
+    rows = []
+    for name in args.variants:
+        change = dict(VARIANTS[name])
+        image_kind = change.pop("image", "path")
+        settings = dataclasses.replace(FitSettings(stages=("landmarks", "opt")), **change)
+        from_truth = dataclasses.replace(settings, stages=("opt",))
+        out = {"variant": name, "truth": [], "landmarks": [], "opt": [], "opt_from_truth": [],
+               "opt_seconds": []}
+        for case, raster, inner in cases:
+            obs = [Observation(raster if image_kind == "raster" else case.image,
+                               case.landmarks, case.confidence.copy())]
+            r = fitter.fit(obs, settings, progress=lambda m: None)
+            t = fitter.fit(obs, from_truth, init=lay.join(case.code)[None],
+                           progress=lambda m: None)
+            out["landmarks"].append(errors(r.snapshots["landmarks"][1][0], case, inner))
+            out["opt"].append(errors(r.snapshots["opt"][1][0], case, inner))
+            out["opt_from_truth"].append(errors(t.snapshots["opt"][1][0], case, inner))
+            out["opt_seconds"].append(next(e["seconds"] for e in r.log if e["stage"] == "opt"))
+        lm, op = np.array(out["landmarks"]), np.array(out["opt"])
+        out["summary"] = {
+            "landmarks_mm": lm.mean(0).tolist(), "opt_mm": op.mean(0).tolist(),
+            "opt_from_truth_mm": np.array(out["opt_from_truth"]).mean(0).tolist(),
+            "opt_worse_share": float((op[:, 0] > lm[:, 0]).mean()),
+            "opt_seconds": float(np.median(out["opt_seconds"]))}
+        rows.append(out)
+        s = out["summary"]
+        print(f"  {name}: from truth {s['opt_from_truth_mm'][0]:.2f} / "
+              f"{s['opt_from_truth_mm'][1]:.2f} mm; landmarks {s['landmarks_mm'][0]:.2f} -> "
+              f"opt {s['opt_mm'][0]:.2f} mm", flush=True)
+    result = {"model": model.name, "cases": args.cases, "spp": args.spp,
+              "lights": sorted({c.light for c, _, _ in cases}), "rows": rows}
+    atomic_write_text(args.output / f"opt_effects_{args.model}.json",
+                      json.dumps(result, indent=1))
+    print()
+    print(table(result))
+    return 0
+
+
+def table(result: dict) -> str:
+    lines = [f"{result['model']}, {result['cases']} path-traced cases ({result['spp']} spp), "
+             "the HDR map behind the face, exact landmarks; full face / inner face (mm)", "",
+             "| Opt's image formation | Opt from the truth | landmark stage | Opt after it | "
+             "Opt worse than its start | Opt time |", "|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        s = r["summary"]
+        f = lambda v: f"{v[0]:.2f} / {v[1]:.2f}"  # noqa: E731
+        lines.append(f"| {r['variant']} | {f(s['opt_from_truth_mm'])} | {f(s['landmarks_mm'])} "
+                     f"| {f(s['opt_mm'])} | {100 * s['opt_worse_share']:.0f} % | "
+                     f"{1e3 * s['opt_seconds']:.0f} ms |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,101 @@
+"""Visibility transfer (integrators/transfer.py): analytic cases and Monte-Carlo path tracing
+(direct light only, so the face's shadows are the only difference from SH-Lambertian)."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from mi_face.camera import Camera
+from mi_face.integrators import path
+from mi_face.integrators.transfer import Occlusion, OcclusionCaster
+from mi_face.lighting import sh_basis_np
+
+Y00, Y10 = 0.282095, 0.488603
+FLIP = np.array([1, -1, -1])  # OpenCV <-> view frame
+
+
+def sphere(radius=50.0, depth=500.0):
+    # Off the optical axis: a ray through two vertices of the symmetric mesh at once can slip
+    # between the triangles of the nearer one.
+    s = trimesh.creation.icosphere(4, radius=radius)
+    return np.asarray(s.vertices) + [3.1, -2.3, depth], np.asarray(s.faces), \
+        np.asarray(s.vertex_normals)
+
+
+def bowl(radius=50.0, depth=500.0):
+    """The far half of a sphere seen from inside: a hemispherical bowl open to the camera,
+    normals inward. From its bottom the open sky is a cone of half-angle 45 degrees."""
+    s = trimesh.creation.icosphere(4, radius=radius)
+    keep = s.triangles_center[:, 2] > 0
+    V = np.asarray(s.vertices)
+    return V + [0, 0, depth], s.faces[keep][:, ::-1], -V / np.linalg.norm(V, axis=1)[:, None]
+
+
+def test_a_convex_surface_has_no_shadows_and_the_camera_sees_its_front():
+    V, F, n = sphere()
+    occ = OcclusionCaster(F, len(V)).occlusion(V, n)
+    assert occ.shadowing.shape == (1, len(V), 9) and occ.camera_visible.shape == (1, len(V))
+    assert np.all(occ.shadowing == 0)
+    facing = np.einsum("ij,ij->i", n, V / np.linalg.norm(V, axis=1)[:, None])
+    clear = np.abs(facing) > 0.05  # away from the grazing silhouette
+    assert np.array_equal(occ.camera_visible[0][clear], (facing < 0)[clear])
+
+
+def test_the_bottom_of_a_bowl_sees_a_45_degree_cone():
+    """T~_00 / Y00 = sin^2(45) and T~_10 / Y10 = 1 - cos^3(45) along the normal (analytic)."""
+    V, F, n = bowl()
+    occ = OcclusionCaster(F, len(V), rays=256).occlusion(V, n)
+    i = np.argmax(V[:, 2])
+    T = occ.shadowing[0, i] + sh_basis_np(n[i] * FLIP)
+    assert T[0] / Y00 == pytest.approx(0.5, abs=0.03)
+    assert T[2] / Y10 == pytest.approx(1 - np.cos(np.pi / 4) ** 3, abs=0.03)
+    # Only the lanes asked for are cast; the others keep the unoccluded model.
+    ids = np.array([i])
+    part = OcclusionCaster(F, len(V), rays=256).occlusion(V, n, vertex_ids=ids)
+    assert np.allclose(part.shadowing[0, i], occ.shadowing[0, i])
+    assert np.all(np.delete(part.shadowing[0], i, 0) == 0)
+    assert np.delete(part.camera_visible[0], i).all()
+
+
+def test_stacked_occlusions_keep_their_images():
+    V, F, n = sphere()
+    c = OcclusionCaster(F, len(V))
+    a, b = c.occlusion(V, n), c.occlusion(V + [30, 0, 0], n)
+    both = Occlusion.stack([a, b])
+    assert both.camera_visible.shape == (2, len(V))
+    assert not np.array_equal(both.camera_visible[0], both.camera_visible[1])
+
+
+@pytest.mark.parametrize("shape", [sphere, bowl])
+def test_transfer_shading_matches_direct_path_tracing(shape):
+    """rho sum_b gamma_b (Y_b(n) + shadowing_b) against Mitsuba's path tracer with direct
+    light only (max_depth 2) under an SH environment, at the vertices' pixels."""
+    from mi_face.lighting import gamma_to_radiance
+
+    V, F, n = shape()
+    cam = Camera.from_fov(160, 160, 16)
+    gamma = np.zeros((3, 9))
+    gamma[:, 0], gamma[:, 2], gamma[:, 3] = 2.0, 0.5, 0.3  # a key light from the camera side
+    env = path.Environment.from_gamma(gamma, 128, 256)
+    assert env.clamped_share.max() < 1e-3
+    albedo = np.full_like(V, 0.6)
+    img = path.render(path.scene_dict(cam, env, {"m": path.mesh(V, F, albedo, n)}, spp=1024,
+                                      max_depth=2))
+    occ = OcclusionCaster(F, len(V), rays=256).occlusion(V, n)
+    T = sh_basis_np(n * FLIP) + occ.shadowing[0]
+    predicted = 0.6 * T @ gamma.T  # (N, 3)
+    uv = cam.project(V)
+    px = np.floor(uv).astype(int)
+    inside = (px >= 2).all(1) & (px < 158).all(1) & occ.camera_visible[0]
+    # away from the rim and the silhouette, where a pixel mixes surfaces
+    facing = -np.einsum("ij,ij->i", n, V / np.linalg.norm(V, axis=1)[:, None])
+    sel = inside & (facing > 0.5)
+    assert sel.sum() > 100
+    seen = img[px[sel, 1], px[sel, 0]]
+    rel = np.abs(seen - predicted[sel]).mean() / seen.mean()
+    unshadowed = 0.6 * sh_basis_np(n * FLIP) @ gamma.T
+    rel_without = np.abs(seen - unshadowed[sel]).mean() / seen.mean()
+    assert rel < 0.03, rel
+    if shape is bowl:  # the shadows matter there, and the transfer accounts for them
+        assert rel_without > 3 * rel
+    assert np.isfinite(gamma_to_radiance(gamma)).all()
