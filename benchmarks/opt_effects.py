@@ -28,7 +28,16 @@ VARIANTS = {
     "SH-Lambertian, backface culling (default)": {},
     "+ camera visibility (ray cast)": {"visibility": "camera"},
     "+ camera visibility + the face's shadows": {"visibility": "shadows"},
+    "+ one bounce of interreflection": {"visibility": "bounce"},
     "control: image of mi_face's own model": {"image": "raster"},
+    "shadows, robust lane weights": {"visibility": "shadows", "noise": "robust"},
+    "shadows, noise-model weights": {"visibility": "shadows", "noise": "model"},
+    "shadows, noise-model weights, not robust": {"visibility": "shadows",
+                                                 "noise": "model-nonrobust"},
+    "shadows, 10x landmark weight": {"visibility": "shadows", "weights": {"land": 10.0}},
+    "bounce, robust lane weights": {"visibility": "bounce", "noise": "robust"},
+    "shadows, 3x prior": {"visibility": "shadows", "weights": {"reg": 3 * 0.01 / 255}},
+    "shadows, 1/3 prior": {"visibility": "shadows", "weights": {"reg": 0.01 / 255 / 3}},
 }
 
 
@@ -75,7 +84,9 @@ def main() -> int:
     for name in args.variants:
         change = dict(VARIANTS[name])
         image_kind = change.pop("image", "path")
-        settings = dataclasses.replace(FitSettings(stages=("landmarks", "opt")), **change)
+        base = FitSettings(stages=("landmarks", "opt"))
+        weights = dataclasses.replace(base.weights, **change.pop("weights", {}))
+        settings = dataclasses.replace(base, weights=weights, **change)
         from_truth = dataclasses.replace(settings, stages=("opt",))
         out = {"variant": name, "truth": [], "landmarks": [], "opt": [], "opt_from_truth": [],
                "opt_seconds": []}

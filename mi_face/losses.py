@@ -75,6 +75,21 @@ class LandmarkTargets:
 
 
 @dataclass(frozen=True)
+class PhotometricWeights:
+    """Data weights of the photometric term, held constant while the code changes a little:
+    `lanes` (B * S,) multiply each lane's residual norm (robust weights), `images` (B,) the
+    term of each image (the noise model's 1 / scale, `fitting.noise_model`)."""
+
+    lanes: mi.Float
+    images: mi.Float
+
+    @classmethod
+    def from_arrays(cls, lanes: np.ndarray, images: np.ndarray) -> PhotometricWeights:
+        return cls(mi.Float(np.ascontiguousarray(lanes, np.float32).ravel()),
+                   mi.Float(np.ascontiguousarray(images, np.float32).ravel()))
+
+
+@dataclass(frozen=True)
 class SurfaceTerms:
     """Refine's unknowns for its two terms: per-vertex displacements (N,) and the mesh edges
     (i, j) of the face area that the gradient alignment and the Laplacian run over."""
@@ -144,8 +159,10 @@ def per_image_mean(values: mi.Float, render: PointRender, mask: mi.Bool) -> mi.F
 
 
 def photometric(render: PointRender, target: mi.TensorXf, eps: float = 1e-4,
-                weights: mi.Float | None = None, off_frame: bool = False) -> mi.Float:
-    """(B,) robust l2,1 photometric term (eq. 4.8/4.13), or its IRLS form with `weights`.
+                weights: mi.Float | None = None, off_frame: bool = False,
+                lane_weights: mi.Float | None = None) -> mi.Float:
+    """(B,) robust l2,1 photometric term (eq. 4.8/4.13), or its IRLS form with `weights`;
+    `lane_weights` (B * S,) weigh each lane's term (robust data weights).
 
     `off_frame=True` (used for training) also scores front-facing vertices that project
     outside the image, against the clamped border: otherwise moving the face out of the
@@ -154,6 +171,8 @@ def photometric(render: PointRender, target: mi.TensorXf, eps: float = 1e-4,
     r = photometric_residuals(render, target, off_frame)
     sq = dr.squared_norm(r)
     per_vertex = sq * weights if weights is not None else dr.sqrt(sq + eps * eps)
+    if lane_weights is not None:
+        per_vertex = per_vertex * lane_weights
     return per_image_mean(per_vertex, render, render.front if off_frame else render.visible)
 
 
@@ -214,12 +233,18 @@ def regulariser(x: mi.TensorXf, layout: CodeLayout, w: LossWeights = LossWeights
 def energy(render: PointRender, target: mi.TensorXf, w: LossWeights = LossWeights(), *,
            code: tuple[mi.TensorXf, CodeLayout] | None = None,
            landmark_targets: LandmarkTargets | None = None,
-           surface: SurfaceTerms | None = None, off_frame: bool = False) -> mi.Float:
+           surface: SurfaceTerms | None = None, off_frame: bool = False,
+           photo_weights: PhotometricWeights | None = None) -> mi.Float:
     """(B,) the energy of the rendered batch: the one weighted sum of the terms above.
 
     `code` (x (B, size), layout) adds the prior, `landmark_targets` the landmark term,
-    `surface` Refine's two terms; `off_frame` is `photometric`'s (training)."""
-    e = w.photo * photometric(render, target, w.eps, off_frame=off_frame)
+    `surface` Refine's two terms; `off_frame` is `photometric`'s (training);
+    `photo_weights` the photometric term's data weights per lane and per image."""
+    if photo_weights is None:
+        e = w.photo * photometric(render, target, w.eps, off_frame=off_frame)
+    else:
+        e = w.photo * photo_weights.images * photometric(
+            render, target, w.eps, off_frame=off_frame, lane_weights=photo_weights.lanes)
     if code is not None:
         e = e + w.reg * regulariser(code[0], code[1], w)
     if landmark_targets is not None and w.land:

@@ -21,7 +21,7 @@ def register(sub) -> None:
     bf.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
     bf.add_argument("--opt-parts", help="what Opt may change (as for mi-face fit); the JSON's "
                     "name gains _opt-PARTS")
-    bf.add_argument("--visibility", choices=["off", "camera", "shadows"],
+    bf.add_argument("--visibility", choices=["off", "camera", "shadows", "bounce"],
                     help="what Opt's shading knows of occlusion (as for mi-face fit); the "
                     "JSON's name gains _vis-KIND")
     bf.add_argument("--samples", type=int, default=2000)

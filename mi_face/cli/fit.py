@@ -31,10 +31,10 @@ def register(sub) -> None:
                    help="what Opt may change, comma-separated from identity, expression, "
                    "albedo, pose, light (e.g. albedo,pose,light keeps the landmark stage's "
                    "shape)")
-    f.add_argument("--visibility", choices=["off", "camera", "shadows"],
+    f.add_argument("--visibility", choices=["off", "camera", "shadows", "bounce"],
                    help="what Opt's shading knows of occlusion: off (backface culling), "
-                   "camera (+ ray-cast camera visibility), shadows (+ the face's own shadows; "
-                   "the default, docs/fitting.md)")
+                   "camera (+ ray-cast camera visibility), shadows (+ the face's own shadows), "
+                   "bounce (+ the light it reflects onto itself; docs/fitting.md)")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",

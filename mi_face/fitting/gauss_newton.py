@@ -32,7 +32,8 @@ from ..camera import Camera
 from ..energy import Energy, Lanes, LaneSampler
 from ..integrators.point import PointIntegrator, code_tensor, shade_points
 from ..integrators.transfer import Occlusion, OcclusionCaster
-from ..losses import LossWeights, bilinear, image_tensor
+from ..losses import LossWeights, PhotometricWeights, bilinear, image_tensor
+from .noise_model import estimate, noise_weights
 from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
 
 
@@ -40,16 +41,23 @@ class GaussNewton:
     """Opt for one model and camera (see the module docstring)."""
 
     def __init__(self, model, camera: Camera, weights: LossWeights = OPT_WEIGHTS,
-                 samples: int | None = 2000, seed: int = 0, visibility: str = "off"):
+                 samples: int | None = 2000, seed: int = 0, visibility: str = "off",
+                 noise: str = "off", sigma_px: float = 2.0):
+        # noise "off": the weights as given; "model": from noise models, with robust lane
+        # weights; "model-nonrobust": the same without them; "robust": the weights as given
+        # with the robust lane weights (fitting/noise_model.py).
+        self.noise = noise
+        if noise.startswith("model"):
+            weights = noise_weights(weights, camera.width, sigma_px)
         self.model, self.camera, self.w = model, camera, weights
         self.integ = PointIntegrator(model)
         self.energy = Energy(model, camera, weights, device_model=self.integ.dm)
         self.layout = model.layout()
         self.sampler = LaneSampler(model.face_vertices, samples, seed)
         # Visibility-aware shading (integrators/transfer.py): "camera" visibility and, with
-        # "shadows", the face's own shadows, recomputed at the start of every step and held
-        # constant within it.
-        self.shadows = visibility == "shadows"
+        # "shadows", the face's own shadows, with "bounce" also the light it reflects onto
+        # itself, recomputed at the start of every step and held constant within it.
+        self.visibility = visibility
         self.caster = None if visibility == "off" else \
             OcclusionCaster(model.triangles, model.n_vertices)
 
@@ -59,23 +67,43 @@ class GaussNewton:
         if self.caster is None:
             return None
         r = self.integ.render(code_tensor(self.layout, x), self.camera)
-        return self.caster.occlusion(np.array(r.position).T, np.array(r.normal).T,
-                                     shadows=self.shadows, vertex_ids=lanes.vertex_ids)
+        return self.caster.occlusion(
+            np.array(r.position).T, np.array(r.normal).T,
+            shadows=self.visibility != "camera", vertex_ids=lanes.vertex_ids,
+            albedo=np.array(r.albedo).T if self.visibility == "bounce" else None)
 
     # -- pieces ----------------------------------------------------------------------------
     def lanes(self, obs: Observation) -> Lanes:
         """This iteration's lanes: a fresh sample of the face area plus the landmarks'."""
         return self.sampler.draw(1, *landmark_lanes_args(self.model, obs, self.w))
 
+    def photo_weights(self, x: np.ndarray, target, lanes: Lanes,
+                      occlusion: Occlusion | None = None) -> PhotometricWeights | None:
+        """The photometric term's data weights at x on these lanes (None without a noise
+        model): the noise model's 1 / scale per image and robust weights per lane."""
+        if self.noise == "off":
+            return None
+        ids = lanes.vertex_ids[0]
+        r = self.integ.render(code_tensor(self.layout, x), self.camera, ids[None],
+                              occlusion=occlusion)
+        observed = bilinear(target, r.uv, dr.zeros(mi.UInt32, len(ids)))
+        d = np.array(observed - r.color).T
+        self.last_noise = noise = estimate(d, np.array(r.uv).T, np.array(r.visible),
+                                           robust=self.noise != "model-nonrobust")
+        image = 1.0 if self.noise == "robust" else noise.image_weight
+        return PhotometricWeights.from_arrays(noise.lane_weights, np.array([image]))
+
     def energy_of(self, x: np.ndarray, target, lanes: Lanes,
-                  occlusion: Occlusion | None = None) -> float:
+                  occlusion: Occlusion | None = None,
+                  photo_weights: PhotometricWeights | None = None) -> float:
         e, _ = self.energy.value_and_grad(x[None], target, lanes.vertex_ids,
-                                          lanes.landmark_targets, occlusion)
+                                          lanes.landmark_targets, occlusion, photo_weights)
         return float(e[0])
 
     def linearise(self, x: np.ndarray, target: mi.TensorXf, lanes: Lanes, free: np.ndarray,
                   prior_parts=("alpha", "delta", "beta"),
-                  irls_scale: np.ndarray | None = None, occlusion: Occlusion | None = None):
+                  irls_scale: np.ndarray | None = None, occlusion: Occlusion | None = None,
+                  photo_weights: PhotometricWeights | None = None):
         """(F (M,), J (M, P)) at x: residuals and their exact Jacobian over the free entries.
 
         Lighting and albedo enter the colour linearly, so their columns are closed-form
@@ -95,7 +123,10 @@ class GaussNewton:
         vis0 = np.array(r0.visible)
         C = np.sqrt((d0 ** 2).sum(1) + self.w.eps ** 2)
         n_vis = max(int(vis0.sum()), 1)
-        scale = np.where(vis0, np.sqrt(self.w.photo / n_vis / (2 * C)), 0.0) \
+        w_photo = np.full(S, self.w.photo)
+        if photo_weights is not None:
+            w_photo *= np.array(photo_weights.lanes) * np.array(photo_weights.images)[0]
+        scale = np.where(vis0, np.sqrt(w_photo / n_vis / (2 * C)), 0.0) \
             if irls_scale is None else irls_scale
         self.last_scale = scale
         lm = None if lanes.landmark_targets is None else lanes.landmark_targets.arrays()
@@ -111,14 +142,14 @@ class GaussNewton:
         n = np.array(r0.normal).T * [1, -1, -1]  # view frame
         from ..lighting import sh_basis_np
 
-        Y = sh_basis_np(n)
-        if occlusion is not None:  # the shading's transfer: Y + shadowing
-            Y = Y + occlusion.shadowing[0][ids]
+        Y = np.repeat(sh_basis_np(n)[:, None], 3, 1)  # (S, 3, 9) the transfer per channel
+        if occlusion is not None:
+            Y = Y + occlusion.correction[0][ids]
         for c in range(3):
             for b in range(9):
                 k = s["gamma"].start + 9 * c + b
                 if k in col:
-                    J[c * S:(c + 1) * S, col[k]] = -scale * albedo[:, c] * Y[:, b]
+                    J[c * S:(c + 1) * S, col[k]] = -scale * albedo[:, c] * Y[:, c, b]
         beta_cols = [k for k in range(s["beta"].start, s["beta"].stop) if k in col]
         if beta_cols:
             Er = np.from_dlpack(dm.albedo_basis).reshape(dm.n_alb, N, 3)
@@ -238,12 +269,19 @@ class GaussNewton:
         X = np.stack([self._project(x) for x in X])
         out = OptResult(x=X)
 
-        def total(Xc, lanes, occ) -> float:
-            return sum(self.energy_of(Xc[b], targets[b], lanes[b], occ[b]) for b in range(B))
+        def total(Xc, lanes, occ, pw) -> float:
+            return sum(self.energy_of(Xc[b], targets[b], lanes[b], occ[b], pw[b])
+                       for b in range(B))
+
+        def held(X, lanes):
+            """What a step holds constant: occlusion and photometric weights per image."""
+            occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
+            return occ, [self.photo_weights(X[b], targets[b], lanes[b], occ[b])
+                         for b in range(B)]
 
         lanes = [self.lanes(o) for o in obs]
-        occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
-        e = total(X, lanes, occ)
+        occ, pw = held(X, lanes)
+        e = total(X, lanes, occ, pw)
         out.energies.append(e)
         for it in range(iterations):
             ts = time.perf_counter()
@@ -251,7 +289,7 @@ class GaussNewton:
             for b in range(B):
                 prior = [p for p in ("alpha", "delta", "beta") if p in own or b == 0]
                 F, J = self.linearise(X[b], targets[b], lanes[b], free, prior,
-                                      occlusion=occ[b])
+                                      occlusion=occ[b], photo_weights=pw[b])
                 rows_F.append(F)
                 blocks.append(J)
             # Global unknowns: shared entries once, then each image's own entries.
@@ -275,7 +313,7 @@ class GaussNewton:
                     trial[b, sh] += step[:n_sh]
                     trial[b, ow] += step[n_sh + b * n_ow: n_sh + (b + 1) * n_ow]
                     trial[b] = self._project(trial[b])
-                e_new = total(trial, lanes, occ)
+                e_new = total(trial, lanes, occ, pw)
                 if np.isfinite(e_new) and e_new < e:
                     X, e, accepted = trial, e_new, True
                     lam = max(lam / 10, 1e-7)
@@ -288,10 +326,10 @@ class GaussNewton:
                          f"{'' if accepted else ' (no decrease)'}")
             if not accepted:
                 break
-            # Fresh samples and occlusion for the next step.
+            # Fresh samples, occlusion and photometric weights for the next step.
             lanes = [self.lanes(o) for o in obs]
-            occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
-            e = total(X, lanes, occ)
+            occ, pw = held(X, lanes)
+            e = total(X, lanes, occ, pw)
         out.x = X[0] if single else X
         out.seconds = time.perf_counter() - t0
         return out

@@ -185,10 +185,11 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
     the derivative along each basis row (the Gauss-Newton Jacobian) without a tangent array
     of B x row_v values.
 
-    `occlusion` (camera_visible, shadowing, stride) are `transfer.Occlusion.device_arrays()`
+    `occlusion` (camera_visible, correction, stride) are `transfer.Occlusion.device_arrays()`
     of the B images' vertices (stride N; 0 shares one image's among all B): the lanes the
-    camera cannot see are not visible, and the shading gains sum_b gamma_b shadowing_b (the
-    face's own shadows), both held constant (detached)."""
+    camera cannot see are not visible, and channel c's shading gains
+    sum_b gamma_cb correction_cb (the face's own shadows and light it reflects onto itself),
+    both held constant (detached)."""
     s = layout.slices()
     lane = dr.arange(mi.UInt32, B * S)
     b = lane // S
@@ -254,11 +255,13 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
     # SH-Lambertian shading with MoFA's gamma in the view frame (channel-major).
     Y = sh_basis(n_view.x, n_view.y, n_view.z)
     g0 = s["gamma"].start
+    transfer = [Y] * 3  # per channel
     if occlusion is not None:
-        camera_visible, shadowing, stride = occlusion
+        camera_visible, correction, stride = occlusion
         at = b * stride + vid
-        Y = [Y[i] + dr.gather(mi.Float, shadowing, at * 9 + i) for i in range(9)]
-    shade = [sum(_per_image(flat, g0 + c * 9 + i, size, b) * Y[i] for i in range(9))
+        transfer = [[Y[i] + dr.gather(mi.Float, correction, (at * 3 + c) * 9 + i)
+                     for i in range(9)] for c in range(3)]
+    shade = [sum(_per_image(flat, g0 + c * 9 + i, size, b) * transfer[c][i] for i in range(9))
              for c in range(3)]
     # Albedo per lane, again through a single gather out of the GEMM result.
     r3 = dr.arange(mi.UInt32, B * S * 3)

@@ -14,10 +14,18 @@ estimate T_b = mean_k V(w_k) Y_b(w_k); the shadowing is estimated from the block
 alone, -mean_k (1 - V_k) Y_b(w_k) (times pi / A_l), so that it is exactly zero on a vertex that
 sees the whole hemisphere.
 
+With one bounce of interreflection (given the per-vertex albedo), the light the face reflects
+onto itself adds to the irradiance: a blocked direction w_k sees the face at a point h of
+albedo rho(h) and normal n(h), whose radiance is rho(h) sum_b gamma_b T~_b(h) (the decoder's
+own shading with h's shadows, interpolated from its triangle's vertices; no second bounce),
+so per channel T~_cb gains mean_k [h_k front-facing] rho_c(h_k) T~_b(h_k) (cosine-weighted
+sampling again; a back face reflects nothing, as Mitsuba's one-sided diffuse BSDF).
+
 `Occlusion` holds, per vertex, the camera visibility (a ray from the camera centre reaches the
 vertex: the z-buffer test the point integrator cannot do by backface culling alone) and the
-*shadowing* T~_b - Y_b(n), the part of the transfer that the unoccluded model lacks. The
-decoder adds sum_b gamma_b shadowing_b to its shading. Both are computed by Mitsuba ray casts
+*correction* T~_cb - Y_b(n) per channel c, the part of the transfer that the unoccluded model
+lacks (shadows, negative; the bounce, positive). The decoder shades with
+sum_b gamma_cb (Y_b(n) + correction_cb). Both are computed by Mitsuba ray casts
 against the current mesh and held constant while the code changes a little (within one
 Gauss-Newton step, as visibility is in thesis ch. 2.2.3): the derivative through Y_b(n) and
 everything else stays exact, only the change of the occlusion itself is not differentiated.
@@ -38,20 +46,20 @@ class Occlusion:
     """Per-vertex visibility of one or more images (B of them), view frame.
 
     camera_visible: (B, N) bool, the camera sees the vertex (not hidden by the face);
-    shadowing: (B, N, 9) float32, T~_b - Y_b(n) in the code's gamma units (<= 0 in band 0)."""
+    correction: (B, N, 3, 9) float32, T~_cb - Y_b(n) per channel in the code's gamma units."""
 
     camera_visible: np.ndarray
-    shadowing: np.ndarray
+    correction: np.ndarray
 
     @staticmethod
     def stack(items: list[Occlusion]) -> Occlusion:
         return Occlusion(np.concatenate([o.camera_visible for o in items]),
-                         np.concatenate([o.shadowing for o in items]))
+                         np.concatenate([o.correction for o in items]))
 
     def device_arrays(self) -> tuple[mi.Bool, mi.Float]:
-        """Flat Dr.Jit arrays for the decoder: visibility (B N,), shadowing (B N 9,)."""
+        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,)."""
         return (mi.Bool(np.ascontiguousarray(self.camera_visible.ravel())),
-                mi.Float(np.ascontiguousarray(self.shadowing.ravel(), dtype=np.float32)))
+                mi.Float(np.ascontiguousarray(self.correction.ravel(), dtype=np.float32)))
 
 
 class OcclusionCaster:
@@ -73,6 +81,7 @@ class OcclusionCaster:
         scene = mi.load_dict({"type": "scene",
                               "face": path.mesh(zeros, triangles, zeros + 0.5, name="occluder")})
         self._scene, self._params = scene, mi.traverse(scene)
+        self._triangles = mi.UInt32(np.ascontiguousarray(triangles, np.uint32).ravel())
         # Stratified samples of the unit square, jittered once: the same pattern every call.
         rng = np.random.default_rng(seed)
         i, j = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
@@ -86,11 +95,13 @@ class OcclusionCaster:
         self._params.update()
 
     def occlusion(self, positions_cv: np.ndarray, normals_cv: np.ndarray,
-                  shadows: bool = True, vertex_ids: np.ndarray | None = None) -> Occlusion:
+                  shadows: bool = True, vertex_ids: np.ndarray | None = None,
+                  albedo: np.ndarray | None = None) -> Occlusion:
         """Occlusion of the mesh at these OpenCV camera-frame positions (N, 3) with unit
-        normals (N, 3); `shadows=False` leaves the shadowing at zero (visibility only).
+        normals (N, 3); `shadows=False` leaves the correction at zero (visibility only);
+        per-vertex `albedo` (N, 3) adds one bounce of interreflection.
         `vertex_ids` casts rays from those vertices only (the others keep visible and
-        unshadowed): what a solver's sampled lanes read."""
+        uncorrected): what a solver's sampled lanes read."""
         flip = np.array([1, -1, -1], np.float32)  # OpenCV -> view frame
         P = np.asarray(positions_cv, np.float32) * flip
         n = np.asarray(normals_cv, np.float32) * flip
@@ -98,11 +109,16 @@ class OcclusionCaster:
         ids = np.arange(len(P)) if vertex_ids is None else np.unique(vertex_ids)
         visible = np.ones(len(P), bool)
         visible[ids] = self._camera_visible(P[ids])
-        shadowing = np.zeros((len(P), 9), np.float32)
+        correction = np.zeros((len(P), 3, 9), np.float32)
         if shadows:
             offset = 1e-4 * float(np.ptp(P, axis=0).max())
-            shadowing[ids] = self._shadowing(P[ids], n[ids], offset)
-        return Occlusion(visible[None], shadowing[None])
+            if albedo is None:
+                correction[ids] = self._correction(P[ids], n[ids], offset)
+            else:  # the bounce reads every vertex's own shadows at its hit points
+                correction[:] = self._correction(P, n, offset)
+                correction[ids] += self._correction(P[ids], n[ids], offset, n, albedo,
+                                                    correction[:, 0])
+        return Occlusion(visible[None], correction[None])
 
     def _camera_visible(self, P: np.ndarray) -> np.ndarray:
         dist = np.linalg.norm(P, axis=1)
@@ -113,7 +129,12 @@ class OcclusionCaster:
         # A hit nearer than 0.1 % of the distance is another surface in front of the vertex.
         return (t > dist * (1 - 1e-3)) & (P[:, 2] < 0)
 
-    def _shadowing(self, P: np.ndarray, n: np.ndarray, offset: float) -> np.ndarray:
+    def _correction(self, P: np.ndarray, n: np.ndarray, offset: float,
+                    normals: np.ndarray | None = None, albedo: np.ndarray | None = None,
+                    shadows: np.ndarray | None = None) -> np.ndarray:
+        """(M, 3, 9) at the M points P with normals n: the shadows, or with `albedo`
+        (N, 3) only the bounce, whose hit points shade with the mesh's vertex `normals`
+        (N, 3) and `shadows` (N, 9)."""
         N, K = len(P), self.rays
         lane = dr.arange(mi.UInt32, N * K)
         v, k = lane // K, lane % K
@@ -129,13 +150,43 @@ class OcclusionCaster:
         # a ray from the vertex itself would hit the triangles around it at t = 0. Opaque, so
         # that a new value does not compile a new kernel.
         ray = mi.Ray3f(origin + normal * dr.opaque(mi.Float, offset), w)
-        blocked = mi.Float(self._scene.ray_test(ray))
-        dr.eval(blocked, w)  # trace once; the reductions below read the result
+        hit = self._scene.ray_intersect_preliminary(ray, coherent=False)
+        blocked = mi.Float(hit.is_valid())
+        dr.eval(blocked, w, hit.prim_index, hit.prim_uv)  # trace once
         # T~ - Y(n) = -(pi / A_l) mean_k (1 - V_k) Y(w_k) + (the estimate of (pi / A_l)
         # mean_k Y(w_k) minus its exact value Y(n)): the second part is quadrature noise of
         # the open sky, dropped, so that an unoccluded vertex has exactly zero shadowing.
         Y = sh_basis(w.x, w.y, w.z)
         sums = [dr.block_sum(blocked * Yb, K) for Yb in Y]
         dr.eval(*sums)
+        if albedo is not None:
+            return self._bounce(hit, w, K, normals, albedo, shadows).astype(np.float32)
         lost = np.stack([np.array(b) for b in sums], -1) / K
-        return (-lost / GAMMA_PER_RADIANCE).astype(np.float32)
+        shadow = -lost / GAMMA_PER_RADIANCE  # (M, 9)
+        return np.repeat(shadow[:, None, :], 3, axis=1).astype(np.float32)
+
+    def _bounce(self, hit, w: mi.Vector3f, K: int, normals: np.ndarray, albedo: np.ndarray,
+                shadows: np.ndarray) -> np.ndarray:
+        """(M, 3, 9) mean_k [front-facing hit] rho_c(h_k) (Y_b(n(h_k)) + shadows_b(h_k)): the
+        light of one bounce off the face (the hit point shadowed), per unit of gamma."""
+        valid = hit.is_valid()
+        tri = dr.select(valid, hit.prim_index, 0)
+        u, v = hit.prim_uv.x, hit.prim_uv.y
+        corners = [dr.gather(mi.UInt32, self._triangles, tri * 3 + k) for k in range(3)]
+        bary = [1.0 - u - v, u, v]
+
+        def interpolate(values: np.ndarray) -> list:
+            dims = values.shape[1]
+            flat = mi.Float(np.ascontiguousarray(values, dtype=np.float32).ravel())
+            return [sum(b * dr.gather(mi.Float, flat, c * dims + d)
+                        for b, c in zip(bary, corners, strict=True)) for d in range(dims)]
+
+        nh = dr.normalize(mi.Vector3f(*interpolate(normals)))
+        front = valid & (dr.dot(nh, w) < 0)  # the hit's front side faces the vertex
+        rho = interpolate(albedo)
+        Yh = [Yb + Sb for Yb, Sb in zip(sh_basis(nh.x, nh.y, nh.z), interpolate(shadows),
+                                         strict=True)]
+        sums = [[dr.block_sum(dr.select(front, rho[c] * Yb, 0.0), K) for Yb in Yh]
+                for c in range(3)]
+        dr.eval(sums)
+        return np.stack([np.stack([np.array(x) for x in row], -1) for row in sums], 1) / K

@@ -129,7 +129,7 @@ def test_jacobian_matches_finite_differences(small, case, visibility):
     lanes = gn.lanes(obs)
     occ = gn.occlusion(x, lanes)
     if occ is not None:  # the test must see shadows to check them
-        assert (occ.shadowing[0][lanes.vertex_ids[0], 0] < -0.01).sum() > 5
+        assert (occ.correction[0][lanes.vertex_ids[0], 0, 0] < -0.01).sum() > 5
     s = lay.slices()
     free = np.array([s["alpha"].start, s["delta"].start, s["beta"].start, s["rotation"].start + 1,
                      s["translation"].start, s["gamma"].start + 2])

@@ -34,8 +34,12 @@ def bowl(radius=50.0, depth=500.0):
 def test_a_convex_surface_has_no_shadows_and_the_camera_sees_its_front():
     V, F, n = sphere()
     occ = OcclusionCaster(F, len(V)).occlusion(V, n)
-    assert occ.shadowing.shape == (1, len(V), 9) and occ.camera_visible.shape == (1, len(V))
-    assert np.all(occ.shadowing == 0)
+    assert occ.correction.shape == (1, len(V), 3, 9)
+    assert occ.camera_visible.shape == (1, len(V))
+    assert np.all(occ.correction == 0)
+    # a convex surface cannot see itself: no bounce either
+    bounced = OcclusionCaster(F, len(V)).occlusion(V, n, albedo=np.full_like(V, 0.5))
+    assert np.all(bounced.correction == 0)
     facing = np.einsum("ij,ij->i", n, V / np.linalg.norm(V, axis=1)[:, None])
     clear = np.abs(facing) > 0.05  # away from the grazing silhouette
     assert np.array_equal(occ.camera_visible[0][clear], (facing < 0)[clear])
@@ -46,14 +50,15 @@ def test_the_bottom_of_a_bowl_sees_a_45_degree_cone():
     V, F, n = bowl()
     occ = OcclusionCaster(F, len(V), rays=256).occlusion(V, n)
     i = np.argmax(V[:, 2])
-    T = occ.shadowing[0, i] + sh_basis_np(n[i] * FLIP)
+    T = occ.correction[0, i, 1] + sh_basis_np(n[i] * FLIP)
+    assert np.array_equal(occ.correction[0, i, 0], occ.correction[0, i, 2])  # grey shadows
     assert T[0] / Y00 == pytest.approx(0.5, abs=0.03)
     assert T[2] / Y10 == pytest.approx(1 - np.cos(np.pi / 4) ** 3, abs=0.03)
     # Only the lanes asked for are cast; the others keep the unoccluded model.
     ids = np.array([i])
     part = OcclusionCaster(F, len(V), rays=256).occlusion(V, n, vertex_ids=ids)
-    assert np.allclose(part.shadowing[0, i], occ.shadowing[0, i])
-    assert np.all(np.delete(part.shadowing[0], i, 0) == 0)
+    assert np.allclose(part.correction[0, i], occ.correction[0, i])
+    assert np.all(np.delete(part.correction[0], i, 0) == 0)
     assert np.delete(part.camera_visible[0], i).all()
 
 
@@ -66,12 +71,11 @@ def test_stacked_occlusions_keep_their_images():
     assert not np.array_equal(both.camera_visible[0], both.camera_visible[1])
 
 
-@pytest.mark.parametrize("shape", [sphere, bowl])
-def test_transfer_shading_matches_direct_path_tracing(shape):
-    """rho sum_b gamma_b (Y_b(n) + shadowing_b) against Mitsuba's path tracer with direct
-    light only (max_depth 2) under an SH environment, at the vertices' pixels."""
-    from mi_face.lighting import gamma_to_radiance
-
+@pytest.mark.parametrize("shape,bounce", [(sphere, False), (bowl, False), (bowl, True)])
+def test_transfer_shading_matches_path_tracing(shape, bounce):
+    """rho sum_b gamma_cb (Y_b(n) + correction_cb) against Mitsuba's path tracer under an SH
+    environment, at the vertices' pixels: direct light only (max_depth 2) for the shadows,
+    one bounce more (max_depth 3) with the interreflection."""
     V, F, n = shape()
     cam = Camera.from_fov(160, 160, 16)
     gamma = np.zeros((3, 9))
@@ -80,10 +84,11 @@ def test_transfer_shading_matches_direct_path_tracing(shape):
     assert env.clamped_share.max() < 1e-3
     albedo = np.full_like(V, 0.6)
     img = path.render(path.scene_dict(cam, env, {"m": path.mesh(V, F, albedo, n)}, spp=1024,
-                                      max_depth=2))
-    occ = OcclusionCaster(F, len(V), rays=256).occlusion(V, n)
-    T = sh_basis_np(n * FLIP) + occ.shadowing[0]
-    predicted = 0.6 * T @ gamma.T  # (N, 3)
+                                      max_depth=3 if bounce else 2))
+    occ = OcclusionCaster(F, len(V), rays=256).occlusion(
+        V, n, albedo=albedo if bounce else None)
+    T = sh_basis_np(n * FLIP)[:, None] + occ.correction[0]  # (N, 3, 9)
+    predicted = 0.6 * np.einsum("ncb,cb->nc", T, gamma)
     uv = cam.project(V)
     px = np.floor(uv).astype(int)
     inside = (px >= 2).all(1) & (px < 158).all(1) & occ.camera_visible[0]
@@ -98,4 +103,3 @@ def test_transfer_shading_matches_direct_path_tracing(shape):
     assert rel < 0.03, rel
     if shape is bowl:  # the shadows matter there, and the transfer accounts for them
         assert rel_without > 3 * rel
-    assert np.isfinite(gamma_to_radiance(gamma)).all()
