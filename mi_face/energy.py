@@ -27,7 +27,7 @@ from .camera import Camera
 from .integrators.device_model import DeviceModel
 from .integrators.point import PointRender, sample_vertices, shade_points
 from .integrators.transfer import Occlusion
-from .losses import LandmarkTargets, LossWeights, PhotometricWeights, energy, image_tensor
+from .losses import LandmarkTargets, LossWeights, energy, image_tensor
 
 
 @dataclass(frozen=True)
@@ -109,8 +109,8 @@ class Energy:
     # The per-vertex part (freezable): every Dr.Jit array is an argument, the ints are the
     # configuration.
     def _core_impl(self, V, R, x, target, vid, incidence, corners, triangles, lm_lanes, lm_uv,
-                   lm_conf, occ_visible, occ_correction, photo_lanes, photo_images, B, S, H, W,
-                   n_landmarks, occluded, weighted):
+                   lm_conf, occ_visible, occ_correction, lane_weights, B, S, H, W, n_landmarks,
+                   occluded, weighted):
         dr.enable_grad(V, R, x)
         N = self.model.n_vertices
         out = shade_points(V, R, x, vid, incidence, corners, triangles, self.camera,
@@ -121,23 +121,21 @@ class Energy:
         xt = mi.TensorXf(x, shape=(B, self.layout.size))
         img = mi.TensorXf(target, shape=(B, H, W, 3))
         lm = LandmarkTargets(lm_lanes, lm_uv, lm_conf, n_landmarks) if n_landmarks else None
-        pw = PhotometricWeights(photo_lanes, photo_images) if weighted else None
         e = energy(render, img, self.w, code=(xt, self.layout), landmark_targets=lm,
-                   photo_weights=pw)
+                   lane_weights=lane_weights if weighted else None)
         dr.backward(dr.sum(e))
         return e, dr.grad(V), dr.grad(R), dr.grad(x)
 
     def value_and_grad(self, X: np.ndarray, target, vertex_ids: np.ndarray | None = None,
                        landmark_targets: LandmarkTargets | None = None,
                        occlusion: Occlusion | None = None,
-                       photo_weights: PhotometricWeights | None = None
-                       ) -> tuple[np.ndarray, np.ndarray]:
+                       lane_weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Energy per image and its gradient with respect to the codes X (B, size).
 
         target: (B, H, W, 3) images (numpy or Dr.Jit tensor); vertex_ids: (B, S) or None for
         all vertices; landmark_targets on those lanes (`LaneSampler.draw` makes both);
-        occlusion: the B images' `transfer.Occlusion`, held constant; photo_weights: the
-        photometric term's data weights on those lanes."""
+        occlusion: the B images' `transfer.Occlusion`, held constant; lane_weights (B, S):
+        the photometric term's data weights on those lanes."""
         import torch
 
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float32)
@@ -154,13 +152,13 @@ class Energy:
             (t.lanes, t.uv, t.confidence, t.per_image)
         occ = (mi.Bool(True), mi.Float(0.0)) if occlusion is None else \
             occlusion.device_arrays()
-        pw = (mi.Float(1.0), mi.Float(1.0)) if photo_weights is None else \
-            (photo_weights.lanes, photo_weights.images)
+        lw = mi.Float(1.0) if lane_weights is None else \
+            mi.Float(np.ascontiguousarray(lane_weights, np.float32).ravel())
         e, gV, gR, gx = self._core(
             mi.Float(V.reshape(-1).numpy()), mi.Float(R.reshape(-1).numpy()),
             mi.Float(X.ravel()), img.array, mi.UInt32(ids.ravel().astype(np.uint32)),
             self.dm.incidence, self.dm.corners, self.dm.triangles, lm[0], lm[1], lm[2], *occ,
-            *pw, B, S, H, W, lm[3], int(occlusion is not None), int(photo_weights is not None))
+            lw, B, S, H, W, lm[3], int(occlusion is not None), int(lane_weights is not None))
         g = torch.from_dlpack(gx).reshape(B, -1).clone()
         if self.k:
             g[:, self.k0:self.k0 + self.k] += torch.from_dlpack(gV).reshape(B, -1) @ self.E.T

@@ -75,21 +75,6 @@ class LandmarkTargets:
 
 
 @dataclass(frozen=True)
-class PhotometricWeights:
-    """Data weights of the photometric term, held constant while the code changes a little:
-    `lanes` (B * S,) multiply each lane's residual norm (robust weights), `images` (B,) the
-    term of each image (the noise model's 1 / scale, `fitting.noise_model`)."""
-
-    lanes: mi.Float
-    images: mi.Float
-
-    @classmethod
-    def from_arrays(cls, lanes: np.ndarray, images: np.ndarray) -> PhotometricWeights:
-        return cls(mi.Float(np.ascontiguousarray(lanes, np.float32).ravel()),
-                   mi.Float(np.ascontiguousarray(images, np.float32).ravel()))
-
-
-@dataclass(frozen=True)
 class SurfaceTerms:
     """Refine's unknowns for its two terms: per-vertex displacements (N,) and the mesh edges
     (i, j) of the face area that the gradient alignment and the Laplacian run over."""
@@ -234,17 +219,14 @@ def energy(render: PointRender, target: mi.TensorXf, w: LossWeights = LossWeight
            code: tuple[mi.TensorXf, CodeLayout] | None = None,
            landmark_targets: LandmarkTargets | None = None,
            surface: SurfaceTerms | None = None, off_frame: bool = False,
-           photo_weights: PhotometricWeights | None = None) -> mi.Float:
+           lane_weights: mi.Float | None = None) -> mi.Float:
     """(B,) the energy of the rendered batch: the one weighted sum of the terms above.
 
     `code` (x (B, size), layout) adds the prior, `landmark_targets` the landmark term,
     `surface` Refine's two terms; `off_frame` is `photometric`'s (training);
-    `photo_weights` the photometric term's data weights per lane and per image."""
-    if photo_weights is None:
-        e = w.photo * photometric(render, target, w.eps, off_frame=off_frame)
-    else:
-        e = w.photo * photo_weights.images * photometric(
-            render, target, w.eps, off_frame=off_frame, lane_weights=photo_weights.lanes)
+    `lane_weights` (B * S,) the photometric term's data weights (`fitting.robust`)."""
+    e = w.photo * photometric(render, target, w.eps, off_frame=off_frame,
+                              lane_weights=lane_weights)
     if code is not None:
         e = e + w.reg * regulariser(code[0], code[1], w)
     if landmark_targets is not None and w.land:

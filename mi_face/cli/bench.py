@@ -24,6 +24,9 @@ def register(sub) -> None:
     bf.add_argument("--visibility", choices=["off", "camera", "shadows", "bounce"],
                     help="what Opt's shading knows of occlusion (as for mi-face fit); the "
                     "JSON's name gains _vis-KIND")
+    bf.add_argument("--robust", choices=["on", "off"], help="robust weights on Opt's "
+                    "photometric residuals (as for mi-face fit); the JSON's name gains "
+                    "_robust-on|off")
     bf.add_argument("--samples", type=int, default=2000)
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
@@ -55,6 +58,8 @@ def cmd_bench_fit(args) -> int:
         {"opt_parts": tuple(p.strip() for p in args.opt_parts.split(",") if p)}
     if args.visibility:
         parts["visibility"] = args.visibility
+    if args.robust:
+        parts["robust"] = args.robust == "on"
     settings = FitSettings(opt_iterations=args.iterations, optimizer=args.optimizer,
                            samples=None if args.samples <= 0 else args.samples, **parts)
     progress = progress_printer(args.json)
@@ -71,7 +76,8 @@ def cmd_bench_fit(args) -> int:
             (f"_{args.detector}" if args.detector else "") + \
             ("_envbg" if args.background == "environment" else "") + \
             (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "") + \
-            (f"_vis-{args.visibility}" if args.visibility else "")
+            (f"_vis-{args.visibility}" if args.visibility else "") + \
+            (f"_robust-{args.robust}" if args.robust else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "

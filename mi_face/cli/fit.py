@@ -35,6 +35,9 @@ def register(sub) -> None:
                    help="what Opt's shading knows of occlusion: off (backface culling), "
                    "camera (+ ray-cast camera visibility), shadows (+ the face's own shadows), "
                    "bounce (+ the light it reflects onto itself; docs/fitting.md)")
+    f.add_argument("--robust", choices=["on", "off"], help="Cauchy weights on Opt's "
+                   "photometric residuals, so that what the model cannot explain (eyes, hair, "
+                   "highlights, the background at the silhouette) does not pull the shape")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
@@ -77,6 +80,7 @@ def cmd_fit(args) -> int:
                            refine=RefineSettings(iterations=args.refine_iterations),
                            sigma_px=args.landmark_noise,
                            **({"visibility": args.visibility} if args.visibility else {}),
+                           **({"robust": args.robust == "on"} if args.robust else {}),
                            opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first

@@ -32,9 +32,9 @@ from ..camera import Camera
 from ..energy import Energy, Lanes, LaneSampler
 from ..integrators.point import PointIntegrator, code_tensor, shade_points
 from ..integrators.transfer import Occlusion, OcclusionCaster
-from ..losses import LossWeights, PhotometricWeights, bilinear, image_tensor
-from .noise_model import estimate, noise_weights
+from ..losses import LossWeights, bilinear, image_tensor
 from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
+from .robust import robust_lane_weights
 
 
 class GaussNewton:
@@ -42,13 +42,8 @@ class GaussNewton:
 
     def __init__(self, model, camera: Camera, weights: LossWeights = OPT_WEIGHTS,
                  samples: int | None = 2000, seed: int = 0, visibility: str = "off",
-                 noise: str = "off", sigma_px: float = 2.0):
-        # noise "off": the weights as given; "model": from noise models, with robust lane
-        # weights; "model-nonrobust": the same without them; "robust": the weights as given
-        # with the robust lane weights (fitting/noise_model.py).
-        self.noise = noise
-        if noise.startswith("model"):
-            weights = noise_weights(weights, camera.width, sigma_px)
+                 robust: bool = False):
+        self.robust = robust  # Cauchy lane weights on the photometric term (fitting/robust.py)
         self.model, self.camera, self.w = model, camera, weights
         self.integ = PointIntegrator(model)
         self.energy = Energy(model, camera, weights, device_model=self.integ.dm)
@@ -77,33 +72,30 @@ class GaussNewton:
         """This iteration's lanes: a fresh sample of the face area plus the landmarks'."""
         return self.sampler.draw(1, *landmark_lanes_args(self.model, obs, self.w))
 
-    def photo_weights(self, x: np.ndarray, target, lanes: Lanes,
-                      occlusion: Occlusion | None = None) -> PhotometricWeights | None:
-        """The photometric term's data weights at x on these lanes (None without a noise
-        model): the noise model's 1 / scale per image and robust weights per lane."""
-        if self.noise == "off":
+    def lane_weights(self, x: np.ndarray, target, lanes: Lanes,
+                     occlusion: Occlusion | None = None) -> np.ndarray | None:
+        """(1, S) robust weights of the photometric term at x on these lanes (None when not
+        robust)."""
+        if not self.robust:
             return None
         ids = lanes.vertex_ids[0]
         r = self.integ.render(code_tensor(self.layout, x), self.camera, ids[None],
                               occlusion=occlusion)
         observed = bilinear(target, r.uv, dr.zeros(mi.UInt32, len(ids)))
         d = np.array(observed - r.color).T
-        self.last_noise = noise = estimate(d, np.array(r.uv).T, np.array(r.visible),
-                                           robust=self.noise != "model-nonrobust")
-        image = 1.0 if self.noise == "robust" else noise.image_weight
-        return PhotometricWeights.from_arrays(noise.lane_weights, np.array([image]))
+        return robust_lane_weights(d, np.array(r.visible))[None]
 
     def energy_of(self, x: np.ndarray, target, lanes: Lanes,
                   occlusion: Occlusion | None = None,
-                  photo_weights: PhotometricWeights | None = None) -> float:
+                  lane_weights: np.ndarray | None = None) -> float:
         e, _ = self.energy.value_and_grad(x[None], target, lanes.vertex_ids,
-                                          lanes.landmark_targets, occlusion, photo_weights)
+                                          lanes.landmark_targets, occlusion, lane_weights)
         return float(e[0])
 
     def linearise(self, x: np.ndarray, target: mi.TensorXf, lanes: Lanes, free: np.ndarray,
                   prior_parts=("alpha", "delta", "beta"),
                   irls_scale: np.ndarray | None = None, occlusion: Occlusion | None = None,
-                  photo_weights: PhotometricWeights | None = None):
+                  lane_weights: np.ndarray | None = None):
         """(F (M,), J (M, P)) at x: residuals and their exact Jacobian over the free entries.
 
         Lighting and albedo enter the colour linearly, so their columns are closed-form
@@ -124,8 +116,8 @@ class GaussNewton:
         C = np.sqrt((d0 ** 2).sum(1) + self.w.eps ** 2)
         n_vis = max(int(vis0.sum()), 1)
         w_photo = np.full(S, self.w.photo)
-        if photo_weights is not None:
-            w_photo *= np.array(photo_weights.lanes) * np.array(photo_weights.images)[0]
+        if lane_weights is not None:
+            w_photo *= lane_weights[0]
         scale = np.where(vis0, np.sqrt(w_photo / n_vis / (2 * C)), 0.0) \
             if irls_scale is None else irls_scale
         self.last_scale = scale
@@ -274,9 +266,9 @@ class GaussNewton:
                        for b in range(B))
 
         def held(X, lanes):
-            """What a step holds constant: occlusion and photometric weights per image."""
+            """What a step holds constant: occlusion and robust lane weights per image."""
             occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
-            return occ, [self.photo_weights(X[b], targets[b], lanes[b], occ[b])
+            return occ, [self.lane_weights(X[b], targets[b], lanes[b], occ[b])
                          for b in range(B)]
 
         lanes = [self.lanes(o) for o in obs]
@@ -289,7 +281,7 @@ class GaussNewton:
             for b in range(B):
                 prior = [p for p in ("alpha", "delta", "beta") if p in own or b == 0]
                 F, J = self.linearise(X[b], targets[b], lanes[b], free, prior,
-                                      occlusion=occ[b], photo_weights=pw[b])
+                                      occlusion=occ[b], lane_weights=pw[b])
                 rows_F.append(F)
                 blocks.append(J)
             # Global unknowns: shared entries once, then each image's own entries.
@@ -326,7 +318,7 @@ class GaussNewton:
                          f"{'' if accepted else ' (no decrease)'}")
             if not accepted:
                 break
-            # Fresh samples, occlusion and photometric weights for the next step.
+            # Fresh samples, occlusion and robust weights for the next step.
             lanes = [self.lanes(o) for o in obs]
             occ, pw = held(X, lanes)
             e = total(X, lanes, occ, pw)

@@ -31,7 +31,6 @@ from .refine import RefineSettings, refine
 
 STAGE_NAMES = ("landmarks", "opt", "refine")
 VISIBILITY = ("off", "camera", "shadows", "bounce")
-NOISE = ("off", "model", "model-nonrobust", "robust")
 
 
 @dataclass(frozen=True)
@@ -50,9 +49,8 @@ class FitSettings:
     # culling), "camera" (+ a ray-cast camera visibility), "shadows" (+ the face's own
     # shadows), "bounce" (+ one bounce of the light the face reflects onto itself)
     visibility: str = "off"
-    # Opt's term weights: "off" (`weights` as given), "model" (from noise models with robust
-    # lane weights, fitting/noise_model.py), "model-nonrobust" (without the lane weights)
-    noise: str = "off"
+    # Cauchy weights on Opt's photometric residuals, scale estimated per image (fitting/robust.py)
+    robust: bool = False
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -70,8 +68,6 @@ class FitSettings:
         if self.visibility not in VISIBILITY:
             raise ConfigError(f"visibility must be one of {', '.join(VISIBILITY)}, got "
                               f"{self.visibility!r}")
-        if self.noise not in NOISE:
-            raise ConfigError(f"noise must be one of {', '.join(NOISE)}, got {self.noise!r}")
         if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
                               f"{self.sigma_px}")
@@ -128,16 +124,15 @@ class Fitter:
         self._solvers: dict = {}
 
     def solver(self, weights: LossWeights, samples: int | None, visibility: str = "off",
-               noise: str = "off", sigma_px: float = 2.0):
+               robust: bool = False):
         """The Gauss-Newton solver for these settings, reseeded: the same samples for the
         same input, every call."""
         from .gauss_newton import GaussNewton
 
-        key = (weights, samples, visibility, noise, sigma_px)
+        key = (weights, samples, visibility, robust)
         if key not in self._solvers:
             self._solvers[key] = GaussNewton(self.model, self.camera, weights, samples,
-                                             visibility=visibility, noise=noise,
-                                             sigma_px=sigma_px)
+                                             visibility=visibility, robust=robust)
         gn = self._solvers[key]
         gn.sampler.reseed(0)
         return gn
@@ -200,7 +195,7 @@ class Fitter:
             t0 = time.perf_counter()
             if settings.optimizer == "gn":
                 gn = self.solver(settings.weights, settings.samples, settings.visibility,
-                                 settings.noise, settings.sigma_px)
+                                 settings.robust)
                 obs = obs_used if B > 1 else obs_used[0]
                 r1 = gn.run(X if B > 1 else X[0], obs, settings.pose_iterations, "pose",
                             progress=progress)

@@ -97,11 +97,11 @@ def test_a_warm_start_in_the_wrong_basin_falls_back_to_the_cold_fit(small, case,
     assert f.rms_px == pytest.approx(cold.rms_px, rel=1e-6)
 
 
-@pytest.mark.parametrize("visibility", ["off", "shadows"])
-def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility):
+@pytest.mark.parametrize("visibility,robust", [("off", False), ("bounce", True)])
+def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility, robust):
     """2 J^T F of the IRLS sum of squares equals the AD gradient of the l2,1 energy at x
-    (with the occlusion of x held constant in both)."""
-    gn = GaussNewton(small, CAM, samples=None, visibility=visibility)
+    (with the occlusion and the robust weights of x held constant in both)."""
+    gn = GaussNewton(small, CAM, samples=None, visibility=visibility, robust=robust)
     f = fit_landmarks(small, CAM, case.landmarks, case.confidence)
     obs = Observation(case.image, case.landmarks, case.confidence, f.vertices)
     lay = small.layout()
@@ -111,13 +111,18 @@ def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility
     lanes = gn.lanes(obs)
     occ = gn.occlusion(x, lanes)
     assert (occ is None) == (visibility == "off")
-    F, J = gn.linearise(x, target, lanes, np.arange(lay.size), occlusion=occ)
+    lw = gn.lane_weights(x, target, lanes, occ)
+    assert (lw is None) == (not robust)
+    if robust:
+        assert 0 < lw.min() and lw.max() <= 1 and lw.min() < 0.9
+    F, J = gn.linearise(x, target, lanes, np.arange(lay.size), occlusion=occ,
+                        lane_weights=lw)
     e, g = gn.energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets,
-                                    occ)
+                                    occ, lw)
     assert np.allclose(2 * J.T @ F, g[0], rtol=1e-3, atol=1e-4 * np.abs(g).max())
 
 
-@pytest.mark.parametrize("visibility", ["off", "shadows"])
+@pytest.mark.parametrize("visibility", ["off", "shadows", "bounce"])
 def test_jacobian_matches_finite_differences(small, case, visibility):
     """Columns of J against central differences of F with the IRLS weights (and the
     occlusion of x) held fixed."""
