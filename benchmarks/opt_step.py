@@ -8,7 +8,9 @@ after a warm-up, side by side in one process: the linearisation (residuals and t
 Jacobian: closed-form light and albedo columns, the geometric columns from one forward-mode
 pass over the code's copies), J^T J and J^T F, and one energy evaluation (each step evaluates
 two: the trial and the fresh samples' reference). Then Opt as `mi-face fit` runs it (2 pose +
-5 full steps). Writes results/opt_step.json and prints the table.
+5 full steps). Then, at 2000 samples, Opt with each kind of visibility and with the robust
+weights (`--visibility`, `--robust`), side by side on the same case. Writes
+results/opt_step.json and results/opt_visibility.json and prints the tables.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from image_formation import median_ms  # benchmarks/ is the script's folder
 
 
 def step_row(model, camera, case, samples: int, repeats: int) -> dict:
-    from mi_face.fitting import STAGES, FitSettings, Fitter, GaussNewton, Observation
+    from mi_face.fitting import STAGES, FitSettings, GaussNewton, Observation
     from mi_face.fitting.landmark_init import fit_landmarks
     from mi_face.losses import image_tensor
 
@@ -42,14 +44,25 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
            "linearise_ms": median_ms(lambda: gn.linearise(x, target, lanes, free), repeats),
            "normal_equations_ms": median_ms(lambda: (J.T @ J, J.T @ F), repeats),
            "energy_ms": median_ms(lambda: gn.energy_of(x, target, lanes), repeats)}
-    settings = FitSettings(stages=("landmarks", "opt"), samples=samples)
+    row["opt_ms"] = opt_ms(model, camera, case, FitSettings(stages=("landmarks", "opt"),
+                                                             samples=samples))
+    return row
+
+
+def opt_ms(model, camera, case, settings) -> float:
+    """Median wall time of Opt in `mi-face fit` over 3 fits after a warm-up."""
+    from mi_face.fitting import Fitter, Observation
+
     opt, fitter = [], Fitter(model, camera)
     for _ in range(4):  # the first one warms up
         r = fitter.fit([Observation(case.image, case.landmarks, case.confidence.copy())],
                        settings, progress=lambda m: None)
         opt.append(next(e["seconds"] for e in r.log if e["stage"] == "opt"))
-    row["opt_ms"] = 1e3 * float(np.median(opt[1:]))
-    return row
+    return 1e3 * float(np.median(opt[1:]))
+
+
+VISIBILITY = [("off", False), ("camera", False), ("shadows", False), ("shadows", True),
+              ("bounce", True)]
 
 
 def main() -> int:
@@ -66,7 +79,9 @@ def main() -> int:
     from mi_face.model.importers import load_model
 
     camera = Camera.from_fov(240, 240, 25)
-    rows = []
+    from mi_face.fitting import FitSettings
+
+    rows, vis_rows = [], []
     for spec in args.model:
         model = load_model(spec)
         case = make_case(model, camera, np.random.default_rng(0), (), kind="raster")
@@ -74,8 +89,17 @@ def main() -> int:
             rows.append(step_row(model, camera, case, samples, args.repeats))
             print(f"  {model.name}, {samples} samples: Opt {rows[-1]['opt_ms']:.0f} ms",
                   flush=True)
+        for visibility, robust in VISIBILITY:
+            vis_rows.append({"model": model.name, "visibility": visibility, "robust": robust,
+                             "opt_ms": opt_ms(model, camera, case, FitSettings(
+                                 stages=("landmarks", "opt"), visibility=visibility,
+                                 robust=robust))})
+            print(f"  {model.name}, visibility {visibility}, robust {robust}: Opt "
+                  f"{vis_rows[-1]['opt_ms']:.0f} ms", flush=True)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.output, json.dumps(rows, indent=1))
+    atomic_write_text(args.output.with_name("opt_visibility.json"),
+                      json.dumps(vis_rows, indent=1))
     print("\n| model | samples | J: rows x columns (geometric) | linearise | J^T J, J^T F "
           "| energy | Opt (2 + 5 steps) |")
     print("|---|---|---|---|---|---|---|")
@@ -84,7 +108,20 @@ def main() -> int:
               f"({r['geometric_columns']}) | {r['linearise_ms']:.1f} ms | "
               f"{r['normal_equations_ms']:.1f} ms | {r['energy_ms']:.1f} ms | "
               f"{r['opt_ms']:.0f} ms |")
+    print()
+    print(visibility_table(vis_rows))
     return 0
+
+
+def visibility_table(rows: list) -> str:
+    base = {r["model"]: r["opt_ms"] for r in rows if r["visibility"] == "off"
+            and not r["robust"]}
+    lines = ["| model | visibility | robust weights | Opt (2 + 5 steps) | vs off |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['model']} | {r['visibility']} | {'on' if r['robust'] else 'off'} "
+                     f"| {r['opt_ms']:.0f} ms | {r['opt_ms'] / base[r['model']]:.2f}x |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,8 @@ takes that pull away smoothly. b is the residuals' scale, estimated per image fr
 residuals themselves at the start of every Gauss-Newton step: the l2,1 norm is the likelihood
 of a 3-D Laplace law, exp(-||r|| / b), whose norm ||r|| / b is Gamma(3, 1)-distributed, so
 b = median ||r|| / 2.674 (Gamma(3, 1)'s median). c b is that law's 99th percentile (c = 8.406):
-a residual the image's own scatter explains keeps nearly its full weight. The weights are held
+the median residual keeps 91 % of its weight, one at the 99th percentile half, one ten times
+the median 9 %. The weights are held
 constant within the step (as the IRLS weights of eq. 4.11 are), so its energy comparison is
 exact.
 

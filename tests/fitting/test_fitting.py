@@ -197,6 +197,8 @@ def test_multi_image_fit_shares_identity_and_albedo(small):
 def test_bad_settings_and_landmarks_are_refused(small, case):
     with pytest.raises(ConfigError, match="unknown stage"):
         FitSettings(stages=("landmarks", "optt"))
+    with pytest.raises(ConfigError, match="visibility must be one of"):
+        FitSettings(visibility="shadow")
     with pytest.raises(LandmarkError, match="needs landmarks"):
         fit(small, CAM, [Observation(case.image)], FitSettings(), progress=lambda m: None)
     far = case.landmarks + 5000.0
@@ -276,6 +278,33 @@ def test_opt_without_the_landmark_stage_uses_the_landmarks(small, case, monkeypa
     V0 = small.shape(np.zeros(small.n_id), lay.split(start).delta)
     e0 = landmark_error(small, CAM, start, V0, case.landmarks, case.confidence)
     assert landmark_error(small, CAM, x, V, case.landmarks, case.confidence) < 0.7 * e0
+
+
+def test_robust_weights_take_the_pull_of_an_outlier_away():
+    """A lane far beyond the residuals' scale keeps a small weight, typical lanes nearly 1."""
+    from mi_face.fitting.robust import GAMMA3_MEDIAN, residual_scale, robust_lane_weights
+
+    rng = np.random.default_rng(0)
+    r = rng.laplace(0, 0.01, (2000, 3))
+    r[0] = 1.0  # an eye, a highlight
+    vis = np.ones(2000, bool)
+    w = robust_lane_weights(r, vis)
+    assert w[0] < 0.05 and np.median(w[1:]) > 0.85
+    b = residual_scale(r, vis)
+    assert b == pytest.approx(np.median(np.linalg.norm(r, axis=1)) / GAMMA3_MEDIAN)
+    assert np.all(robust_lane_weights(r[:5], vis[:5]) == 1)  # too few lanes: unweighted
+
+
+def test_opt_with_visibility_and_robust_weights_keeps_the_geometry(small, case):
+    """The default Opt (shadows, robust weights) lowers its energy from the landmark fit."""
+    r = fit(small, CAM, [Observation(case.image, case.landmarks, case.confidence.copy())],
+            FitSettings(stages=("landmarks", "opt"), visibility="shadows", robust=True),
+            progress=lambda m: None)
+    energies = r.log[1]["energies"]
+    assert energies[-1] < energies[0]
+    lm, opt = r.snapshots["landmarks"][1][0], r.snapshots["opt"][1][0]
+    assert geometric_error(small, opt, case.vertices) < \
+        1.2 * geometric_error(small, lm, case.vertices)
 
 
 def test_opt_parts_choose_what_opt_changes(small, case):
