@@ -52,6 +52,34 @@ def fit_table(name: str) -> str:
     return table(load(name))
 
 
+def opt_before_after() -> str:
+    """Opt with the visibility-aware shading and robust weights (the default) against Opt
+    before them, per benchmark: full-face and inner-face error, share of cases worse."""
+    from mi_face.fitting.benchmark import worse_shares
+
+    def pair(stage: dict) -> str:
+        inner = f"{stage['inner_mm']:.2f}" if "inner_mm" in stage else "-"
+        return f"{stage['geometric_mm'][0]:.2f} / {inner}"
+
+    rows = []
+    for model in ("builtin", "ict"):
+        for bg, tag in (("noise", ""), ("environment", "_envbg")):
+            now = load(f"fit_{model}{tag}.json")
+            before = load(f"fit_{model}{tag}_vis-off_robust-off.json")
+            for variant in ("exact", "noisy"):
+                a, b = before["summary"][variant], now["summary"][variant]
+                wa = worse_shares(before["rows"], variant, ["landmarks", "opt"])["opt"]
+                wb = worse_shares(now["rows"], variant, ["landmarks", "opt"])["opt"]
+                lm = b["landmarks"]
+                removed = f"{100 * lm['removed_share']:.0f} -> " \
+                    f"{100 * b['opt']['removed_share']:.0f} %"
+                rows.append([now["model"], bg, variant, pair(lm), pair(a["opt"]),
+                             pair(b["opt"]), removed, f"{100 * wa:.0f} % -> {100 * wb:.0f} %"])
+    return md(["model", "background", "landmarks", "landmark stage (mm, full / inner)",
+               "Opt before", "Opt now", "removed vs mean face (full)",
+               "Opt worse than the landmark stage"], rows)
+
+
 def opt_settings() -> str:
     d = load("opt_settings_ict.json")
     return md(["Opt setting", "mean face (mm)", "landmarks (mm)", "opt (mm)", "Opt time"],
@@ -278,6 +306,12 @@ TABLES = {
     "fit_builtin_raster": lambda: fit_table("fit_builtin_raster.json"),
     "fit_ict_raster": lambda: fit_table("fit_ict_raster.json"),
     "opt_settings": opt_settings,
+    "opt_before_after": opt_before_after,
+    "opt_effects": lambda: benchmark("opt_effects").table(load("opt_effects_ict.json")),
+    "opt_effects_weights": lambda: benchmark("opt_effects").table(
+        load("opt_effects_ict_weights.json")),
+    "opt_visibility": lambda: benchmark("opt_step").visibility_table(
+        load("opt_visibility.json")),
     "opt_step": opt_step,
     "landmark_precision": landmark_precision,
     "detection": detection,

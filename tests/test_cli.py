@@ -141,8 +141,13 @@ def test_validate_quick(tmp_path):
     assert rows[1]["wrongly_visible_share"] > rows[0]["wrongly_visible_share"]
     assert all(0 <= r_["wrongly_hidden_share"] < 0.05 for r_ in rows)
     assert all(r_["point_vs_raster_rel_mean"] < 0.1 for r_ in rows)
-    # Shadows only darken the path-traced face relative to the raster on average.
-    assert rows[0]["raster_vs_path"]["face"]["signed"] > 0
+    # Shadows only darken the path-traced face relative to the raster on average; the
+    # transfer's shadows take most of that bias away, and the bounce gives some light back.
+    for r_ in rows:
+        plain, shadows = r_["raster_vs_path"]["face"], r_["raster_shadows_vs_path"]["face"]
+        bounce = r_["raster_bounce_vs_path"]["face"]
+        assert plain["signed"] > 0 and abs(shadows["rms"]) < plain["rms"]
+        assert bounce["signed"] > shadows["signed"]
     for f in ("summary.md", "results.json", "sphere_raster_vs_path.png",
               "faces_builtin_yaw60_raster_vs_path.exr", *res["plots"]):
         assert (tmp_path / "v" / f).is_file(), f

@@ -113,8 +113,10 @@ class RasterIntegrator:
         t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
         return (t > dist * (1 - 1e-3)) & (Q[:, 2] < 0)
 
-    def render(self, x: mi.TensorXf, camera: Camera) -> RasterRender:
-        """Render the batch of codes x (B, size) at the camera's resolution."""
+    def render(self, x: mi.TensorXf, camera: Camera, occlusion=None) -> RasterRender:
+        """Render the batch of codes x (B, size) at the camera's resolution; `occlusion` (a
+        `transfer.Occlusion` of the B images) adds the transfer's correction (the face's own
+        shadows, interpolated over each triangle) to the shading."""
         B, N = x.shape[0], self.model.n_vertices
         H, W = camera.height, camera.width
         HW = H * W
@@ -146,9 +148,14 @@ class RasterIntegrator:
         # SH shading in the view frame (flip y and z of the OpenCV normal), exactly as in the
         # point integrator; gamma read from the flat code array.
         Y = sh_basis(n_cam.x, -n_cam.y, -n_cam.z)
+        transfer = [Y] * 3
+        if occlusion is not None:
+            corr = occlusion.device_arrays()[1]  # (B N 3 9,), corner indices are b N + v
+            transfer = [[Y[i] + sum(w[k] * dr.gather(mi.Float, corr, (corner[k] * 3 + c) * 9 + i)
+                                    for k in range(3)) for i in range(9)] for c in range(3)]
         g = b * self.layout.size + self.layout.slices()["gamma"].start
-        shade = [sum(dr.gather(mi.Float, x.array, g + c * 9 + i) * Y[i] for i in range(9))
-                 for c in range(3)]
+        shade = [sum(dr.gather(mi.Float, x.array, g + c * 9 + i) * transfer[c][i]
+                     for i in range(9)) for c in range(3)]
         # One-sided: a triangle seen from behind (normal along the ray) is black.
         front = hit & (dr.detach(dr.dot(dr.cross(p[1] - p[0], p[2] - p[0]), d)) < 0)
         color = dr.select(front, mi.Color3f(albedo.x * shade[0], albedo.y * shade[1],

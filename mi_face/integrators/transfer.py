@@ -188,5 +188,5 @@ class OcclusionCaster:
                                          strict=True)]
         sums = [[dr.block_sum(dr.select(front, rho[c] * Yb, 0.0), K) for Yb in Yh]
                 for c in range(3)]
-        dr.eval(sums)
+        dr.eval(*[x for row in sums for x in row])  # one kernel for the 27 sums
         return np.stack([np.stack([np.array(x) for x in row], -1) for row in sums], 1) / K

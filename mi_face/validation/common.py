@@ -87,11 +87,12 @@ def mitsuba_sh(env) -> np.ndarray:
     return environment_sh(mi.load_dict({"type": "scene", "emitter": env.emitter()}), 256)
 
 
-def box_filtered_raster(raster, x, camera, factor: int = 3):
+def box_filtered_raster(raster, x, camera, factor: int = 3, occlusion=None):
     """The raster image integrated over each pixel's area (factor^2 samples, box filter),
-    matching the path tracer's box-filtered film; and the covered share of each pixel."""
+    matching the path tracer's box-filtered film; and the covered share of each pixel.
+    `occlusion` as for `RasterIntegrator.render`."""
     hi = camera.scaled(camera.width * factor, camera.height * factor)
-    r = raster.render(x, hi)
+    r = raster.render(x, hi, occlusion=occlusion)
     H, W = camera.height, camera.width
     img = np.array(r.image, dtype=np.float32)[0].reshape(H, factor, W, factor, 3).mean((1, 3))
     cover = r.mask[0].reshape(H, factor, W, factor).mean((1, 3))

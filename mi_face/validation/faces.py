@@ -6,6 +6,8 @@ visibility cost on a real face geometry, as the head turns (yaw 0..60 degrees).
   ignoring cast shadows and interreflection, by face part;
 - point vs raster at the projected vertices: the cost of shading points instead of pixels
   (|difference| of luminance relative to the mean, at vertices both visibility tests keep);
+- the same with the visibility transfer (`integrators/transfer.py`): the face's own shadows,
+  and shadows plus one bounce of interreflection: how much of the gap each closes, by part;
 - backface culling vs z-buffer visibility: the share of vertices the point integrator takes
   as visible that the z-buffer hides (self-occlusion by the nose, brows, cheeks), and the
   share it wrongly drops.
@@ -23,6 +25,7 @@ from ..data.images import auto_expose, read_image, write_png
 from ..integrators import path
 from ..integrators.point import PointIntegrator, code_tensor
 from ..integrators.raster import RasterIntegrator
+from ..integrators.transfer import OcclusionCaster
 from ..lighting import envmap_to_sh, radiance_to_gamma
 from ..model.regions import part_regions
 from .common import box_filtered_raster, error_stats, interior, mitsuba_sh, relative_error
@@ -60,6 +63,7 @@ def run_model(model, out, yaws, size: int, spp: int, envmap_file, tag: str) -> d
     regions = part_regions(model.mean_shape, model.landmarks)
     face = model.face_mask
     layout = model.layout()
+    caster = OcclusionCaster(model.triangles, model.n_vertices, rays=256)
     rows = []
     for yaw in yaws:
         code = layout.default()
@@ -75,18 +79,24 @@ def run_model(model, out, yaws, size: int, spp: int, envmap_file, tag: str) -> d
         mask = interior(r.mask[0] & (a.sum(-1) > 0)) & px_face["face"] & (cover == 1)
         signed = relative_error(img, truth, mask)
         parts = pixel_parts(model, regions, r.triangle_id[0], r.barycentrics[0])
-        by_part = {}
+        pts = point.render(x, camera)
+        P, n = np.array(dr.detach(pts.position)).T, np.array(dr.detach(pts.normal)).T
+        transferred = {
+            kind: box_filtered_raster(raster, x, camera, occlusion=caster.occlusion(
+                P, n, albedo=np.array(dr.detach(pts.albedo)).T if kind == "bounce" else None))[0]
+            for kind in ("shadows", "bounce")}
+        by_part = {"": {}, "shadows": {}, "bounce": {}}
         for k in ("face", *PARTS):
             m = mask & (px_face["face"] if k == "face" else parts.get(k, np.zeros_like(mask)))
             if m.sum() >= 4:
-                by_part[k] = error_stats(img, a, b, m)
+                by_part[""][k] = error_stats(img, a, b, m)
+                for kind, test in transferred.items():
+                    by_part[kind][k] = error_stats(test, a, b, m)
 
         # Points: shaded vertices against the raster at their pixels, visibility rules.
-        pts = point.render(x, camera)
         uv = np.array(dr.detach(pts.uv)).T
         col = np.array(dr.detach(pts.color)).T
         backface = np.array(pts.visible) & face
-        P = np.array(dr.detach(pts.position)).T
         zbuf = raster.vertex_visibility(P) & face & _inside(uv, camera)
         both = backface & zbuf
         ij = np.floor(uv[both]).astype(int)
@@ -97,7 +107,9 @@ def run_model(model, out, yaws, size: int, spp: int, envmap_file, tag: str) -> d
         ref = lum(sampled)
         point_rel = np.abs(lum(col[both][keep]) - ref) / max(float(ref.mean()), 1e-12)
         rows.append({
-            "yaw": yaw, "raster_vs_path": by_part,
+            "yaw": yaw, "raster_vs_path": by_part[""],
+            "raster_shadows_vs_path": by_part["shadows"],
+            "raster_bounce_vs_path": by_part["bounce"],
             "point_vs_raster_rel_mean": float(point_rel.mean()) if point_rel.size else None,
             "point_vs_raster_rel_p95": float(np.percentile(point_rel, 95))
             if point_rel.size else None,

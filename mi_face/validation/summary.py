@@ -85,6 +85,21 @@ def summary_markdown(res: dict) -> str:
                              f"{_pct(v['signed'], 1)} / {_pct(v['rms_denoised'])}")
             noise = r["raster_vs_path"].get("face", {}).get("noise")
             lines.append(f"| {r['yaw']} | " + " | ".join(cells) + f" | {_pct(noise)} |")
+        lines += ["", "The same with the visibility transfer in the raster (Opt's "
+                  "`--visibility`): the face's own shadows / shadows and one bounce of "
+                  "interreflection, RMS with the Monte Carlo noise removed (the signed mean in "
+                  "brackets).", "",
+                  "| yaw | " + " | ".join(("face", *PARTS)) + " |",
+                  "|---|" + "---|" * (len(PARTS) + 1)]
+        for r in f["rows"]:
+            cells = []
+            for k in ("face", *PARTS):
+                s, b = (r.get(f"raster_{kind}_vs_path", {}).get(k) for kind in
+                        ("shadows", "bounce"))
+                cells.append("-" if s is None or b is None or s["signed"] is None else
+                             f"{_pct(s['rms_denoised'])} ({_pct(s['signed'], 1)}) / "
+                             f"{_pct(b['rms_denoised'])} ({_pct(b['signed'], 1)})")
+            lines.append(f"| {r['yaw']} | " + " | ".join(cells) + " |")
         lines += ["", "| yaw | point vs raster at vertices: mean | p95 | wrongly visible "
                   "(backface) | wrongly hidden | z-buffer-visible vertices |",
                   "|---|---|---|---|---|---|"]
