@@ -22,10 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+# The Opt these results were measured with (before Opt's visibility-aware shading and robust
+# weights, docs/fitting.md): pass --current-opt to measure with today's default instead.
+MEASURED_OPT = {"visibility": "off", "robust": False}
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -37,7 +41,10 @@ def main() -> int:
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mesh_ae/fit"))
     ap.add_argument("--results", type=Path, default=Path("benchmarks/results"))
+    ap.add_argument("--current-opt", action="store_true",
+                    help="Opt at today's defaults instead of the measured one")
     args = ap.parse_args()
+    opt_settings = {} if args.current_opt else MEASURED_OPT
 
     import torch
 
@@ -51,6 +58,7 @@ def main() -> int:
     from mi_face.nets.mesh.fit import AEShapeModel, fit_ae
     from mi_face.nets.mesh.train import MeshAEConfig, train
     from mi_face.resources import shared_data_dir
+    fit_settings = partial(FitSettings, **opt_settings)  # every Opt row alike
 
     model = builtin_model()
     out = args.output
@@ -88,7 +96,7 @@ def main() -> int:
                     "seconds": seconds}
 
         row = {"case": i, "light": case.light}
-        gn = fitter.fit([obs], FitSettings(stages=("landmarks", "opt")),
+        gn = fitter.fit([obs], fit_settings(stages=("landmarks", "opt")),
                  progress=lambda m: None)
         x_lm, V_lm = gn.snapshots["landmarks"][0][0], gn.snapshots["landmarks"][1][0]
         sec = {e["stage"]: e["seconds"] for e in gn.log}
@@ -97,7 +105,7 @@ def main() -> int:
         row["linear: landmarks"] = score(x_lm, V_lm, sec["landmarks"])
         row["linear: Opt (GN)"] = score(gn.snapshots["opt"][0][0], gn.snapshots["opt"][1][0],
                                         sec["opt"])
-        ad = fitter.fit([obs], FitSettings(stages=("landmarks", "opt"),
+        ad = fitter.fit([obs], fit_settings(stages=("landmarks", "opt"),
                                                     optimizer="adam",
                                                     adam_iterations=args.iterations),
                  progress=lambda m: None)

@@ -22,10 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+# The Opt these results were measured with (before Opt's visibility-aware shading and robust
+# weights, docs/fitting.md): pass --current-opt to measure with today's default instead.
+MEASURED_OPT = {"visibility": "off", "robust": False}
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -35,7 +39,10 @@ def main() -> int:
     ap.add_argument("--images", type=int, default=20)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     ap.add_argument("--tag", default="", help="appended to the JSON's name (keeps other results)")
+    ap.add_argument("--current-opt", action="store_true",
+                    help="Opt at today's defaults instead of the measured one")
     args = ap.parse_args()
+    opt_settings = {} if args.current_opt else MEASURED_OPT
 
     import torch
 
@@ -45,6 +52,7 @@ def main() -> int:
     from mi_face.metrics import geometric_error, landmark_error, photometric_error
     from mi_face.nets.evaluate import geometry_parts, mean_face_errors
     from mi_face.nets.train import load_encoder
+    fit_settings = partial(FitSettings, **opt_settings)  # every Opt row alike
 
     encoder, model, camera, _ = load_encoder(args.checkpoint)
     fitter = Fitter(model, camera)
@@ -52,15 +60,15 @@ def main() -> int:
     corpus = Corpus(args.val)
     n = min(args.images, len(corpus))
     methods = {"encoder alone": None,
-               "encoder + Opt (5 iterations)": FitSettings(stages=("opt",)),
-               "encoder + Opt (2 iterations)": FitSettings(stages=("opt",), opt_iterations=2),
-               "encoder + landmarks": FitSettings(stages=("landmarks",)),
+               "encoder + Opt (5 iterations)": fit_settings(stages=("opt",)),
+               "encoder + Opt (2 iterations)": fit_settings(stages=("opt",), opt_iterations=2),
+               "encoder + landmarks": fit_settings(stages=("landmarks",)),
                "encoder + landmarks + Opt (2 iterations)":
-                   FitSettings(stages=("landmarks", "opt"), opt_iterations=2),
+                   fit_settings(stages=("landmarks", "opt"), opt_iterations=2),
                "encoder + landmarks + Opt (5 iterations)":
-                   FitSettings(stages=("landmarks", "opt")),
-               "landmarks": FitSettings(stages=("landmarks",)),
-               "landmarks + Opt (5 iterations)": FitSettings(stages=("landmarks", "opt"))}
+                   fit_settings(stages=("landmarks", "opt")),
+               "landmarks": fit_settings(stages=("landmarks",)),
+               "landmarks + Opt (5 iterations)": fit_settings(stages=("landmarks", "opt"))}
     rows = {k: [] for k in ("baseline", *methods)}
     for i in range(n):
         b = corpus.get([i])

@@ -25,16 +25,20 @@ import numpy as np
 
 # Variant -> changes of FitSettings (and the image the cases are fitted to).
 VARIANTS = {
-    "SH-Lambertian, backface culling (default)": {},
-    "+ camera visibility (ray cast)": {"visibility": "camera"},
-    "+ camera visibility + the face's shadows": {"visibility": "shadows"},
-    "+ one bounce of interreflection": {"visibility": "bounce"},
-    "control: image of mi_face's own model": {"image": "raster"},
-    "shadows, robust lane weights": {"visibility": "shadows", "robust": True},
-    "shadows, 10x landmark weight": {"visibility": "shadows", "weights": {"land": 10.0}},
-    "bounce, robust lane weights": {"visibility": "bounce", "robust": True},
-    "shadows, 3x prior": {"visibility": "shadows", "weights": {"reg": 3 * 0.01 / 255}},
-    "shadows, 1/3 prior": {"visibility": "shadows", "weights": {"reg": 0.01 / 255 / 3}},
+    "SH-Lambertian, backface culling (before)": {"visibility": "off", "robust": False},
+    "+ camera visibility (ray cast)": {"visibility": "camera", "robust": False},
+    "+ camera visibility + the face's shadows": {"visibility": "shadows", "robust": False},
+    "+ one bounce of interreflection": {"visibility": "bounce", "robust": False},
+    "shadows, robust weights (default)": {"visibility": "shadows", "robust": True},
+    "bounce, robust weights": {"visibility": "bounce", "robust": True},
+    "shadows, 10x landmark weight": {"visibility": "shadows", "robust": False,
+                                     "weights": {"land": 10.0}},
+    "shadows, 3x prior": {"visibility": "shadows", "robust": False,
+                          "weights": {"reg": 3 * 0.01 / 255}},
+    "shadows, 1/3 prior": {"visibility": "shadows", "robust": False,
+                           "weights": {"reg": 0.01 / 255 / 3}},
+    "control: image of mi_face's own model": {"image": "raster", "visibility": "off",
+                                              "robust": False},
 }
 
 

@@ -33,11 +33,13 @@ def register(sub) -> None:
                    "shape)")
     f.add_argument("--visibility", choices=["off", "camera", "shadows", "bounce"],
                    help="what Opt's shading knows of occlusion: off (backface culling), "
-                   "camera (+ ray-cast camera visibility), shadows (+ the face's own shadows), "
-                   "bounce (+ the light it reflects onto itself; docs/fitting.md)")
+                   "camera (+ ray-cast camera visibility), shadows (+ the face's own shadows; "
+                   "the default), bounce (+ the light it reflects onto itself; "
+                   "docs/fitting.md)")
     f.add_argument("--robust", choices=["on", "off"], help="Cauchy weights on Opt's "
                    "photometric residuals, so that what the model cannot explain (eyes, hair, "
-                   "highlights, the background at the silhouette) does not pull the shape")
+                   "highlights, the background at the silhouette) does not pull the shape "
+                   "(default on)")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",

@@ -104,6 +104,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
               "settings": {"stages": list(settings.stages), "optimizer": settings.optimizer,
                            "opt_iterations": settings.opt_iterations,
                            "opt_parts": list(settings.opt_parts),
+                           "visibility": settings.visibility, "robust": settings.robust,
                            "samples": settings.samples},
               "summary": summary, "rows": rows}
     if out is not None:

@@ -48,9 +48,9 @@ class FitSettings:
     # What Opt's decoder knows of occlusion (integrators/transfer.py): "off" (backface
     # culling), "camera" (+ a ray-cast camera visibility), "shadows" (+ the face's own
     # shadows), "bounce" (+ one bounce of the light the face reflects onto itself)
-    visibility: str = "off"
+    visibility: str = "shadows"
     # Cauchy weights on Opt's photometric residuals, scale estimated per image (fitting/robust.py)
-    robust: bool = False
+    robust: bool = True
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
