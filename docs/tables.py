@@ -31,7 +31,10 @@ def load(name: str):
 
 
 def benchmark(script: str):
-    """A benchmarks/ script as a module (for its table function)."""
+    """A benchmarks/ script as a module (for its table function); its folder is on the path,
+    as when it runs, for the helpers it imports from its neighbours."""
+    if str(ROOT / "benchmarks") not in sys.path:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
     spec = importlib.util.spec_from_file_location(f"_bench_{script}",
                                                   ROOT / "benchmarks" / f"{script}.py")
     module = importlib.util.module_from_spec(spec)
@@ -303,8 +306,8 @@ def mesh_ae_fitting() -> str:
 TABLES = {
     "fit_builtin": lambda: fit_table("fit_builtin.json"),
     "fit_ict": lambda: fit_table("fit_ict.json"),
-    "fit_builtin_raster": lambda: fit_table("fit_builtin_raster.json"),
-    "fit_ict_raster": lambda: fit_table("fit_ict_raster.json"),
+    "fit_builtin_raster": lambda: fit_table("fit_builtin_raster_vis-off_robust-off.json"),
+    "fit_ict_raster": lambda: fit_table("fit_ict_raster_vis-off_robust-off.json"),
     "opt_settings": opt_settings,
     "opt_before_after": opt_before_after,
     "opt_effects": lambda: benchmark("opt_effects").table(load("opt_effects_ict.json")),
@@ -316,12 +319,14 @@ TABLES = {
     "landmark_precision": landmark_precision,
     "detection": detection,
     "photo_speed": photo_speed,
-    "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib.json"),
+    "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib_vis-off_robust-off.json"),
     "fit_builtin_envbg": lambda: fit_table("fit_builtin_envbg.json"),
     "fit_ict_envbg": lambda: fit_table("fit_ict_envbg.json"),
-    "fit_builtin_opt_parts": lambda: fit_table("fit_builtin_opt-albedo+pose+light.json"),
-    "fit_ict_opt_parts": lambda: fit_table("fit_ict_opt-albedo+pose+light.json"),
-    "fit_ict_dlib": lambda: fit_table("fit_ict_dlib.json"),
+    "fit_builtin_opt_parts": lambda: fit_table(
+        "fit_builtin_opt-albedo+pose+light_vis-off_robust-off.json"),
+    "fit_ict_opt_parts": lambda: fit_table(
+        "fit_ict_opt-albedo+pose+light_vis-off_robust-off.json"),
+    "fit_ict_dlib": lambda: fit_table("fit_ict_dlib_vis-off_robust-off.json"),
     "image_formation": image_formation,
     "mofa_runs": mofa_runs,
     "mofa_opt": mofa_opt,

@@ -26,6 +26,7 @@ from ..camera import Camera
 from ..lighting import sh_basis
 from . import path
 from .point import PointIntegrator
+from .transfer import camera_visible
 
 
 @dataclass
@@ -106,12 +107,7 @@ class RasterIntegrator:
         self._params["face.vertex_positions"] = mi.Float(P.ravel())
         self._params.update()
         Q = P if points_cv is None else np.asarray(points_cv, dtype=np.float32) * flip
-        dist = np.linalg.norm(Q, axis=1)
-        d = Q / np.maximum(dist, 1e-12)[:, None]
-        ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(np.ascontiguousarray(d.T)))
-        pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
-        t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
-        return (t > dist * (1 - 1e-3)) & (Q[:, 2] < 0)
+        return camera_visible(self._scene, Q)
 
     def render(self, x: mi.TensorXf, camera: Camera, occlusion=None) -> RasterRender:
         """Render the batch of codes x (B, size) at the camera's resolution; `occlusion` (a

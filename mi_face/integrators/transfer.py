@@ -41,6 +41,19 @@ from ..backend import dr, mi
 from ..lighting import GAMMA_PER_RADIANCE, sh_basis
 
 
+def camera_visible(scene: mi.Scene, points_view: np.ndarray) -> np.ndarray:
+    """(M,) True where the ray from the camera centre (the view frame's origin) reaches the
+    point (M, 3) on the scene's surface: a hit nearer than 0.1 % of its distance is another
+    surface in front of it. Points behind the camera are not visible."""
+    P = np.asarray(points_view, dtype=np.float32)
+    dist = np.linalg.norm(P, axis=1)
+    d = P / np.maximum(dist, 1e-12)[:, None]
+    ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(np.ascontiguousarray(d.T)))
+    pi = scene.ray_intersect_preliminary(ray, coherent=False)
+    t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
+    return (t > dist * (1 - 1e-3)) & (P[:, 2] < 0)
+
+
 @dataclass(frozen=True)
 class Occlusion:
     """Per-vertex visibility of one or more images (B of them), view frame.
@@ -108,7 +121,7 @@ class OcclusionCaster:
         self._set_positions(P)
         ids = np.arange(len(P)) if vertex_ids is None else np.unique(vertex_ids)
         visible = np.ones(len(P), bool)
-        visible[ids] = self._camera_visible(P[ids])
+        visible[ids] = camera_visible(self._scene, P[ids])
         correction = np.zeros((len(P), 3, 9), np.float32)
         if shadows:
             offset = 1e-4 * float(np.ptp(P, axis=0).max())
@@ -119,15 +132,6 @@ class OcclusionCaster:
                 correction[ids] += self._correction(P[ids], n[ids], offset, n, albedo,
                                                     correction[:, 0])
         return Occlusion(visible[None], correction[None])
-
-    def _camera_visible(self, P: np.ndarray) -> np.ndarray:
-        dist = np.linalg.norm(P, axis=1)
-        d = P / np.maximum(dist, 1e-12)[:, None]
-        ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(np.ascontiguousarray(d.T)))
-        pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
-        t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
-        # A hit nearer than 0.1 % of the distance is another surface in front of the vertex.
-        return (t > dist * (1 - 1e-3)) & (P[:, 2] < 0)
 
     def _correction(self, P: np.ndarray, n: np.ndarray, offset: float,
                     normals: np.ndarray | None = None, albedo: np.ndarray | None = None,
