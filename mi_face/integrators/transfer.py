@@ -87,7 +87,6 @@ class OcclusionCaster:
     def __init__(self, triangles: np.ndarray, n_vertices: int, rays: int = 64, seed: int = 0):
         from . import path
 
-        self.n_vertices = n_vertices
         side = max(int(round(np.sqrt(rays))), 1)
         self.rays = side * side
         zeros = np.zeros((n_vertices, 3))
