@@ -39,10 +39,9 @@ def main() -> int:
     from mi_face.fitting import FitSettings, Fitter, Observation
     from mi_face.metrics import geometric_error
     from mi_face.model.importers import load_model
-    from mi_face.resources import shared_data_dir
+    from mi_face.resources import envmap_files
 
-    data = shared_data_dir()
-    envmaps = sorted((data / "envmaps").glob("*.hdr")) if data else []
+    envmaps = envmap_files()
     model = load_model(args.model)
     camera = Camera.from_fov(240, 240, 25)
     fitter = Fitter(model, camera)

@@ -21,6 +21,12 @@ def shared_data_dir() -> Path | None:
     return None
 
 
+def envmap_files() -> list[Path]:
+    """The CC0 HDR maps of the shared data (`envmaps/*.hdr`), sorted; [] without the data."""
+    data = shared_data_dir()
+    return sorted((data / "envmaps").glob("*.hdr")) if data else []
+
+
 def cache_dir() -> Path:
     """$MI_FACE_CACHE, else $XDG_CACHE_HOME/mi_face, else ~/.cache/mi_face."""
     env = os.environ.get("MI_FACE_CACHE")

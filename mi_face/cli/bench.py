@@ -48,12 +48,11 @@ def cmd_bench_fit(args) -> int:
     from ..fitting import FitSettings
     from ..fitting.benchmark import run, table
     from ..model.importers import load_model
-    from ..resources import shared_data_dir
+    from ..resources import envmap_files
 
     if args.cases < 1 or args.spp < 1:
         raise ConfigError("--cases and --spp must be at least 1")
-    data = shared_data_dir()
-    envmaps = sorted((data / "envmaps").glob("*.hdr")) if data and not args.sh_only else []
+    envmaps = [] if args.sh_only else envmap_files()
     parts = {} if not args.opt_parts else \
         {"opt_parts": tuple(p.strip() for p in args.opt_parts.split(",") if p)}
     if args.visibility:

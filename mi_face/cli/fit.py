@@ -26,7 +26,9 @@ def register(sub) -> None:
                    help="comma-separated subset of landmarks,opt,refine")
     f.add_argument("--iterations", type=int, default=5, help="Gauss-Newton steps (after 2 "
                    "pose-only steps)")
-    f.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
+    f.add_argument("--optimizer", choices=["gn", "adam"], default="gn",
+                   help="Gauss-Newton, or Adam on the same energy (for comparison; Adam shades "
+                   "without --visibility and --robust)")
     f.add_argument("--opt-parts", default="identity,expression,albedo,pose,light",
                    help="what Opt may change, comma-separated from identity, expression, "
                    "albedo, pose, light (e.g. albedo,pose,light keeps the landmark stage's "

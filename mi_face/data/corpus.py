@@ -40,13 +40,12 @@ def _render_shard(args) -> int:
     root, k, n, model_spec, size, spp, seed, use_envmaps, renderer = args
     from ..camera import Camera
     from ..model.importers import load_model
-    from ..resources import shared_data_dir
+    from ..resources import envmap_files
     from .synthetic import make_case
 
     model = load_model(model_spec)
     camera = Camera.from_fov(size, size, 25)
-    data = shared_data_dir()
-    envmaps = sorted((data / "envmaps").glob("*.hdr")) if data and use_envmaps else []
+    envmaps = envmap_files() if use_envmaps else []
     rng = np.random.default_rng([seed, k])
     lay = model.layout()
     cases = [make_case(model, camera, rng, envmaps, kind=renderer, spp=spp) for _ in range(n)]

@@ -34,6 +34,7 @@ everything else stays exact, only the change of the occlusion itself is not diff
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -69,10 +70,15 @@ class Occlusion:
         return Occlusion(np.concatenate([o.camera_visible for o in items]),
                          np.concatenate([o.correction for o in items]))
 
-    def device_arrays(self) -> tuple[mi.Bool, mi.Float]:
-        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,)."""
+    @cached_property
+    def _device(self) -> tuple[mi.Bool, mi.Float]:
         return (mi.Bool(np.ascontiguousarray(self.camera_visible.ravel())),
                 mi.Float(np.ascontiguousarray(self.correction.ravel(), dtype=np.float32)))
+
+    def device_arrays(self) -> tuple[mi.Bool, mi.Float]:
+        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,);
+        copied to the device once per occlusion, not at each of a step's evaluations."""
+        return self._device
 
 
 class OcclusionCaster:

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from ..fileio import atomic_write_text
-from ..resources import shared_data_dir
+from ..resources import envmap_files, shared_data_dir
 from .common import rounded
 
 FULL = {"sphere": (256, 256), "sh": (128, 512, 4000), "faces": ((0, 15, 30, 45, 60), 240, 256)}
@@ -29,7 +29,7 @@ def run(out_dir, quick: bool = False, progress=print) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data = shared_data_dir()
-    envmaps = sorted((data / "envmaps").glob("*.hdr")) if data else []
+    envmaps = envmap_files()
     res: dict = {"quick": quick}
 
     progress("1/3 sphere under SH light: point, raster, path")
