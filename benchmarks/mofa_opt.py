@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-# The Opt these results were measured with (before Opt's visibility-aware shading and robust
-# weights, docs/fitting.md): pass --current-opt to measure with today's default instead.
-MEASURED_OPT = {"visibility": "off", "robust": False}
+# The Opt these results were measured with (before Opt's visibility-aware shading, robust
+# weights and skin-colour detail, docs/fitting.md): pass --current-opt to measure with
+# today's default instead.
+MEASURED_OPT = {"visibility": "off", "robust": False, "albedo_detail": 0}
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -52,19 +52,15 @@ def main() -> int:
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
 
-    from mi_face.camera import Camera
+    from _opt_study import setup
+
     from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting import FitSettings, Fitter, Observation
+    from mi_face.fitting import FitSettings, Observation
     from mi_face.integrators.render import render_image
     from mi_face.metrics import geometric_error, inner_face_mask
-    from mi_face.model.importers import load_model
-    from mi_face.resources import envmap_files
 
-    envmaps = envmap_files()
-    model = load_model(args.model)
-    camera = Camera.from_fov(240, 240, 25)
-    fitter = Fitter(model, camera)
+    model, camera, fitter, envmaps = setup(args.model)
     rng = np.random.default_rng(0)
     lay = model.layout()
     cases = []
@@ -84,7 +80,8 @@ def main() -> int:
     for name in args.variants:
         change = dict(VARIANTS[name])
         image_kind = change.pop("image", "path")
-        base = FitSettings(stages=("landmarks", "opt"))
+        # Measured before Opt's skin-colour detail (docs/fitting.md): its albedo modes only.
+        base = FitSettings(stages=("landmarks", "opt"), albedo_detail=0)
         weights = dataclasses.replace(base.weights, **change.pop("weights", {}))
         settings = dataclasses.replace(base, weights=weights, **change)
         from_truth = dataclasses.replace(settings, stages=("opt",))

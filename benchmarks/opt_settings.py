@@ -33,24 +33,21 @@ def main() -> int:
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
 
-    from mi_face.camera import Camera
+    from _opt_study import setup
+
     from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text
-    from mi_face.fitting import FitSettings, Fitter, Observation
+    from mi_face.fitting import FitSettings, Observation
     from mi_face.metrics import geometric_error
-    from mi_face.model.importers import load_model
-    from mi_face.resources import envmap_files
 
-    envmaps = envmap_files()
-    model = load_model(args.model)
-    camera = Camera.from_fov(240, 240, 25)
-    fitter = Fitter(model, camera)
+    model, camera, fitter, envmaps = setup(args.model)
     rng = np.random.default_rng(0)
     cases = [make_case(model, camera, rng, envmaps, spp=args.spp) for _ in range(args.cases)]
     mean = model.mean_shape.astype(np.float64)
     rows = []
     for name, change in SETTINGS.items():
-        base = FitSettings(stages=("landmarks", "opt"))
+        # Measured before Opt's skin-colour detail (docs/fitting.md): its albedo modes only.
+        base = FitSettings(stages=("landmarks", "opt"), albedo_detail=0)
         w = dataclasses.replace(base.weights, land=change.get("land", base.weights.land))
         settings = dataclasses.replace(base, weights=w, **{k: v for k, v in change.items()
                                                            if k != "land"})

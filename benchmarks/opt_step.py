@@ -45,7 +45,7 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
            "normal_equations_ms": median_ms(lambda: (J.T @ J, J.T @ F), repeats),
            "energy_ms": median_ms(lambda: gn.energy_of(x, target, lanes), repeats)}
     row["opt_ms"] = opt_ms(model, camera, case, FitSettings(stages=("landmarks", "opt"),
-                                                             samples=samples))
+                                                             samples=samples, albedo_detail=0))
     return row
 
 
@@ -61,8 +61,9 @@ def opt_ms(model, camera, case, settings) -> float:
     return 1e3 * float(np.median(opt[1:]))
 
 
-VISIBILITY = [("off", False), ("camera", False), ("shadows", False), ("shadows", True),
-              ("bounce", True)]
+# (visibility, robust weights, skin-colour detail harmonics); the last is today's default.
+VISIBILITY = [("off", False, 0), ("camera", False, 0), ("shadows", False, 0), ("shadows", True, 0),
+              ("bounce", True, 0), ("shadows", True, 24)]
 
 
 def main() -> int:
@@ -89,13 +90,14 @@ def main() -> int:
             rows.append(step_row(model, camera, case, samples, args.repeats))
             print(f"  {model.name}, {samples} samples: Opt {rows[-1]['opt_ms']:.0f} ms",
                   flush=True)
-        for visibility, robust in VISIBILITY:
+        for visibility, robust, detail in VISIBILITY:
             vis_rows.append({"model": model.name, "visibility": visibility, "robust": robust,
+                             "albedo_detail": detail,
                              "opt_ms": opt_ms(model, camera, case, FitSettings(
                                  stages=("landmarks", "opt"), visibility=visibility,
-                                 robust=robust))})
-            print(f"  {model.name}, visibility {visibility}, robust {robust}: Opt "
-                  f"{vis_rows[-1]['opt_ms']:.0f} ms", flush=True)
+                                 robust=robust, albedo_detail=detail))})
+            print(f"  {model.name}, visibility {visibility}, robust {robust}, albedo detail "
+                  f"{detail}: Opt {vis_rows[-1]['opt_ms']:.0f} ms", flush=True)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.output, json.dumps(rows, indent=1))
     atomic_write_text(args.output.with_name("opt_visibility.json"),
@@ -116,11 +118,13 @@ def main() -> int:
 def visibility_table(rows: list) -> str:
     base = {r["model"]: r["opt_ms"] for r in rows if r["visibility"] == "off"
             and not r["robust"]}
-    lines = ["| model | visibility | robust weights | Opt (2 + 5 steps) | vs off |",
-             "|---|---|---|---|---|"]
+    lines = ["| model | visibility | robust weights | skin-colour detail | Opt (2 + 5 steps) "
+             "| vs off |", "|---|---|---|---|---|---|"]
     for r in rows:
+        detail = r.get("albedo_detail", 0)
         lines.append(f"| {r['model']} | {r['visibility']} | {'on' if r['robust'] else 'off'} "
-                     f"| {r['opt_ms']:.0f} ms | {r['opt_ms'] / base[r['model']]:.2f}x |")
+                     f"| {f'{detail} harmonics' if detail else 'off'} | {r['opt_ms']:.0f} ms "
+                     f"| {r['opt_ms'] / base[r['model']]:.2f}x |")
     return "\n".join(lines)
 
 

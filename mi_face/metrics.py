@@ -42,11 +42,12 @@ def inner_face_mask(model, truth: np.ndarray, radius: float = INNER_RADIUS_MM) -
 
 
 def photometric_error(model, camera: Camera, x: np.ndarray, V: np.ndarray, image: np.ndarray,
-                      mask: np.ndarray) -> float:
-    """Mean RGB L2 distance over `mask` between `image` and the raster of code x on V."""
+                      mask: np.ndarray, albedo: np.ndarray | None = None) -> float:
+    """Mean RGB L2 distance over `mask` between `image` and the raster of code x on V (with
+    `albedo` (N, 3) instead of the code's when given)."""
     from .integrators.render import render_fitted
 
-    img = render_fitted(model, x, V, camera, "raster")
+    img = render_fitted(model, x, V, camera, "raster", albedo)
     return float(np.linalg.norm(img - image, axis=-1)[mask].mean())
 
 

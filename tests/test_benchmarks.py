@@ -17,7 +17,8 @@ def _run(script: str, *args):
                           capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("script", sorted(p.name for p in BENCHMARKS.glob("*.py")))
+@pytest.mark.parametrize("script", sorted(p.name for p in BENCHMARKS.glob("*.py")
+                                           if not p.name.startswith("_")))  # _x.py: shared
 def test_help(script):
     r = _run(script, "--help")
     assert r.returncode == 0, r.stderr

@@ -27,6 +27,10 @@ def register(sub) -> None:
     bf.add_argument("--robust", choices=["on", "off"], help="robust weights on Opt's "
                     "photometric residuals (as for mi-face fit); the JSON's name gains "
                     "_robust-on|off")
+    bf.add_argument("--albedo-detail", type=int, metavar="K", help="Opt's skin-colour detail "
+                    "harmonics (as for mi-face fit); the JSON's name gains _albedo-detail-K")
+    bf.add_argument("--stages", help="comma-separated stages (as for mi-face fit); the JSON's "
+                    "name gains _stages-A+B")
     bf.add_argument("--samples", type=int, default=2000)
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
@@ -37,6 +41,9 @@ def register(sub) -> None:
     bf.add_argument("--background", choices=["noise", "environment"], default="noise",
                     help="behind the face: random noise, gradients or stripes, or the HDR map "
                     "itself as the camera sees it (a real scene; needs the HDR maps)")
+    bf.add_argument("--appearance", choices=["model", "detailed"], default="model",
+                    help="the faces' albedo: the model's albedo space, or that with detail "
+                    "outside it (blotches, freckles, stubble, brow and iris colour, pores)")
     bf.add_argument("--detector", help="also fit each case from this face detector's landmarks "
                     "(dlib; pip install mi_face[detect])")
     bf.add_argument("-o", "--output", help="folder for fit_<model>.json")
@@ -59,6 +66,10 @@ def cmd_bench_fit(args) -> int:
         parts["visibility"] = args.visibility
     if args.robust:
         parts["robust"] = args.robust == "on"
+    if args.albedo_detail is not None:
+        parts["albedo_detail"] = args.albedo_detail
+    if args.stages:
+        parts["stages"] = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     settings = FitSettings(opt_iterations=args.iterations, optimizer=args.optimizer,
                            samples=None if args.samples <= 0 else args.samples, **parts)
     progress = progress_printer(args.json)
@@ -74,16 +85,19 @@ def cmd_bench_fit(args) -> int:
         tag = ("" if args.renderer == "path" else f"_{args.renderer}") + \
             (f"_{args.detector}" if args.detector else "") + \
             ("_envbg" if args.background == "environment" else "") + \
+            ("_detail" if args.appearance == "detailed" else "") + \
             (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "") + \
             (f"_vis-{args.visibility}" if args.visibility else "") + \
-            (f"_robust-{args.robust}" if args.robust else "")
+            (f"_robust-{args.robust}" if args.robust else "") + \
+            (f"_albedo-detail-{args.albedo_detail}" if args.albedo_detail is not None else "") + \
+            (f"_stages-{'+'.join(settings.stages)}" if args.stages else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "
                  f"{args.renderer}" + (f" {args.spp} spp" if args.renderer == "path" else ""))
         res = run(model, args.cases, args.size, args.spp, envmaps, args.seed, settings,
                   progress, out, renderer=args.renderer, detector=det,
-                  background=args.background)
+                  background=args.background, appearance=args.appearance)
         results.append(res)
         if not args.json:
             print(table(res))

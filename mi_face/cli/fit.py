@@ -22,8 +22,9 @@ def register(sub) -> None:
                    "(0 = the largest; default: every face of one image, each on its own)")
     f.add_argument("--detector", default="dlib", help="the face detector (dlib)")
     f.add_argument("--model", default="builtin", help="builtin, ict, or an mi_face .npz")
-    f.add_argument("--stages", default="landmarks,opt,refine",
-                   help="comma-separated subset of landmarks,opt,refine")
+    f.add_argument("--stages", default="landmarks,opt",
+                   help="comma-separated subset of landmarks,opt,refine (refine: per-vertex "
+                   "detail from shading, not a default: docs/fitting.md)")
     f.add_argument("--iterations", type=int, default=5, help="Gauss-Newton steps (after 2 "
                    "pose-only steps)")
     f.add_argument("--optimizer", choices=["gn", "adam"], default="gn",
@@ -42,6 +43,10 @@ def register(sub) -> None:
                    "photometric residuals, so that what the model cannot explain (eyes, hair, "
                    "highlights, the background at the silhouette) does not pull the shape "
                    "(default on)")
+    f.add_argument("--albedo-detail", type=int, metavar="K", help="smooth skin-colour detail "
+                   "Opt may add to the albedo (K manifold harmonics as melanin and blood "
+                   "changes), so that blotches and redness do not pull the shape; default 24, "
+                   "0: the albedo modes only (docs/fitting.md)")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
@@ -85,6 +90,8 @@ def cmd_fit(args) -> int:
                            sigma_px=args.landmark_noise,
                            **({"visibility": args.visibility} if args.visibility else {}),
                            **({"robust": args.robust == "on"} if args.robust else {}),
+                           **({"albedo_detail": args.albedo_detail}
+                              if args.albedo_detail is not None else {}),
                            opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first

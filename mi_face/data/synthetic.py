@@ -8,6 +8,8 @@ Pose: yaw in [-45, 45], pitch and roll in [-15, 15] degrees. Lighting: one of th
 stripes, so that no silhouette is given away by a constant colour; or (`background=
 "environment"`) the light's own environment map as the camera sees it, a real scene behind
 the face, path traced with the face so that its silhouette blends into it as in a photo.
+Appearance: the albedo of the code's beta (`"model"`), or that times random detail outside the
+model's albedo space (`"detailed"`, `skin_detail.detailed_albedo`): what a photo shows.
 """
 
 from __future__ import annotations
@@ -30,6 +32,10 @@ class Case:
     confidence: np.ndarray  # (68,) 1 for visible, defined landmarks, else 0
     mask: np.ndarray  # (H, W) face pixels
     light: str
+
+
+BACKGROUNDS = ("noise", "environment")
+APPEARANCES = ("model", "detailed")
 
 
 def background(rng: np.random.Generator, H: int, W: int) -> np.ndarray:
@@ -66,11 +72,20 @@ def random_sh(rng: np.random.Generator) -> np.ndarray:
 def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
               kind: str = "path", spp: int = 256, id_scale: float = 0.8,
               expression_scale: float = 0.5, landmark_noise_px: float = 2.0,
-              background_kind: str = "noise") -> Case:
+              background_kind: str = "noise", appearance: str = "model",
+              detail_kinds=None) -> Case:
+    """`detail_kinds`: which kinds of `skin_detail.DETAIL_KINDS` a "detailed" appearance
+    applies (default all)."""
+    from ..errors import ConfigError
     from ..integrators import path
     from ..integrators.render import code_under, render_image
     from .images import read_image
 
+    if appearance not in APPEARANCES:
+        raise ConfigError(f"unknown appearance {appearance!r}; choose model or detailed")
+    if background_kind not in BACKGROUNDS:
+        raise ConfigError(f"unknown background {background_kind!r}; choose noise or "
+                          "environment")
     lay = model.layout()
     c = lay.default()
     c.alpha, c.delta, c.beta = model.sample(rng, id_scale, expression_scale)
@@ -88,30 +103,35 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
         env = path.Environment.from_gamma(random_sh(rng))
         light = "random SH"
     c = code_under(c, env)  # the SH of the light: what a perfect fit can reach
+    V = model.shape(c.alpha, c.delta)
+    shown = model  # the model whose albedo the image shows
+    if appearance == "detailed":
+        from .skin_detail import DETAIL_KINDS, detailed_albedo
+
+        true = model.albedo(c.beta)
+        kinds = DETAIL_KINDS if detail_kinds is None else detail_kinds
+        shown = model.with_albedo(model.albedo_mean + detailed_albedo(model, V, true, rng, kinds)
+                                  - true,
+                                  model.albedo_basis, model.albedo_sigma,
+                                  f"{model.albedo_source} with detail")
     # Point and raster images shade with the code's gamma, already the light's SH: passing
     # the light again would project it onto SH a second time.
     seed = int(rng.integers(1 << 30))
     if background_kind == "environment":
         mask = render_image(model, c, camera, "raster").sum(-1) > 0  # the face's pixels
         if kind == "path":  # the map behind the face, in the same path-traced image
-            image = path.render(path.face_scene(model, c, camera, env, spp=spp, integrator={
+            image = path.render(path.face_scene(shown, c, camera, env, spp=spp, integrator={
                 "type": "path", "max_depth": 8, "hide_emitters": False}), seed=seed)
         else:
-            face = render_image(model, c, camera, kind)
+            face = render_image(shown, c, camera, kind)
             image = np.where(mask[..., None], face, path.environment_image(camera, env))
         image = image.astype(np.float32)
-    elif background_kind == "noise":
-        face = render_image(model, c, camera, kind, env if kind == "path" else None, spp=spp,
+    else:  # noise
+        face = render_image(shown, c, camera, kind, env if kind == "path" else None, spp=spp,
                             seed=seed)
         mask = face.sum(-1) > 0
         bg = background(rng, camera.height, camera.width)
         image = np.where(mask[..., None], face, bg).astype(np.float32)
-    else:
-        from ..errors import ConfigError
-
-        raise ConfigError(f"unknown background {background_kind!r}; choose noise or "
-                          "environment")
-    V = model.shape(c.alpha, c.delta)
     defined = model.landmarks >= 0
     pts = np.zeros((68, 2))
     pts[defined] = camera.project_posed(V[model.landmarks[defined]], c.rotation,

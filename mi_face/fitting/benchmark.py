@@ -32,13 +32,15 @@ DETECTED_NOISE_PX = 4.0  # the landmark noise the landmark stage assumes for a d
 
 def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), seed: int = 0,
         settings: FitSettings | None = None, progress=print, out: Path | None = None,
-        renderer: str = "path", detector=None, background: str = "noise") -> dict:
+        renderer: str = "path", detector=None, background: str = "noise",
+        appearance: str = "model") -> dict:
     """`renderer` "raster" renders the cases with mi_face's own image formation (the raster
     reference under the SH of the light) instead of path tracing: what Opt reaches without the
     model error of the SH-Lambertian simplification. With a `detector` each case is also
     fitted from the detector's 68 points (the face nearest the true landmarks; the landmark
     stage assuming DETECTED_NOISE_PX of noise), next to the detector's own landmark error.
-    `background` "environment" puts the light's own map behind the face (`make_case`)."""
+    `background` "environment" puts the light's own map behind the face, `appearance`
+    "detailed" gives the faces albedo detail outside the model's albedo space (`make_case`)."""
     settings = settings or FitSettings()
     camera = Camera.from_fov(size, size, 25)
     rng = np.random.default_rng(seed)
@@ -47,7 +49,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
     for i in range(n_cases):
         t0 = time.perf_counter()
         case = make_case(model, camera, rng, envmaps, kind=renderer, spp=spp,
-                         background_kind=background)
+                         background_kind=background, appearance=appearance)
         render_s = time.perf_counter() - t0
         mean = model.mean_shape.astype(np.float64)
         inner = inner_face_mask(model, case.vertices)
@@ -75,13 +77,13 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                              "baseline": base})
                 continue
             scores = {}
-            for name, (X, Vs) in r.snapshots.items():
+            for name, (X, Vs, albedos) in r.snapshots.items():
                 x, V = X[0], Vs[0]
                 scores[name] = {
                     "geometric_mm": geometric_error(model, V, case.vertices),
                     "inner_mm": geometric_error(model, V, case.vertices, inner),
                     "photometric": photometric_error(model, camera, x, V, case.image,
-                                                     case.mask),
+                                                     case.mask, albedos[0]),
                     "landmark_px": landmark_error(model, camera, x, V, case.landmarks,
                                                   case.confidence),
                     "seconds": sum(e["seconds"] for e in r.log if e["stage"] == name)}
@@ -100,11 +102,12 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
               "size": size, "renderer": renderer, "spp": spp,
               "lights": sorted({r["light"] for r in rows}),
               "detector": None if detector is None else detector.name,
-              "background": background,
+              "background": background, "appearance": appearance,
               "settings": {"stages": list(settings.stages), "optimizer": settings.optimizer,
                            "opt_iterations": settings.opt_iterations,
                            "opt_parts": list(settings.opt_parts),
                            "visibility": settings.visibility, "robust": settings.robust,
+                           "albedo_detail": settings.albedo_detail,
                            "samples": settings.samples},
               "summary": summary, "rows": rows}
     if out is not None:
@@ -168,6 +171,8 @@ def table(result: dict) -> str:
         else "rendered by the raster reference"
     if result.get("background") == "environment":
         how += ", the environment map behind the face"
+    if result.get("appearance") == "detailed":
+        how += ", albedo detail outside the model's space"
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
              f"{result['size']}x{result['size']} px {how}", "",
              "| landmarks | stage | geometric (mm) | removed vs mean face | worse than the stage "

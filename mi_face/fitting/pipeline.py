@@ -30,12 +30,16 @@ from .problem import OPT_WEIGHTS, STAGES, Observation, opt_parts
 from .refine import RefineSettings, refine
 
 STAGE_NAMES = ("landmarks", "opt", "refine")
+# Refine is not a default stage: on every path-traced benchmark it changes the shape by a few
+# hundredths of a millimetre, and where the skin has colour detail it carves that detail into
+# the surface, worse than Opt's shape on 40-70 % of the cases (docs/fitting.md).
+DEFAULT_STAGES = ("landmarks", "opt")
 VISIBILITY = ("off", "camera", "shadows", "bounce")
 
 
 @dataclass(frozen=True)
 class FitSettings:
-    stages: tuple = STAGE_NAMES
+    stages: tuple = DEFAULT_STAGES
     pose_iterations: int = 2
     opt_iterations: int = 5
     optimizer: str = "gn"  # "gn" (Gauss-Newton / LM) or "adam"
@@ -51,6 +55,10 @@ class FitSettings:
     visibility: str = "shadows"
     # Cauchy weights on Opt's photometric residuals, scale estimated per image (fitting/robust.py)
     robust: bool = True
+    # Smooth skin-colour detail Opt may add to the albedo: K manifold harmonics of the face
+    # area as melanin and blood changes (model.albedo.detail_basis); 0 = the albedo modes only.
+    # 24: the best balance measured between faces with skin detail and without (docs/fitting.md)
+    albedo_detail: int = 24
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -68,6 +76,8 @@ class FitSettings:
         if self.visibility not in VISIBILITY:
             raise ConfigError(f"visibility must be one of {', '.join(VISIBILITY)}, got "
                               f"{self.visibility!r}")
+        if not 0 <= self.albedo_detail <= 200:
+            raise ConfigError(f"the albedo detail modes must be 0..200, got {self.albedo_detail}")
         if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
                               f"{self.sigma_px}")
@@ -79,7 +89,10 @@ class FitResult:
     vertices: list  # per image (N, 3) model-frame vertices (refined when Refine ran)
     log: list = field(default_factory=list)  # per stage: name, energy, seconds, ...
     landmark_vertices: list = field(default_factory=list)  # per image (68,) or None
-    snapshots: dict = field(default_factory=dict)  # stage -> (x (B, size), vertices list)
+    # stage -> (x (B, size), vertices list, albedo list)
+    snapshots: dict = field(default_factory=dict)
+    # per image (N, 3): the fitted albedo, the code's modes plus Opt's skin-colour detail
+    albedo: list = field(default_factory=list)
 
 
 def _check_plausible(model, camera: Camera, x: np.ndarray, after: str, progress) -> None:
@@ -122,17 +135,35 @@ class Fitter:
     def __init__(self, model, camera: Camera):
         self.model, self.camera = model, camera
         self._solvers: dict = {}
+        self._opt_models: dict = {}
+
+    def opt_model(self, albedo_detail: int):
+        """The model Opt fits: this one, its albedo basis extended by `albedo_detail`
+        harmonics of skin-colour detail (`model.albedo.detail_basis`) when not 0."""
+        if not albedo_detail:
+            return self.model
+        if albedo_detail not in self._opt_models:
+            from ..model.albedo import detail_basis
+
+            m = self.model
+            basis, sigma = detail_basis(m, albedo_detail)
+            self._opt_models[albedo_detail] = m.with_albedo(
+                m.albedo_mean, np.concatenate([m.albedo_basis, basis.astype(
+                    m.albedo_basis.dtype)]), np.concatenate([m.albedo_sigma, sigma]),
+                f"{m.albedo_source} + {albedo_detail} detail harmonics")
+        return self._opt_models[albedo_detail]
 
     def solver(self, weights: LossWeights, samples: int | None, visibility: str = "off",
-               robust: bool = False):
+               robust: bool = False, albedo_detail: int = 0):
         """The Gauss-Newton solver for these settings, reseeded: the same samples for the
         same input, every call."""
         from .gauss_newton import GaussNewton
 
-        key = (weights, samples, visibility, robust)
+        key = (weights, samples, visibility, robust, albedo_detail)
         if key not in self._solvers:
-            self._solvers[key] = GaussNewton(self.model, self.camera, weights, samples,
-                                             visibility=visibility, robust=robust)
+            self._solvers[key] = GaussNewton(self.opt_model(albedo_detail), self.camera,
+                                             weights, samples, visibility=visibility,
+                                             robust=robust)
         gn = self._solvers[key]
         gn.sampler.reseed(0)
         return gn
@@ -178,7 +209,7 @@ class Fitter:
                 X[:, s] = X[:, s].mean(0)
             log.append({"stage": "landmarks", "seconds": time.perf_counter() - t0,
                         "landmark_rms_px": rms, "landmarks_left_out": dropped})
-            snapshots["landmarks"] = (X.copy(), _shapes(model, X))
+            snapshots["landmarks"] = (X.copy(), _shapes(model, X), _albedos(model, X))
             progress(f"  landmarks: reprojection RMS {', '.join(f'{r:.2f}' for r in rms)} px "
                      f"({log[-1]['seconds']:.2f} s)")
         else:
@@ -195,13 +226,16 @@ class Fitter:
             t0 = time.perf_counter()
             if settings.optimizer == "gn":
                 gn = self.solver(settings.weights, settings.samples, settings.visibility,
-                                 settings.robust)
+                                 settings.robust, settings.albedo_detail)
                 obs = obs_used if B > 1 else obs_used[0]
-                r1 = gn.run(X if B > 1 else X[0], obs, settings.pose_iterations, "pose",
-                            progress=progress)
+                X_opt = _with_albedo_size(lay, gn.model.layout(), X)
+                r1 = gn.run(X_opt if B > 1 else X_opt[0], obs, settings.pose_iterations,
+                            "pose", progress=progress)
                 r2 = gn.run(r1.x, obs, settings.opt_iterations, settings.opt_parts,
                             progress=progress)
-                X = np.atleast_2d(r2.x)
+                # The code keeps the model's albedo modes; the fit's albedo keeps the detail.
+                albedo = _albedos(gn.model, np.atleast_2d(r2.x))
+                X = _with_albedo_size(gn.model.layout(), lay, np.atleast_2d(r2.x))
                 energies = r1.energies + r2.energies[1:]
             else:
                 energies = []
@@ -211,25 +245,29 @@ class Fitter:
                              samples=settings.samples, progress=progress)
                     X[b] = r.x
                     energies.append(r.energies)
+                albedo = _albedos(model, X)
             log.append({"stage": "opt", "optimizer": settings.optimizer, "energies": energies,
                         "seconds": time.perf_counter() - t0})
             for b in range(B):
                 _check_plausible(model, camera, X[b], "opt", progress)
-            snapshots["opt"] = (X.copy(), _shapes(model, X))
+            snapshots["opt"] = (X.copy(), _shapes(model, X), albedo)
             progress(f"  opt ({settings.optimizer}): {log[-1]['seconds']:.2f} s")
         vertices = _shapes(model, X)
+        if "opt" not in settings.stages:
+            albedo = _albedos(model, X)
         if "refine" in settings.stages:
             t0 = time.perf_counter()
             refined = []
             for b, obs in enumerate(obs_used):
-                rr = refine(model, camera, X[b], obs.image, settings.refine, progress=progress)
+                rr = refine(model, camera, X[b], obs.image, settings.refine, progress=progress,
+                            albedo=albedo[b])
                 refined.append(rr.vertices)
             vertices = refined
-            snapshots["refine"] = (X.copy(), refined)
+            snapshots["refine"] = (X.copy(), refined, albedo)
             log.append({"stage": "refine", "seconds": time.perf_counter() - t0})
             progress(f"  refine: {log[-1]['seconds']:.2f} s")
         log.append({"stage": "total", "seconds": time.perf_counter() - t_all})
-        return FitResult(x=X, vertices=vertices, log=log,
+        return FitResult(x=X, vertices=vertices, log=log, albedo=albedo,
                          landmark_vertices=[o.landmark_vertices for o in obs_used],
                          snapshots=snapshots)
 
@@ -238,6 +276,23 @@ def fit(model, camera: Camera, observations: list[Observation],
         settings: FitSettings = FitSettings(), init=None, progress=print) -> FitResult:
     """`Fitter(model, camera).fit(...)` once (see the module docstring)."""
     return Fitter(model, camera).fit(observations, settings, init, progress)
+
+
+def _with_albedo_size(src, dst, X: np.ndarray) -> np.ndarray:
+    """Codes X (B, src.size) in layout dst: albedo coefficients cut or padded with zeros."""
+    out = []
+    for x in X:
+        c = src.split(x)
+        beta = np.zeros(dst.n_alb)
+        n = min(dst.n_alb, src.n_alb)
+        beta[:n] = c.beta[:n]
+        out.append(dst.join(dataclasses.replace(c, beta=beta)))
+    return np.stack(out)
+
+
+def _albedos(model, X) -> list:
+    lay = model.layout()
+    return [model.albedo(lay.split(x).beta) for x in X]
 
 
 def _shapes(model, X) -> list:
@@ -262,13 +317,13 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
     for b, (obs, name) in enumerate(zip(observations, names, strict=True)):
         c = lay.split(result.x[b])
         V = result.vertices[b]
-        albedo = model.albedo(c.beta)
+        albedo = result.albedo[b] if result.albedo else model.albedo(c.beta)
         lay.save(c, out / f"{name}.code.json")
         model.export_mesh(out / f"{name}.ply", V, albedo)
         model.export_mesh(out / f"{name}.obj", V, albedo)
         files += [f"{name}.code.json", f"{name}.ply", f"{name}.obj"]
         for kind in ("point", "raster"):
-            img = render_fitted(model, result.x[b], V, camera, kind)
+            img = render_fitted(model, result.x[b], V, camera, kind, albedo)
             write_exr(out / f"{name}_{kind}.exr", img)
             write_png(out / f"{name}_{kind}.png", img)
             files += [f"{name}_{kind}.exr", f"{name}_{kind}.png"]
@@ -277,10 +332,13 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                                                                img, V))
                 files.append(f"{name}_overlay.png")
         if model.uv is not None and model.uv_triangles is not None:
-            files += _write_textures(out, name, model, result.x[b], V, camera, obs.image)
+            files += _write_textures(out, name, model, result.x[b], V, camera, obs.image,
+                                     albedo)
     summary = {"images": names, "model": model.name, "vertices": model.n_vertices,
                "camera": dataclasses.asdict(camera), "stages": list(settings.stages),
                "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
+               "visibility": settings.visibility, "robust": settings.robust,
+               "albedo_detail": settings.albedo_detail,
                "log": result.log, "files": files}
     atomic_write_text(out / summary_name, json.dumps(summary, indent=1, default=_jsonable))
     return summary
@@ -316,13 +374,14 @@ def _overlay(model, camera: Camera, result: FitResult, b: int, obs: Observation,
     return srgb_to_linear(np.asarray(im) / 255.0).astype(np.float32)
 
 
-def _write_textures(out: Path, name: str, model, x, V, camera: Camera, image) -> list[str]:
+def _write_textures(out: Path, name: str, model, x, V, camera: Camera, image,
+                    albedo) -> list[str]:
     """The photo's colours and the fitted albedo in the model's UV layout, and an OBJ that
     maps the photo texture (`integrators.texture`)."""
     from ..data.images import write_png
     from ..integrators.texture import photo_texture, write_textured_obj
 
-    tex = photo_texture(model, x, V, camera, image, TEXTURE_PX)
+    tex = photo_texture(model, x, V, camera, image, TEXTURE_PX, albedo)
     write_png(out / f"{name}_texture.png", tex.photo)
     write_png(out / f"{name}_albedo_texture.png", tex.albedo)
     write_textured_obj(out / f"{name}_textured.obj", model, V, f"{name}_texture.png")

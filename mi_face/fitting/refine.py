@@ -48,15 +48,17 @@ class RefineResult:
 
 
 def refine(model, camera: Camera, x: np.ndarray, image: np.ndarray,
-           settings: RefineSettings = RefineSettings(), progress=None) -> RefineResult:
-    """Displacements on top of the code x (see the module docstring)."""
+           settings: RefineSettings = RefineSettings(), progress=None,
+           albedo: np.ndarray | None = None) -> RefineResult:
+    """Displacements on top of the code x (see the module docstring), shading with `albedo`
+    (N, 3; default the code's: a fit passes its own, with Opt's skin-colour detail)."""
     t0 = time.perf_counter()
     integ = PointIntegrator(model)
     dm, lay = integ.dm, model.layout()
     N = model.n_vertices
     c = lay.split(np.asarray(x, dtype=np.float64))
     VC = model.shape(c.alpha, c.delta).astype(np.float32)
-    R = model.albedo(c.beta).astype(np.float32)
+    R = (model.albedo(c.beta) if albedo is None else albedo).astype(np.float32)
     face = model.face_mask
     E = mesh_edges(model.triangles)
     E = E[face[E[:, 0]] & face[E[:, 1]]]

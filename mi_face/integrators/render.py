@@ -86,13 +86,15 @@ def render_image(model, code, camera: Camera, integrator: str = "path", environm
 
 
 def render_fitted(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
-                  integrator: str = "raster") -> np.ndarray:
-    """(H, W, 3) image of a fitted face: the code x's albedo, pose and light on `vertices`
-    (N, 3), e.g. Refine's displaced vertices, which no code of the model reaches."""
+                  integrator: str = "raster", albedo: np.ndarray | None = None) -> np.ndarray:
+    """(H, W, 3) image of a fitted face: the code x's pose and light on `vertices` (N, 3),
+    e.g. Refine's displaced vertices, which no code of the model reaches, with `albedo`
+    (N, 3; default the code's, e.g. a fit's with Opt's skin-colour detail)."""
     from ..model.face_model import FaceModel
 
     c = model.layout().split(x)
-    rigid = FaceModel.rigid(model.name, vertices, model.triangles, model.albedo(c.beta))
+    rho = model.albedo(c.beta) if albedo is None else albedo
+    rigid = FaceModel.rigid(model.name, vertices, model.triangles, rho)
     rc = rigid.layout().default()
     rc.rotation, rc.translation, rc.gamma = c.rotation, c.translation, c.gamma
     return render_image(rigid, rc, camera, integrator)

@@ -55,8 +55,10 @@ def uv_texels(uv: np.ndarray, uv_triangles: np.ndarray, size: int):
 
 
 def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
-                  image: np.ndarray, size: int = 512) -> PhotoTexture:
-    """See the module docstring; `model` must have texture coordinates."""
+                  image: np.ndarray, size: int = 512,
+                  albedo: np.ndarray | None = None) -> PhotoTexture:
+    """See the module docstring; `model` must have texture coordinates; `albedo` (N, 3)
+    replaces the code's (a fit's, with Opt's skin-colour detail)."""
     from ..errors import ConfigError
     from .raster import RasterIntegrator
 
@@ -79,8 +81,9 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     photo[rows[seen], cols[seen]] = _bilinear(image, uvp[seen])
     seen_map = np.zeros((size, size), bool)
     seen_map[rows[seen], cols[seen]] = True
+    rho = model.albedo(c.beta) if albedo is None else albedo
     albedo = np.zeros((size, size, 3), np.float32)
-    albedo[rows, cols] = np.einsum("mk,mkd->md", bary, model.albedo(c.beta)[corners])
+    albedo[rows, cols] = np.einsum("mk,mkd->md", bary, rho[corners])
     covered = np.zeros((size, size), bool)
     covered[rows, cols] = True
     return PhotoTexture(photo, seen_map, albedo, covered)

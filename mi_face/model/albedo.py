@@ -109,6 +109,11 @@ def skin_rgb(melanin, blood, saturation=0.75) -> np.ndarray:
     return np.clip(spectrum_to_linear_srgb(skin_reflectance(melanin, blood, saturation)), 0, 1)
 
 
+# Log-attenuation directions of the chromophores in linear sRGB (per unit of change, normalised
+# to max 1): melanin absorbs more towards blue, haemoglobin most in green.
+MELANIN_DIRECTION = np.array([0.55, 0.8, 1.0])
+HAEMOGLOBIN_DIRECTION = np.array([0.15, 1.0, 0.7])
+
 # Linear-RGB colours of the non-skin eye regions (sclera slightly off-white, iris mid brown).
 SCLERA_RGB = np.array([0.62, 0.58, 0.55])
 IRIS_RGB = np.array([0.08, 0.045, 0.025])
@@ -126,7 +131,7 @@ class FaceRegions:
     iris: np.ndarray
 
 
-def _polygon_weight(P2: np.ndarray, poly: np.ndarray, soft_mm: float) -> np.ndarray:
+def polygon_weight(P2: np.ndarray, poly: np.ndarray, soft_mm: float) -> np.ndarray:
     """1 inside the 2D polygon, falling smoothly to 0 over `soft_mm` outside it."""
     from matplotlib.path import Path as MplPath
 
@@ -156,9 +161,9 @@ def face_regions(V: np.ndarray, normals: np.ndarray, landmarks: np.ndarray) -> F
     iod = np.linalg.norm(L[36:42].mean(0) - L[42:48].mean(0))  # inter-ocular distance
     s = iod / 60.0  # regions scale with the face (60 mm: a typical inter-ocular distance)
 
-    lips = _polygon_weight(P2, L[48:60, :2], 2.0 * s)
-    eyes = np.maximum(_polygon_weight(P2, L[36:42, :2], 0.8 * s),
-                      _polygon_weight(P2, L[42:48, :2], 0.8 * s))
+    lips = polygon_weight(P2, L[48:60, :2], 2.0 * s)
+    eyes = np.maximum(polygon_weight(P2, L[36:42, :2], 0.8 * s),
+                      polygon_weight(P2, L[42:48, :2], 0.8 * s))
     iris = np.zeros(len(V))
     for eye in (L[36:42], L[42:48]):
         c = eye[:, :2].mean(0)
@@ -177,7 +182,7 @@ def face_regions(V: np.ndarray, normals: np.ndarray, landmarks: np.ndarray) -> F
     brows = np.zeros(len(V))
     for brow in (L[17:22], L[22:27]):
         band = np.concatenate([brow[:, :2] + [0, 2.5 * s], brow[::-1, :2] - [0, 2.5 * s]])
-        brows = np.maximum(brows, _polygon_weight(P2, band, 1.5 * s))
+        brows = np.maximum(brows, polygon_weight(P2, band, 1.5 * s))
     # Weights below 1 % are dropped: invisible in colour, and they keep the regions compact.
     return FaceRegions(*(np.where(w * front > 1e-2, w * front, 0.0)
                          for w in (lips, cheeks, under_eye, brows, eyes, iris)))
@@ -285,3 +290,78 @@ def build_albedo_model(V: np.ndarray, normals: np.ndarray, landmarks: np.ndarray
     mean, basis = mean.reshape(N, 3), basis.reshape(-1, N, 3)
     skin = (regions.eyes < 0.05) & (regions.brows < 0.2) & (regions.lips < 0.2)
     return mean, basis, sigma, skin
+
+
+# Skin colour that a face's few albedo modes leave unexplained (blotches, redness, freckles:
+# an assumption of the order of the detail in `data/skin_detail.py`, not a fitted value):
+# RMS in log-reflectance over the face area, per chromophore.
+DETAIL_LOG_RMS = 0.1
+
+
+def manifold_harmonics(model, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(vertex ids (F,), fields (F, n)): the n smoothest non-constant eigenfunctions of the
+    Laplace-Beltrami operator (cotangent Laplacian, lumped areas; Vallet and Levy 2008) on the
+    largest connected piece of the model's face area, mean shape, unit RMS each. Cached
+    (`model.cache`): about a second on ICT-FaceKit."""
+    from .cache import cached_arrays
+
+    key = b"".join(np.ascontiguousarray(a).tobytes() for a in (
+        model.mean_shape, model.triangles, model.face_mask, np.array([n])))
+    out = cached_arrays("harmonics", key, lambda: _manifold_harmonics(model, n))
+    return out["vertices"], out["fields"]
+
+
+def _manifold_harmonics(model, K: int) -> dict:
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as sla
+    from scipy.sparse.csgraph import connected_components
+
+    from ..geometry import adjacency, cotangent_laplacian
+
+    N = model.n_vertices
+    # The face area's largest connected piece of mesh (islands such as eyes stay unchanged:
+    # each would add a constant mode of its own).
+    inside = np.zeros(N, bool)
+    inside[model.face_vertices] = True
+    tri = model.triangles[inside[model.triangles].all(axis=1)]
+    _, label = connected_components(adjacency(tri, N), directed=False)
+    used = np.unique(tri)
+    face = used[label[used] == np.bincount(label[used]).argmax()]
+    tri = tri[np.isin(tri, face).all(axis=1)]
+    index = np.full(N, -1)
+    index[face] = np.arange(len(face))
+    # Manifold harmonics: L phi = lambda M phi with the cotangent Laplacian and lumped vertex
+    # areas of the mean face, so that the modes are smooth in millimetres on any mesh.
+    Vf, Ff = model.mean_shape[face].astype(np.float64), index[tri]
+    L = cotangent_laplacian(Vf, Ff)
+    area = 0.5 * np.linalg.norm(np.cross(Vf[Ff[:, 1]] - Vf[Ff[:, 0]], Vf[Ff[:, 2]] - Vf[Ff[:, 0]]),
+                                axis=1)
+    M = sp.diags(np.bincount(Ff.ravel(), np.repeat(area / 3, 3), len(face)))
+    # A fixed start vector and sign make the modes the same on every machine and run.
+    v0 = np.random.default_rng(0).uniform(0.5, 1.5, len(face))
+    _, phi = sla.eigsh(L.tocsc(), k=K + 1, M=M.tocsc(), sigma=-1e-3, which="LM", v0=v0)
+    phi = phi[:, 1:]  # the constant (a global colour change) is the albedo modes' job
+    phi *= np.sign(phi[np.abs(phi).argmax(axis=0), np.arange(K)])
+    phi /= np.sqrt((phi**2).mean(0))  # unit RMS over the face area
+    return {"vertices": face, "fields": phi}
+
+
+def detail_basis(model, n_harmonics: int, log_rms: float = DETAIL_LOG_RMS):
+    """(sigma-scaled basis (2K, N, 3), sigma (2K,)) of smooth skin-colour detail on the face
+    area: the K `manifold_harmonics` as changes of melanin and of blood (their log-reflectance
+    directions, `MELANIN_DIRECTION`, `HAEMOGLOBIN_DIRECTION`), each relative to the mean albedo.
+
+    Appended to a model's albedo basis for Opt (`FitSettings.albedo_detail`), it lets the fit
+    explain smooth colour variation the albedo modes cannot (blotches, redness), which would
+    otherwise be explained by the shape (docs/fitting.md). The chromophores' directions rather
+    than free RGB: the colour changes skin shows. Melanin's is close to a change of brightness,
+    so these modes compete with shading; their prior, `log_rms` spread evenly over the modes,
+    sets the balance."""
+    N, K = model.n_vertices, int(n_harmonics)
+    face, phi = manifold_harmonics(model, K)
+    sigma = np.full(2 * K, log_rms / np.sqrt(K))
+    basis = np.zeros((2 * K, N, 3))
+    for j, direction in enumerate((MELANIN_DIRECTION, HAEMOGLOBIN_DIRECTION)):
+        basis[j * K:(j + 1) * K, face] = (sigma[0] * phi.T[..., None] * direction
+                                          * model.albedo_mean[face][None])
+    return basis, sigma

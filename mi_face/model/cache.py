@@ -1,4 +1,5 @@
-"""Models derived from a source are built once and cached as mi_face `.npz` files.
+"""Models derived from a source are built once and cached as mi_face `.npz` files (and arrays
+derived from a model, such as its manifold harmonics, as plain `.npz` files).
 
 Building a model can take seconds (the built-in model's construction; for imported models the
 free albedo model, 7-8 s on ICT-FaceKit); a cached copy loads in a fraction of that. The key
@@ -12,6 +13,8 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 from ..resources import cache_dir
 from .face_model import FaceModel
@@ -49,3 +52,25 @@ def cached_model(kind: str, inputs: list[str], build: Callable[[], FaceModel]) -
     except OSError:  # a read-only cache: the model is still good, only not kept
         pass
     return model
+
+
+def cached_arrays(kind: str, key: bytes, build: Callable[[], dict]) -> dict:
+    """The arrays `build()` returns ({name: array}), from the cache when an earlier call with
+    the same `key` (bytes that identify the inputs) made them."""
+    h = hashlib.sha1(_source_hash())
+    h.update(kind.encode() + b"\0" + key)
+    path = cache_dir() / f"{kind}_{h.hexdigest()[:16]}.npz"
+    if path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, never trusted
+            path.unlink(missing_ok=True)
+    arrays = build()
+    tmp = path.with_suffix(".tmp.npz")
+    try:
+        np.savez(tmp, **arrays)
+        tmp.replace(path)
+    except OSError:  # a read-only cache: the arrays are still good, only not kept
+        tmp.unlink(missing_ok=True)
+    return arrays

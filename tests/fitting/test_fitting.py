@@ -325,3 +325,31 @@ def test_opt_parts_choose_what_opt_changes(small, case):
         FitSettings(opt_parts=("nose",))
     with pytest.raises(ConfigError, match="at least one part"):
         FitSettings(opt_parts=())
+
+
+def test_albedo_detail_explains_colour_the_albedo_modes_cannot(small):
+    """With skin-colour detail harmonics Opt fits an image with blotchy skin closer in colour
+    (the harmonics take up what the albedo modes cannot), the code keeps the model's layout
+    while the fit's albedo keeps the detail, and a bad count is refused."""
+    from mi_face.fitting import Fitter
+
+    case = make_case(small, CAM, np.random.default_rng(5), kind="raster", appearance="detailed",
+                     detail_kinds=("blotches", "redness"))
+    obs = [Observation(case.image, case.landmarks, case.confidence.copy())]
+    fitter = Fitter(small, CAM)
+    assert fitter.opt_model(12).n_alb == small.n_alb + 24
+    residual = {}
+    for k in (0, 12):
+        settings = FitSettings(stages=("landmarks", "opt"), albedo_detail=k)
+        r = fitter.fit(obs, settings, progress=lambda m: None)
+        assert r.x.shape == (1, small.layout().size)
+        # The fit's albedo (what its meshes and renders show) is the code's plus the detail.
+        code_albedo = small.albedo(small.layout().split(r.x[0]).beta)
+        assert np.allclose(r.albedo[0], code_albedo) == (k == 0)
+        assert r.snapshots["opt"][2][0] is r.albedo[0]
+        energies = r.log[1]["energies"]
+        assert energies[-1] < energies[0]
+        residual[k] = energies[-1]
+    assert residual[12] < residual[0]
+    with pytest.raises(ConfigError, match="albedo detail"):
+        FitSettings(albedo_detail=-1)

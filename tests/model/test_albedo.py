@@ -38,3 +38,33 @@ def test_albedo_model_on_builtin(builtin):
     rng = np.random.default_rng(0)
     samples = np.stack([m.albedo(rng.standard_normal(m.n_alb)) for _ in range(20)])
     assert samples[..., 0].std(axis=0).mean() > 0.02  # visible variation across faces
+
+
+def test_detail_basis_is_smooth_colour_change_on_the_face(builtin):
+    m = builtin
+    basis, sigma = albedo.detail_basis(m, 6)
+    assert basis.shape == (12, m.n_vertices, 3) and sigma.shape == (12,)
+    assert np.all(basis[:, ~m.face_mask] == 0)  # only the face area changes
+    # Each mode is a chromophore's direction times a field relative to the mean albedo.
+    face = np.flatnonzero(np.abs(basis).sum((0, 2)) > 0)
+    assert len(face) > 0.8 * m.face_mask.sum()  # all but the face area's islands
+    rel = basis[:, face] / m.albedo_mean[face][None]
+    for j, direction in enumerate((albedo.MELANIN_DIRECTION, albedo.HAEMOGLOBIN_DIRECTION)):
+        field = rel[j * 6:(j + 1) * 6, :, 2] / direction[2]
+        np.testing.assert_allclose(rel[j * 6:(j + 1) * 6],
+                                   field[..., None] * direction, atol=1e-9)
+        # Unit RMS fields times sigma, independent (orthogonal in the area-weighted inner
+        # product, nearly so in the plain one), none of them the constant.
+        np.testing.assert_allclose(np.sqrt((field**2).mean(1)), sigma[0], rtol=1e-6)
+        corr = np.corrcoef(np.vstack([field, np.ones(field.shape[1]) + 1e-9 * field[0]]))
+        assert np.linalg.cond(corr[:6, :6]) < 10
+        assert np.all(np.abs(field.mean(1)) < 0.3 * sigma[0])
+    # Smooth: neighbours differ far less than the field's range (a low harmonic; steeper only
+    # at the tips of the eye and mouth openings, as the Neumann problem there is).
+    e = m.triangles[:, :2]
+    on = np.zeros(m.n_vertices, bool)
+    on[face] = True
+    both = on[e].all(1)
+    first = basis[0, :, 2]
+    steps = np.abs(first[e[both, 0]] - first[e[both, 1]])
+    assert np.percentile(steps, 95) < 0.02 * np.ptp(first[face])
