@@ -56,8 +56,9 @@ def fit_table(name: str) -> str:
 
 
 def opt_before_after() -> str:
-    """Opt with the visibility-aware shading and robust weights (the default) against Opt
-    before them, per benchmark: full-face and inner-face error, share of cases worse."""
+    """Today's default Opt (visibility-aware shading, robust weights, skin-colour detail)
+    against Opt before them, per benchmark: full-face and inner-face error, share of cases
+    worse."""
     from mi_face.fitting.benchmark import worse_shares
 
     def pair(stage: dict) -> str:
@@ -68,6 +69,7 @@ def opt_before_after() -> str:
     for model in ("builtin", "ict"):
         for bg, tag in (("noise", ""), ("environment", "_envbg")):
             now = load(f"fit_{model}{tag}.json")
+            # Before: Opt without visibility, robust weights and skin-colour detail.
             before = load(f"fit_{model}{tag}_vis-off_robust-off.json")
             for variant in ("exact", "noisy"):
                 a, b = before["summary"][variant], now["summary"][variant]
@@ -81,6 +83,44 @@ def opt_before_after() -> str:
     return md(["model", "background", "landmarks", "landmark stage (mm, full / inner)",
                "Opt before", "Opt now", "removed vs mean face (full)",
                "Opt worse than the landmark stage"], rows)
+
+
+def albedo_detail_choice() -> str:
+    """Opt with 0, 24 and 64 skin-colour detail harmonics, on faces coloured by the model's
+    albedo space and on faces with detail outside it (environment backgrounds)."""
+    from mi_face.fitting.benchmark import worse_shares
+
+    def cell(result: dict, variant: str, stage: str) -> str:
+        v = result["summary"][variant][stage]
+        w = worse_shares(result["rows"], variant, ["landmarks", "opt"])[stage]
+        worse = f", {100 * w:.0f} % worse" if stage == "opt" else ""
+        return f"{v['geometric_mm'][0]:.2f} / {v['inner_mm']:.2f}{worse}"
+
+    def run(model: str, tag: str, k: int) -> dict:
+        if k == 24:  # today's default
+            return load(f"fit_{model}_envbg{tag}.json")
+        if k == 0 and not tag:  # the previous default, with Refine
+            return load(f"fit_{model}_envbg_albedo-detail-0_stages-landmarks+opt+refine.json")
+        return load(f"fit_{model}_envbg{tag}_albedo-detail-{k}.json")
+
+    rows = []
+    for model in ("builtin", "ict"):
+        for appearance, tag in (("model's space", ""), ("with detail", "_detail")):
+            runs = [run(model, tag, k) for k in ALBEDO_DETAIL_COUNTS]
+            for variant in ("exact", "noisy"):
+                rows.append([runs[0]["model"], appearance, variant,
+                             cell(runs[0], variant, "landmarks"),
+                             *(cell(r, variant, "opt") for r in runs)])
+    return md(["model", "faces' albedo", "landmarks", "landmark stage (mm, full / inner)",
+               *(f"Opt, K = {k}" for k in ALBEDO_DETAIL_COUNTS)], rows)
+
+
+ALBEDO_DETAIL_COUNTS = (0, 24, 64)
+
+
+def albedo_detail_effects() -> str:
+    return benchmark("albedo_detail_effects").table(
+        *(load(f"albedo_detail_effects_ict{tag}.json") for tag in ("", "_k24", "_k64")))
 
 
 def opt_settings() -> str:
@@ -309,6 +349,10 @@ TABLES = {
     "fit_builtin_raster": lambda: fit_table("fit_builtin_raster_vis-off_robust-off.json"),
     "fit_ict_raster": lambda: fit_table("fit_ict_raster_vis-off_robust-off.json"),
     "opt_settings": opt_settings,
+    "albedo_detail_choice": albedo_detail_choice,
+    "albedo_detail_effects": albedo_detail_effects,
+    "fit_builtin_envbg_detail": lambda: fit_table("fit_builtin_envbg_detail.json"),
+    "fit_ict_envbg_detail": lambda: fit_table("fit_ict_envbg_detail.json"),
     "opt_before_after": opt_before_after,
     "opt_effects": lambda: benchmark("opt_effects").table(load("opt_effects_ict.json")),
     "opt_effects_weights": lambda: benchmark("opt_effects").table(

@@ -4,8 +4,8 @@
 
 Writes the photo (NASA's public-domain portrait of Eileen Collins, `skimage.data.astronaut()`)
 as an sRGB PNG, fits it with the landmarks mi_face ships (`mi_face/data/astronaut.pts`, dlib's
-68-point predictor, see detect_landmarks.py) through all stages, and saves a figure (photo |
-overlay | raster of the fit, cropped to the face) to
+68-point predictor, see detect_landmarks.py) through the default stages, and saves a figure
+(photo | overlay | raster of the fit, cropped to the face) to
 validation/figures/real_photo_astronaut_<model>.png. There is no ground truth: the figure and
 fit.json's energies and landmark residuals are what to look at.
 """
