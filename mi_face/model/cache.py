@@ -36,11 +36,16 @@ def file_key(path) -> str:
     return f"{p}:{st.st_size}:{st.st_mtime_ns}"
 
 
+def _path(kind: str, key: bytes) -> Path:
+    """The cache file of `kind` for inputs identified by `key` under today's source."""
+    h = hashlib.sha1(_source_hash())
+    h.update(key)
+    return cache_dir() / f"{kind}_{h.hexdigest()[:16]}.npz"
+
+
 def cached_model(kind: str, inputs: list[str], build: Callable[[], FaceModel]) -> FaceModel:
     """The model `build()` makes, from the cache when an earlier call made it."""
-    h = hashlib.sha1(_source_hash())
-    h.update("\0".join([kind, *inputs]).encode())
-    path = cache_dir() / f"{kind}_{h.hexdigest()[:16]}.npz"
+    path = _path(kind, "\0".join([kind, *inputs]).encode())
     if path.is_file():
         try:
             return FaceModel.load(path)
@@ -57,9 +62,7 @@ def cached_model(kind: str, inputs: list[str], build: Callable[[], FaceModel]) -
 def cached_arrays(kind: str, key: bytes, build: Callable[[], dict]) -> dict:
     """The arrays `build()` returns ({name: array}), from the cache when an earlier call with
     the same `key` (bytes that identify the inputs) made them."""
-    h = hashlib.sha1(_source_hash())
-    h.update(kind.encode() + b"\0" + key)
-    path = cache_dir() / f"{kind}_{h.hexdigest()[:16]}.npz"
+    path = _path(kind, kind.encode() + b"\0" + key)
     if path.is_file():
         try:
             with np.load(path, allow_pickle=False) as z:
