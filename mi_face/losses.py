@@ -13,6 +13,9 @@ point-integrator outputs, in Dr.Jit, and `energy`: the one weighted sum that eve
 - E_reg (eq. 4.10): sum alpha^2 + w_beta sum beta^2 + w_delta sum delta^2.
 - E_grad, E_lap (eq. 4.21-4.22): Refine's gradient alignment over mesh edges and the
   Laplacian of its per-vertex displacements.
+- The multi-level model (eq. 5.6-5.15, `multilevel_energy`): both levels' photometric terms
+  and the correctives' smoothness, stabilisation, local reflectance sparsity and global skin
+  reflectance constancy (`CorrectiveWeights`).
 - `irls_weights` (eq. 4.11): 1 / ||r_i(x_old)||, turning E_photo into a sum of squares for
   Gauss-Newton (whose residual rows, `fitting.gauss_newton`, are this energy's square root).
 
@@ -186,16 +189,112 @@ def gradient_alignment(render: PointRender, target: mi.TensorXf,
     return dr.sum(dr.select(both, dr.squared_norm(diff), 0.0)) / n_vis
 
 
-def laplacian(displacement: mi.Vector3f, edges: tuple[mi.UInt32, mi.UInt32]) -> mi.Float:
-    """(1,) eq. 4.22: 1/N sum_i ||sum_j (d_i - d_j)||^2 with uniform one-ring weights."""
+def laplacian(displacement: mi.Vector3f, edges: tuple[mi.UInt32, mi.UInt32],
+              per_image: int | None = None, inverse_degree: mi.Float | None = None) -> mi.Float:
+    """(B,) 1/N sum_i ||sum_j (d_i - d_j)||^2 over the one-rings given by `edges`: Refine's
+    eq. 4.22 (uniform weights, one image); with `inverse_degree` (1 / |N_i| per vertex) the
+    one-ring mean instead of the sum, the corrective smoothness of eq. 5.12.
+
+    `displacement` holds B images of `per_image` vertices (default: one image); `edges` index
+    the flat array, so a batch's edges carry their image's offset b * N."""
     ei, ej = edges
-    N = dr.width(displacement)
+    width = dr.width(displacement)
+    N = per_image or width
     di = dr.gather(mi.Vector3f, dr.ravel(displacement), ei)
     dj = dr.gather(mi.Vector3f, dr.ravel(displacement), ej)
-    lap = dr.zeros(mi.Vector3f, N)
+    lap = dr.zeros(mi.Vector3f, width)
     dr.scatter_add(lap, di - dj, ei)
     dr.scatter_add(lap, dj - di, ej)
-    return dr.sum(dr.squared_norm(lap)) / N
+    if inverse_degree is not None:
+        lap = lap * inverse_degree
+    return dr.block_sum(dr.squared_norm(lap), N) / N
+
+
+@dataclass(frozen=True)
+class CorrectiveWeights:
+    """The multi-level model's regulariser weights (thesis eq. 5.12-5.15 and their fine-tuning
+    values of ch. 5.5.3), each inside `LossWeights.reg` as in eq. 5.8; displacements in mm,
+    reflectance in [0, 1] linear RGB. `falloff` (alpha) and `power` (p) shape the local
+    reflectance sparsity (eq. 5.13); `constancy_pairs` is |G_i| of eq. 5.14."""
+
+    smooth: float = 3.2e4
+    sparsity: float = 13.0
+    constancy: float = 80.0
+    stabilisation: float = 0.08
+    falloff: float = 50.0
+    power: float = 0.9
+    constancy_pairs: int = 6
+    eps: float = 1e-4  # smoothing of ||.||^p at zero
+
+
+@dataclass(frozen=True)
+class CorrectiveTerms:
+    """What the multi-level regularisers run over, for a batch of B images (`nets.multilevel`
+    builds it):
+
+    - `geometry` (B * N vertices): the geometry correctives F_g (mm), N = `n_vertices`;
+    - `mesh_edges`, `inverse_degree`: the mesh's edges (batched, offsets b * N) and 1 / |N_i|;
+    - `lane_edges`: the mesh edges between the final render's lanes (batched, offsets b * S);
+    - `skin_pairs`: lane pairs (i in the skin mask M, j one of G_i's random mask vertices),
+      batched, `skin_lanes` = |M| per image."""
+
+    geometry: mi.Vector3f
+    n_vertices: int
+    mesh_edges: tuple[mi.UInt32, mi.UInt32]
+    inverse_degree: mi.Float
+    lane_edges: tuple[mi.UInt32, mi.UInt32]
+    skin_pairs: tuple[mi.UInt32, mi.UInt32]
+    skin_lanes: int
+
+
+def stabilisation(displacement: mi.Vector3f, per_image: int) -> mi.Float:
+    """(B,) eq. 5.15 without its weight: 1/N sum_i ||F_g(x)_i||^2 per image."""
+    return dr.block_sum(dr.squared_norm(displacement), per_image) / per_image
+
+
+def chromaticity(c: mi.Color3f) -> mi.Color3f:
+    """c / (r + g + b): the colour with its brightness (and so its shading) divided out."""
+    return c / dr.maximum(c.x + c.y + c.z, 1e-6)
+
+
+def reflectance_sparsity(render: PointRender, target: mi.TensorXf,
+                         edges: tuple[mi.UInt32, mi.UInt32], falloff: float = 50.0,
+                         power: float = 0.9, eps: float = 1e-4) -> mi.Float:
+    """(B,) eq. 5.13 without its weight: 1/N sum_i sum_{j in N_i} w_ij ||r_i - r_j||^p over the
+    render's lanes, edges between lanes (each undirected edge stands for both of its ordered
+    pairs). w_ij = exp(-falloff ||chr(I(u_i)) - chr(I(u_j))||) are constants read from the
+    image at the (detached) projections: neighbours of one chromaticity in the image are
+    likely to share one reflectance. The thesis reads them at the previous iteration's
+    parameters; here the current ones, detached, which differ by one step. A pair with an end
+    facing away has no image evidence and weight 1."""
+    ei, ej = edges
+    lanes = _lane_image(render)
+    observed = chromaticity(bilinear(target, dr.detach(render.uv), lanes))
+    oi = dr.gather(mi.Color3f, dr.ravel(observed), ei)
+    oj = dr.gather(mi.Color3f, dr.ravel(observed), ej)
+    both = dr.gather(mi.Bool, render.front, ei) & dr.gather(mi.Bool, render.front, ej)
+    w = dr.select(both, dr.exp(-falloff * dr.norm(oi - oj)), 1.0)
+    ri = dr.gather(mi.Color3f, dr.ravel(render.albedo), ei)
+    rj = dr.gather(mi.Color3f, dr.ravel(render.albedo), ej)
+    per_edge = 2.0 * w * dr.power(dr.squared_norm(ri - rj) + eps * eps, 0.5 * power)
+    return _per_image_sum(per_edge, ei, render) / render.per_image
+
+
+def reflectance_constancy(render: PointRender, pairs: tuple[mi.UInt32, mi.UInt32],
+                          skin_lanes: int) -> mi.Float:
+    """(B,) eq. 5.14 without its weight: 1/|M| sum_{i in M} sum_{j in G_i} ||r_i - r_j||^2,
+    the pairs (i, j) between lanes of the skin mask M."""
+    ei, ej = pairs
+    ri = dr.gather(mi.Color3f, dr.ravel(render.albedo), ei)
+    rj = dr.gather(mi.Color3f, dr.ravel(render.albedo), ej)
+    return _per_image_sum(dr.squared_norm(ri - rj), ei, render) / skin_lanes
+
+
+def _per_image_sum(values: mi.Float, lanes: mi.UInt32, render: PointRender) -> mi.Float:
+    """(B,) sums of per-pair values by the image of their first lane."""
+    out = dr.zeros(mi.Float, render.batch)
+    dr.scatter_add(out, values, lanes // render.per_image)
+    return out
 
 
 def regulariser(x: mi.TensorXf, layout: CodeLayout, w: LossWeights = LossWeights()) -> mi.Float:
@@ -235,6 +334,27 @@ def energy(render: PointRender, target: mi.TensorXf, w: LossWeights = LossWeight
         e = e + w.grad * gradient_alignment(render, target, surface.edges) + \
             w.lap * laplacian(surface.displacement, surface.edges)
     return e
+
+
+def multilevel_energy(base: PointRender, final: PointRender, target: mi.TensorXf,
+                      w: LossWeights, cw: CorrectiveWeights, terms: CorrectiveTerms, *,
+                      code: tuple[mi.TensorXf, CodeLayout],
+                      landmark_targets: LandmarkTargets | None = None,
+                      off_frame: bool = False) -> mi.Float:
+    """(B,) the multi-level model's energy (thesis eq. 5.6-5.15): `energy` of the base level
+    (photometric, prior, landmarks: eq. 5.10 reads the base level), the final level's
+    photometric term (eq. 5.9 sums both levels), and the correctives' regularisers inside
+    w_reg (eq. 5.8)."""
+    e = energy(base, target, w, code=code, landmark_targets=landmark_targets,
+               off_frame=off_frame)
+    e = e + w.photo * photometric(final, target, w.eps, off_frame=off_frame)
+    N = terms.n_vertices
+    reg = cw.smooth * laplacian(terms.geometry, terms.mesh_edges, N, terms.inverse_degree) + \
+        cw.stabilisation * stabilisation(terms.geometry, N) + \
+        cw.sparsity * reflectance_sparsity(final, target, terms.lane_edges, cw.falloff,
+                                           cw.power, cw.eps) + \
+        cw.constancy * reflectance_constancy(final, terms.skin_pairs, terms.skin_lanes)
+    return e + w.reg * reg
 
 
 def total(render: PointRender, x: mi.TensorXf, layout: CodeLayout, target: mi.TensorXf,

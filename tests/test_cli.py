@@ -282,6 +282,32 @@ def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):
     assert r.returncode == 0 and "initialised from" in r.stdout, r.stdout + r.stderr
 
 
+def test_multilevel_train_eval_and_fit_init(tmp_path, fit_inputs):
+    corpus = tmp_path / "corpus"
+    r = run("corpus", "-o", corpus, "--images", 2, "--size", 96, "--renderer", "raster")
+    assert r.returncode == 0, r.stderr
+    cfg = tmp_path / "train.toml"
+    cfg.write_text(f'[train]\ndata = "{corpus}"\nout = "{tmp_path / "run"}"\nwidth = 8\n'
+                   'batch_size = 2\nsteps = 2\nsamples = 300\nnetwork = "multilevel"\n'
+                   'identity_modes = 5\npretrain_steps = 1\ngeometry_correctives = 4\n'
+                   'reflectance_correctives = 4\ncorrective_weights = { smooth = 1e4 }\n')
+    r = run("train", "--config", cfg)
+    assert r.returncode == 0 and "both levels" in r.stdout, r.stdout + r.stderr
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    r = run("eval", ckpt, corpus, "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["geometric_final_mm"] > 0 and "photometric_final" in res
+    r = run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts", "--init",
+            ckpt, "--iterations", 1, "--samples", 300, "-o", tmp_path / "f", "--json")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "f" / "fit.json").is_file()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(cfg.read_text().replace("smooth = 1e4", "smoothness = 1e4"))
+    r = run("train", "--config", bad)
+    assert r.returncode == 2 and "unknown corrective_weights" in r.stderr, r.stderr
+
+
 def test_mesh_ae_data_train_resume_eval_sample_interpolate(tmp_path):
     data = tmp_path / "meshes.npz"
     r = run("mesh-ae", "data", "--identities", 2, "--intensities", 1, "--decimation", 16,

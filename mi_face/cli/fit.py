@@ -58,7 +58,8 @@ def register(sub) -> None:
     f.add_argument("--max-size", type=int, metavar="PX", help="fit larger photos with their "
                    "longer side reduced to this (default 1024; 0: never)")
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction "
-                   "starts the fit (MoFA + Opt; the landmark stage starts from it too)")
+                   "starts the fit (MoFA + Opt; the landmark stage starts from it too); a "
+                   "multi-level network's correctives are folded into the fitted model")
     f.add_argument("-o", "--output", required=True, help="output folder (written as a whole "
                    "when the fit ends)")
     f.add_argument("--overwrite", action="store_true", help="replace an output folder that "
@@ -112,10 +113,16 @@ def cmd_fit(args) -> int:
             people, camera = _people(args, det, max_size, progress)
             init = None
             if args.init:
-                from ..nets.inference import predict_codes
+                # One person (checked by _people): a multi-level network's start is a model
+                # with the person's correctives folded in as well as its codes.
+                from ..nets.inference import predict_start
+
+                start = predict_start(args.init, model, camera,
+                                      [o.image for o in people[0][1]])
+                model = start.model
 
                 def init(person):
-                    return predict_codes(args.init, model, camera, [o.image for o in person])
+                    return start.codes
 
             summaries, failed = fit_people(Fitter(model, camera), people, settings, out, init,
                                            progress)

@@ -6,7 +6,8 @@ from .common import print_metrics
 
 
 def register(sub) -> None:
-    t = sub.add_parser("train", help="self-supervised MoFA training from a config")
+    t = sub.add_parser("train", help="self-supervised MoFA or multi-level model training "
+                       "from a config")
     t.add_argument("--config", required=True, help="TOML (or YAML) file, see docs/mofa.md")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     t.add_argument("--overwrite", action="store_true", help="start over in a folder that holds "
@@ -46,10 +47,12 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     from ..data.corpus import Corpus
     from ..nets.evaluate import evaluate
-    from ..nets.train import load_encoder
+    from ..nets.train import corpus_model, load_encoder
 
-    encoder, model, camera, _ = load_encoder(args.checkpoint)
-    res = evaluate(encoder, model, camera, Corpus(args.data), args.images)
+    encoder, model, camera, cfg = load_encoder(args.checkpoint)
+    corpus = Corpus(args.data)
+    res = evaluate(encoder, model, camera, corpus, args.images,
+                   truth_model=corpus_model(cfg, corpus.manifest))
     print_metrics(res, args.json)
     return 0
 

@@ -125,7 +125,9 @@ class PointIntegrator:
         self._all = np.arange(model.n_vertices)
 
     def render(self, x: mi.TensorXf, camera: Camera, vertex_ids: np.ndarray | None = None,
-               vertices: mi.Float | None = None, occlusion=None) -> PointRender:
+               vertices: mi.Float | None = None, occlusion=None,
+               vertex_offset: mi.Float | None = None,
+               albedo_offset: mi.Float | None = None) -> PointRender:
         """Render the batch of codes x (B, size) at `vertex_ids` (B, S); default all vertices.
 
         `occlusion` (a `transfer.Occlusion` of the B images) adds camera visibility and the
@@ -133,7 +135,11 @@ class PointIntegrator:
 
         `vertices` (flat B * N * 3, or N * 3 shared) replaces the linear shape A_s + E alpha:
         any differentiable shape model (a mesh-AE decoder) renders through the same decoder;
-        the code's alpha and delta are then unused."""
+        the code's alpha and delta are then unused.
+
+        `vertex_offset` and `albedo_offset` (flat B * N * 3 each, differentiable) are added to
+        the shape and the albedo of every image: the learned correctives of the multi-level
+        model (thesis eq. 5.1-5.2, `nets.multilevel`)."""
         B = x.shape[0]
         n_id_exp = self.dm.n_id + self.dm.n_exp
         s = self.layout.slices()
@@ -160,11 +166,28 @@ class PointIntegrator:
         row_r = N * 3 if self.dm.n_alb else 0
         vid = mi.UInt32(np.ascontiguousarray(ids.ravel(), dtype=np.uint32))
         V = V.array if isinstance(V, mi.TensorXf) else V
-        out = shade_points(V, R_alb.array, x.array, vid, self.dm.incidence, self.dm.corners,
+        R_alb = R_alb.array if isinstance(R_alb, mi.TensorXf) else R_alb
+        V, row_v = _add_offset(V, row_v, vertex_offset, B, N, "vertex_offset")
+        R_alb, row_r = _add_offset(R_alb, row_r, albedo_offset, B, N, "albedo_offset")
+        out = shade_points(V, R_alb, x.array, vid, self.dm.incidence, self.dm.corners,
                            self.dm.triangles, camera, self.layout, B, S, D, row_v, row_r,
                            occlusion=None if occlusion is None else
                            (*occlusion.device_arrays(), N))
         return PointRender(**out, vertex_ids=ids.ravel(), batch=B, per_image=S)
+
+
+def _add_offset(values: mi.Float, row: int, offset: mi.Float | None, B: int, N: int,
+                name: str) -> tuple[mi.Float, int]:
+    """values + offset with the images' row stride: a shared row (stride 0) is broadcast to
+    the B rows of the offset first."""
+    if offset is None:
+        return values, row
+    offset = offset.array if isinstance(offset, mi.TensorXf) else offset
+    if dr.width(offset) != B * N * 3:
+        raise ValueError(f"{name} must hold {B} x {N} x 3 values, not {dr.width(offset)}")
+    if row == 0:
+        values = dr.gather(mi.Float, values, dr.arange(mi.UInt32, B * N * 3) % (N * 3))
+    return values + offset, N * 3
 
 
 def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,

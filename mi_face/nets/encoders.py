@@ -159,10 +159,15 @@ class Encoder(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images (B, 3, H, W) linear RGB in [0, 1] -> codes (B, size)."""
+        return self.head(self.features(images))
+
+    def features(self, images: torch.Tensor) -> torch.Tensor:
+        """images (B, 3, H, W) -> the backbone's features (B, out_features), which the code
+        head (and the multi-level model's heads, `nets.multilevel`) read."""
         s = self.input_size
         if s and max(images.shape[-2:]) > s:
             images = nn.functional.interpolate(images, size=(s, s), mode="area")
-        return self.head(self.backbone(images))
+        return self.backbone(images)
 
     def param_groups(self, lr: float, part_lr: dict | None = None) -> list[dict]:
         """The backbone at `lr`, each head part at `lr` times its multiplier: PART_LR's,

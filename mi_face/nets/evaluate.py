@@ -11,6 +11,11 @@ larger face farther away looks the same), and the encoder's inference time per i
 the mean-face baseline under the same alignment (for the depth, the mean code's distance).
 For blendshape models also the share of predicted weights at 0 next to the true codes' share
 (a head whose weights all sit at 0 predicts no expression).
+
+A multi-level network (`nets.multilevel`) is scored at its base level as above and at its
+final level (`*_final`: the base plus the correctives, rendered with the final light), with the
+correctives' mean size. The truth is the corpus' model (`truth_model`), which has more identity
+modes than the trained one when the run kept fewer (`identity_modes`).
 """
 
 from __future__ import annotations
@@ -23,12 +28,14 @@ import torch
 from ..metrics import depth_error, geometric_error, landmark_error, photometric_error
 
 
-def geometry_parts(model, code, truth, V_true: np.ndarray) -> dict:
+def geometry_parts(model, code, truth, V_true: np.ndarray, truth_model=None) -> dict:
     """What the identity and the expression of a predicted code cost (mm): the predicted
-    identity under the true expression and the true identity under the predicted expression
-    (their do-nothing counterparts are `mean_face_errors`)."""
+    identity under the true expression and the true identity (of `truth_model`, default
+    `model`) under the predicted expression (their do-nothing counterparts are
+    `mean_face_errors`)."""
+    tm = model if truth_model is None else truth_model
     return {"identity_mm": geometric_error(model, model.shape(code.alpha, truth.delta), V_true),
-            "expression_mm": geometric_error(model, model.shape(truth.alpha, code.delta), V_true)}
+            "expression_mm": geometric_error(model, tm.shape(truth.alpha, code.delta), V_true)}
 
 
 def mean_face_errors(model, truth, V_true: np.ndarray) -> dict:
@@ -43,19 +50,35 @@ def mean_face_errors(model, truth, V_true: np.ndarray) -> dict:
 
 def predicted_batches(encoder, corpus, n: int, batch: int = 8):
     """(batch of corpus items, predicted codes (B, size) float64, encoder seconds) for the
-    first n images, `batch` at a time, without gradients."""
+    first n images, `batch` at a time, without gradients; a multi-level network's codes are
+    its base level's."""
+    for b, out, seconds in _predictions(encoder, corpus, n, batch):
+        yield b, _base_codes(out), seconds
+
+
+def _predictions(encoder, corpus, n: int, batch: int):
     for start in range(0, n, batch):
         b = corpus.get(list(range(start, min(n, start + batch))))
         images = torch.from_numpy(b["images"]).permute(0, 3, 1, 2).contiguous()
         t0 = time.perf_counter()
         with torch.no_grad():
-            X = encoder(images).double().numpy()
-        yield b, X, time.perf_counter() - t0
+            out = encoder(images)
+        yield b, out, time.perf_counter() - t0
+
+
+def _base_codes(out) -> np.ndarray:
+    return (out if isinstance(out, torch.Tensor) else out.base).double().numpy()
 
 
 def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
-             batch: int = 8) -> dict:
-    lay = model.layout()
+             batch: int = 8, truth_model=None) -> dict:
+    from .multilevel import MultiLevelNet
+
+    truth_model = model if truth_model is None else truth_model
+    lay, truth_lay = model.layout(), truth_model.layout()
+    multilevel = isinstance(encoder, MultiLevelNet)
+    final = {k: [] for k in ("geometric_final_mm", "photometric_final", "corrective_mm")} \
+        if multilevel else {}
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
     geo, base, photo, lmk, ms, depth, depth_base = [], [], [], [], [], [], []
     mean_translation = lay.default().translation
@@ -65,19 +88,20 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
              + (("blendshapes_off", "blendshapes_off_true") if blendshapes else ())}
     was_training = encoder.training
     encoder.eval()
-    for b, X, seconds in predicted_batches(encoder, corpus, n, batch):
+    for b, out, seconds in _predictions(encoder, corpus, n, batch):
+        X = _base_codes(out)
         ms.append(1e3 * seconds / len(X))
         for j in range(len(X)):
-            truth = lay.split(b["codes"][j].astype(np.float64))
-            V_true = model.shape(truth.alpha, truth.delta)
+            truth = truth_lay.split(b["codes"][j].astype(np.float64))
+            V_true = truth_model.shape(truth.alpha, truth.delta)
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
             depth.append(depth_error(c.translation, truth.translation))
             depth_base.append(depth_error(mean_translation, truth.translation))
-            for key, value in geometry_parts(model, c, truth, V_true).items():
+            for key, value in geometry_parts(model, c, truth, V_true, truth_model).items():
                 parts[key].append(value)
-            mean_face = mean_face_errors(model, truth, V_true)
+            mean_face = mean_face_errors(truth_model, truth, V_true)
             base.append(mean_face["geometric_mm"])
             for key in ("identity", "expression"):
                 parts[f"{key}_baseline_mm"].append(mean_face[f"{key}_mm"])
@@ -88,10 +112,21 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
                                            b["masks"][j]))
             lmk.append(landmark_error(model, camera, X[j], V, b["landmarks"][j],
                                       b["confidence"][j]))
+            if multilevel:
+                F_g = out.vertex_offset[j].double().numpy().reshape(-1, 3)
+                F_r = out.albedo_offset[j].double().numpy().reshape(-1, 3)
+                V_f = V + F_g
+                final["geometric_final_mm"].append(geometric_error(model, V_f, V_true))
+                final["photometric_final"].append(photometric_error(
+                    model, camera, out.final(lay)[j].double().numpy(), V_f, b["images"][j],
+                    b["masks"][j], model.albedo(c.beta) + F_r))
+                final["corrective_mm"].append(float(np.linalg.norm(
+                    F_g[model.face_mask], axis=1).mean()))
     encoder.train(was_training)
     return {"images": n, "geometric_mm": float(np.mean(geo)),
             "geometric_std_mm": float(np.std(geo)), "baseline_mm": float(np.mean(base)),
             **{k: float(np.mean(v)) for k, v in parts.items()},
+            **{k: float(np.mean(v)) for k, v in final.items()},
             "photometric": float(np.mean(photo)), "landmark_px": float(np.mean(lmk)),
             "depth_mm": float(np.mean(depth)), "depth_baseline_mm": float(np.mean(depth_base)),
             "inference_ms": float(np.mean(ms))}

@@ -1,6 +1,16 @@
-"""An encoder's codes as the start of a fit (MoFA + Opt, `mi-face fit --init`)."""
+"""An encoder's prediction as the start of a fit (MoFA + Opt, `mi-face fit --init`).
+
+A MoFA encoder gives start codes. A multi-level network (`nets.multilevel`) gives both of its
+levels: the base code with the final level's light, and the person's correctives, folded into
+the model that the fit then runs on (its mean shape and albedo moved by F_g and F_r, averaged
+over the person's images), so that the landmark stage and Opt start from, and refine on top
+of, the final level.
+"""
 
 from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -10,15 +20,63 @@ from ..errors import ConfigError
 from .train import load_encoder
 
 
-def predict_codes(checkpoint, model, camera: Camera, images: list[np.ndarray]) -> np.ndarray:
-    """(B, size) float64 codes that the encoder of `checkpoint` predicts for the images
-    (H, W, 3) linear RGB; refused when it was trained for another model or image size."""
-    encoder, enc_model, enc_camera, _ = load_encoder(checkpoint)
-    if enc_model.layout().size != model.layout().size:
-        raise ConfigError("--init: the checkpoint was trained for another model")
-    if (enc_camera.width, enc_camera.height) != (camera.width, camera.height):
-        raise ConfigError(f"--init: the encoder expects {enc_camera.width}x"
-                          f"{enc_camera.height} images")
+@dataclass(frozen=True)
+class Start:
+    """The codes (B, size) float64 that start a fit of `model`: the given model, or for a
+    multi-level network the model with the person's correctives folded in."""
+
+    codes: np.ndarray
+    model: object
+
+
+def predict_start(checkpoint, model, camera: Camera, images: list[np.ndarray]) -> Start:
+    """The start of a fit of the images (H, W, 3) linear RGB (one person) from the network
+    of `checkpoint`; refused when it was trained for another model or image size. A network
+    trained on the model's first identity modes (`identity_modes`) predicts zeros for the
+    others."""
+    from .multilevel import MultiLevelNet
+
+    net, net_model, net_camera, _ = load_encoder(checkpoint)
+    k = _leading_identity_modes(net_model, model)
+    if (net_camera.width, net_camera.height) != (camera.width, camera.height):
+        raise ConfigError(f"--init: the encoder expects {net_camera.width}x"
+                          f"{net_camera.height} images")
     with torch.no_grad():
         x = torch.from_numpy(np.stack(images).astype(np.float32))
-        return encoder(x.permute(0, 3, 1, 2).contiguous()).double().numpy()
+        out = net(x.permute(0, 3, 1, 2).contiguous())
+    lay = net_model.layout()
+    codes = (out.final(lay) if isinstance(net, MultiLevelNet) else out).double().numpy()
+    codes = _with_identity_modes(codes, lay, model.layout(), k)
+    if not isinstance(net, MultiLevelNet):
+        return Start(codes, model)
+    N = model.n_vertices
+    F_g = out.vertex_offset.double().numpy().reshape(-1, N, 3).mean(0)
+    F_r = out.albedo_offset.double().numpy().reshape(-1, N, 3).mean(0)
+    personal = dataclasses.replace(
+        model, name=f"{model.name}+correctives", mean_shape=model.mean_shape + F_g,
+        albedo_mean=np.clip(model.albedo_mean + F_r, 0.0, 1.0))
+    return Start(codes, personal)
+
+
+def _leading_identity_modes(net_model, model) -> int:
+    """How many identity modes the network's model has, refused unless they are the fitted
+    model's first ones and everything else matches."""
+    k = net_model.n_id
+    same = (net_model.n_vertices == model.n_vertices and net_model.n_exp == model.n_exp
+            and net_model.n_alb == model.n_alb and k <= model.n_id)
+    if not same or not np.array_equal(net_model.id_basis, model.id_basis[:k]):
+        raise ConfigError("--init: the checkpoint was trained for another model")
+    return k
+
+
+def _with_identity_modes(codes: np.ndarray, lay, target, k: int) -> np.ndarray:
+    """Codes of layout `lay` (k identity modes) in layout `target` (k or more): the modes
+    past k are zero, everything else is copied."""
+    if lay.size == target.size:
+        return codes
+    out = np.zeros((len(codes), target.size))
+    s, t = lay.slices(), target.slices()
+    for name in s:
+        n = s[name].stop - s[name].start
+        out[:, t[name].start:t[name].start + n] = codes[:, s[name]]
+    return out

@@ -1,4 +1,5 @@
-"""Self-supervised MoFA training: encoder -> code -> Dr.Jit decoder -> MoFA loss (ch. 4.5-4.7).
+"""Self-supervised MoFA training: encoder -> code -> Dr.Jit decoder -> MoFA loss (ch. 4.5-4.7),
+and the multi-level model's (`network = "multilevel"`, ch. 5.5, `nets.multilevel`).
 
 `mi-face train --config FILE.toml [--resume]`. The loop is deterministic given the seed: the
 batch and the vertex samples of step t are drawn from generators seeded with (seed, t), so a
@@ -8,6 +9,12 @@ Checkpoints (encoder, optimizer, step, config) are written atomically every
 `checkpoint_every` steps and at the end; `log.jsonl` has one line per step, `val.jsonl` one
 per validation; `curves.png` plots both. `init = CHECKPOINT` fine-tunes another run's encoder
 (its weights; the optimizer and the schedule start afresh).
+
+The multi-level model trains in the two phases of ch. 5.5.3: the base level alone for
+`pretrain_steps`, then both levels with the correctives' priors, whose rates are
+`corrective_lr` times `lr`; the thesis' fine-tuning weights are a `weight_schedule` that
+starts at `pretrain_steps` (docs/mofa.md). `identity_modes` keeps a model's first identity
+modes only: the deficient base of the experiment, whose codes then differ from the corpus'.
 
 Distributed data-parallel: run under `torchrun --nproc_per_node N -m mi_face.cli train ...`;
 each process takes its share of every batch, gradients are averaged over gloo, rank 0 writes.
@@ -40,6 +47,14 @@ class TrainConfig:
     val_data: str = ""  # optional held-out corpus
     out: str = "train_out"
     model: str = ""  # default: the corpus' model
+    identity_modes: int = 0  # keep the model's first K identity modes (0: all of them)
+    network: str = "mofa"  # or "multilevel": base model + learned correctives (ch. 5)
+    geometry_correctives: int = 64  # C of F_g (thesis: 500)
+    reflectance_correctives: int = 64  # C of F_r (thesis: 500)
+    corrective_weights: dict = field(default_factory=dict)  # losses.CorrectiveWeights fields
+    # Rate multipliers of the corrective groups over `lr` (thesis ch. 5.5.3: 5 and 10)
+    corrective_lr: dict = field(default_factory=dict)
+    pretrain_steps: int = 0  # multilevel: steps of the base level alone before the correctives
     encoder: str = "resnet18"  # or "alexnet"
     width: int = 32  # backbone width (64 is ResNet-18 / AlexNet size)
     grid: int = 4  # the last feature map is pooled to grid x grid cells (1: global average)
@@ -76,6 +91,27 @@ class TrainConfig:
     def check(self) -> None:
         if not self.data:
             raise ConfigError("config: `data` (a corpus folder) is required")
+        if self.network not in NETWORKS:
+            raise ConfigError(f"config: network must be {' or '.join(NETWORKS)}, not "
+                              f"{self.network!r}")
+        if self.identity_modes < 0 or self.pretrain_steps < 0 or \
+                self.geometry_correctives < 1 or self.reflectance_correctives < 1:
+            raise ConfigError("config: identity_modes and pretrain_steps must be >= 0, the "
+                              "corrective sizes >= 1")
+        if self.identity_modes and self.supervised_identity:
+            raise ConfigError("config: supervised_identity needs the corpus' identity modes; "
+                              "it cannot be used with identity_modes")
+        from ..losses import CorrectiveWeights
+        from .multilevel import CORRECTIVE_LR
+
+        for name, allowed in (("corrective_weights", CorrectiveWeights.__dataclass_fields__),
+                              ("corrective_lr", CORRECTIVE_LR)):
+            bad = set(getattr(self, name)) - set(allowed)
+            if bad:
+                raise ConfigError(f"config: unknown {name} key(s) {', '.join(sorted(bad))}; "
+                                  f"they are {', '.join(allowed)}")
+            if not all(_is_weight(v) for v in getattr(self, name).values()):
+                raise ConfigError(f"config: {name} values must be finite numbers >= 0")
         if self.optimizer not in ("adam", "adadelta"):
             raise ConfigError(f"config: optimizer must be adam or adadelta, not {self.optimizer}")
         if self.lr_schedule not in ("constant", "cosine"):
@@ -104,6 +140,9 @@ class TrainConfig:
             if not _is_schedule(stages):
                 raise ConfigError(f"config: weight_schedule.{name} must be [[step, value], ...] "
                                   "with steps >= 0 in increasing order and finite values")
+
+
+NETWORKS = ("mofa", "multilevel")
 
 
 def _is_weight(v) -> bool:
@@ -152,39 +191,67 @@ def _dist():
 
 
 def build(cfg: TrainConfig):
-    """(corpus, model, camera, encoder, decoder) of a training run."""
+    """(corpus, model, camera, encoder, decoder) of a training run; for the multi-level
+    network the "encoder" is a `MultiLevelNet` (encoder, heads and corrective bases) and the
+    decoder a `MultiLevelDecoder`."""
     from ..data.corpus import Corpora
-    from .decoder import MoFADecoder
 
     corpus = Corpora([cfg.data] if isinstance(cfg.data, str) else cfg.data)
     model, camera, encoder = _networks(cfg, corpus.manifest)
-    if corpus.get([0])["codes"].shape[1] != model.layout().size:
+    if corpus.get([0])["codes"].shape[1] != corpus_model(cfg, corpus.manifest).layout().size:
         raise ConfigError(f"the corpus was made for another model ({corpus.manifest['model']})")
-    decoder = MoFADecoder(model, camera, loss_weights(cfg, 0), cfg.samples or None,
-                          seed=cfg.seed)
-    return corpus, model, camera, encoder, decoder
+    return corpus, model, camera, encoder, make_decoder(cfg, model, camera)
+
+
+def make_decoder(cfg: TrainConfig, model, camera):
+    """The decoder + loss of the run's network at step 0's weights."""
+    if cfg.network == "multilevel":
+        from ..losses import CorrectiveWeights
+        from .multilevel import MultiLevelDecoder
+
+        return MultiLevelDecoder(model, camera, loss_weights(cfg, 0),
+                                 CorrectiveWeights(**cfg.corrective_weights),
+                                 cfg.samples or None, seed=cfg.seed)
+    from .decoder import MoFADecoder
+
+    return MoFADecoder(model, camera, loss_weights(cfg, 0), cfg.samples or None, seed=cfg.seed)
+
+
+def corpus_model(cfg: TrainConfig, manifest: dict):
+    """The model the corpus' true codes belong to (all its modes)."""
+    from ..model.importers import load_model
+
+    return load_model(cfg.model or manifest["model"])
 
 
 def _networks(cfg: TrainConfig, manifest: dict):
-    """The model, camera and a freshly initialised encoder for a corpus' manifest (the
-    checkpoint keeps the manifest, so a trained encoder loads without its corpus)."""
+    """The model (with `identity_modes` of them), camera and a freshly initialised network
+    for a corpus' manifest (the checkpoint keeps the manifest, so a trained network loads
+    without its corpus)."""
     from ..camera import Camera
-    from ..model.importers import load_model
     from .encoders import Encoder
 
-    model = load_model(cfg.model or manifest["model"])
+    model = corpus_model(cfg, manifest)
+    if cfg.identity_modes:
+        model = model.truncated(n_id=cfg.identity_modes)
     layout = model.layout()
     camera = Camera.from_fov(manifest["size"], manifest["size"], manifest["fov_y_deg"])
     torch.manual_seed(cfg.seed)
     encoder = Encoder(layout, layout.join(layout.default()), cfg.encoder, cfg.width,
                       blendshapes=model.expression_kind == "blendshape", grid=cfg.grid,
                       input_size=cfg.input_size)
+    if cfg.network == "multilevel":
+        from .multilevel import MultiLevelNet
+
+        encoder = MultiLevelNet(model, encoder, cfg.geometry_correctives,
+                                cfg.reflectance_correctives)
     return model, camera, encoder
 
 
 def make_optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
     """Adam or AdaDelta over the encoder's per-part groups, as training builds it."""
-    groups = encoder.param_groups(cfg.lr, cfg.part_lr)
+    groups = encoder.param_groups(cfg.lr, cfg.part_lr, cfg.corrective_lr) \
+        if cfg.network == "multilevel" else encoder.param_groups(cfg.lr, cfg.part_lr)
     for g in groups:
         g["initial_lr"] = g["lr"]
     if cfg.optimizer == "adam":
@@ -232,7 +299,31 @@ def load_encoder_state(encoder, state: dict, path) -> None:
         encoder.load_state_dict(state["encoder"])
     except RuntimeError:
         raise ConfigError(f"{path}: its encoder does not match the config (another model, "
-                          "encoder, width, grid or an older mi_face)") from None
+                          "network, encoder, width, grid, corrective sizes or an older "
+                          "mi_face)") from None
+
+
+def init_from(net, state: dict, path) -> None:
+    """Start `net` from another run's weights (`init`): a run of the same network loads as
+    a whole; a MoFA encoder starts a multi-level network's base encoder (its pre-training,
+    ch. 5.5.3). An encoder of more identity modes than `net`'s model gives its first ones (a
+    model truncated by `identity_modes` keeps the leading modes)."""
+    from .multilevel import MultiLevelNet
+
+    weights = dict(state["encoder"])
+    target = net
+    if isinstance(net, MultiLevelNet) and not any(k.startswith("correctives.")
+                                                  for k in weights):
+        target = net.encoder
+    own = target.state_dict()
+    for key in ("head.parts.alpha.weight", "head.parts.alpha.bias",
+                "encoder.head.parts.alpha.weight", "encoder.head.parts.alpha.bias"):
+        if key in weights and key in own and weights[key].shape[0] > own[key].shape[0]:
+            weights[key] = weights[key][: own[key].shape[0]]
+    for key in ("head.mean", "encoder.head.mean"):  # the mean code of the model's own layout
+        if key in own:
+            weights[key] = own[key]
+    load_encoder_state(target, {"encoder": weights}, path)
 
 
 def _trained_state(path) -> dict:
@@ -315,11 +406,14 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
     if cfg.init and start == 0:
         # Fine-tuning: the weights come from the other run, the optimizer and the schedule
         # start afresh (a resumed fine-tune continues from its own checkpoint instead).
-        load_encoder_state(encoder, load_checkpoint(cfg.init), cfg.init)
+        init_from(encoder, load_checkpoint(cfg.init), cfg.init)
         progress(f"encoder initialised from {cfg.init}")
     net = encoder
+    multilevel = cfg.network == "multilevel"
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(encoder)
+        # The multi-level heads have no gradient while the base pre-trains.
+        net = torch.nn.parallel.DistributedDataParallel(encoder,
+                                                        find_unused_parameters=multilevel)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
@@ -333,6 +427,7 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
 
         val = Corpus(cfg.val_data)
     alpha = model.layout().slices()["alpha"]
+    truth_model = corpus_model(cfg, corpus.manifest) if val is not None else None
     t_start = time.perf_counter()
     for step in range(start, cfg.steps):
         t0 = time.perf_counter()
@@ -348,7 +443,13 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
         codes = net(images.permute(0, 3, 1, 2).contiguous())
         lm = (torch.from_numpy(b["landmarks"]), torch.from_numpy(b["confidence"])) \
             if cfg.landmarks else (None, None)
+        if multilevel:
+            final = step >= cfg.pretrain_steps
+            if final != decoder.render_final:
+                progress(f"  step {step + 1}: {'both levels' if final else 'base level'}")
+                decoder.render_final = final
         loss = decoder(codes, images, *lm).mean()
+        codes = codes.base if multilevel else codes
         if cfg.supervised_identity:
             loss = loss + cfg.supervised_identity * supervised_identity_loss(codes, b, alpha)
         if not torch.isfinite(loss):
@@ -370,7 +471,8 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
                                     or step + 1 == cfg.steps):
                 from .evaluate import evaluate
 
-                res = evaluate(encoder, model, camera, val, cfg.val_images)
+                res = evaluate(encoder, model, camera, val, cfg.val_images,
+                               truth_model=truth_model)
                 res["step"] = step + 1
                 with open(out / "val.jsonl", "a") as f:
                     f.write(json.dumps(res) + "\n")

@@ -117,6 +117,26 @@ def test_external_vertices_render_like_the_linear_shape(small, integrator):
         integrator.render(x, CAM, vertices=mi.Float(V[:10]))
 
 
+def test_offsets_move_the_shape_and_the_albedo_of_each_image(small, integrator):
+    """`vertex_offset` / `albedo_offset` (the multi-level model's correctives) add to the
+    linear shape and albedo per image: as the shape given whole, and albedo + offset."""
+    X = random_codes(small, 2, seed=4)
+    x = code_tensor(small.layout(), X)
+    rng = np.random.default_rng(5)
+    N = small.n_vertices
+    dV = rng.normal(scale=0.5, size=(2, N, 3)).astype(np.float32)
+    dR = rng.normal(scale=0.05, size=(2, N, 3)).astype(np.float32)
+    V = np.stack([small.shape(c.alpha, c.delta) for c in map(small.layout().split, X)]) + dV
+    moved = integrator.render(x, CAM, vertex_offset=mi.Float(dV.ravel()),
+                              albedo_offset=mi.Float(dR.ravel()))
+    whole = integrator.render(x, CAM, vertices=mi.Float(V.astype(np.float32).ravel()))
+    assert np.allclose(np.array(moved.uv), np.array(whole.uv), atol=1e-3)
+    albedo = np.stack([small.albedo(c.beta) for c in map(small.layout().split, X)]) + dR
+    assert np.allclose(np.array(moved.albedo).T, albedo.reshape(-1, 3), atol=1e-5)
+    with pytest.raises(ValueError, match="vertex_offset"):
+        integrator.render(x, CAM, vertex_offset=mi.Float(dV.ravel()[:30]))
+
+
 def test_sampling_is_fresh_per_image_and_without_replacement():
     ids = sample_vertices(np.arange(1000), 4, 100, np.random.default_rng(0))
     assert ids.shape == (4, 100)

@@ -15,14 +15,9 @@ from mi_face.data.corpus import Corpora, Corpus, generate, shard_path
 from mi_face.errors import ConfigError
 from mi_face.nets.train import TrainConfig, load_checkpoint, train, training_batch
 
+from .conftest import config
+
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def corpus(tmp_path_factory):
-    d = tmp_path_factory.mktemp("corpus")
-    generate(d, 6, "builtin", size=64, spp=4, shard_size=4, progress=lambda m: None)
-    return d
 
 
 def test_corpus_is_complete_and_resumable(corpus, tmp_path):
@@ -144,14 +139,6 @@ def test_corpora_read_as_one_and_train_together(corpus, tmp_path):
     generate(small, 1, "builtin", size=48, spp=4, progress=lambda m: None)
     with pytest.raises(ConfigError, match="another size"):
         Corpora([corpus, small])
-
-
-def config(corpus, out, **kw):
-    base = dict(data=str(corpus), val_data=str(corpus), out=str(out), width=8, batch_size=2,
-                steps=4, samples=300, checkpoint_every=2, validate_every=4, val_images=2,
-                lr=1e-3)
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
@@ -295,6 +282,13 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\npart_lr = 3\n', "part_lr must be dict, not int"),
     ('[train]\ndata = "x"\nweight_schedule = 3\n', "weight_schedule must be dict"),
     ('[train]\ndata = "x"\nsteps = "many"\n', "steps must be int, not str"),
+    ('[train]\ndata = "x"\nnetwork = "fml"\n', "mofa or multilevel"),
+    ('[train]\ndata = "x"\nidentity_modes = -3\n', "identity_modes"),
+    ('[train]\ndata = "x"\ngeometry_correctives = 0\n', "corrective sizes"),
+    ('[train]\ndata = "x"\ncorrective_lr = { shape = 2 }\n', "unknown corrective_lr"),
+    ('[train]\ndata = "x"\ncorrective_weights = { smooth = -1 }\n', "corrective_weights"),
+    ('[train]\ndata = "x"\nidentity_modes = 5\nsupervised_identity = 1.0\n',
+     "supervised_identity"),
     ('[train]\ndata = "x"\nsteps = true\n', "steps must be int, not bool"),
     ('[train]\ndata = 3\n', "data must be str or list"),
     ('[train]\ndata = "x"\nmirror = 1\n', "mirror must be bool"),
