@@ -148,9 +148,10 @@ def per_image_mean(values: mi.Float, render: PointRender, mask: mi.Bool) -> mi.F
 
 def photometric(render: PointRender, target: mi.TensorXf, eps: float = 1e-4,
                 weights: mi.Float | None = None, off_frame: bool = False,
-                lane_weights: mi.Float | None = None) -> mi.Float:
+                lane_weights: mi.Float | None = None, power: float = 1.0) -> mi.Float:
     """(B,) robust l2,1 photometric term (eq. 4.8/4.13), or its IRLS form with `weights`;
-    `lane_weights` (B * S,) weigh each lane's term (robust data weights).
+    `lane_weights` (B * S,) weigh each lane's term (robust data weights). `power` 2 makes it
+    the mean squared residual instead (FML's eq. 6.8 photometric consistency).
 
     `off_frame=True` (used for training) also scores front-facing vertices that project
     outside the image, against the clamped border: otherwise moving the face out of the
@@ -158,7 +159,8 @@ def photometric(render: PointRender, target: mi.TensorXf, eps: float = 1e-4,
     encoder trained without landmarks found within a few hundred steps."""
     r = photometric_residuals(render, target, off_frame)
     sq = dr.squared_norm(r)
-    per_vertex = sq * weights if weights is not None else dr.sqrt(sq + eps * eps)
+    per_vertex = sq * weights if weights is not None else \
+        dr.sqrt(sq + eps * eps) if power == 1 else dr.power(sq + eps * eps, 0.5 * power)
     if lane_weights is not None:
         per_vertex = per_vertex * lane_weights
     return per_image_mean(per_vertex, render, render.front if off_frame else render.visible)
@@ -259,17 +261,20 @@ def chromaticity(c: mi.Color3f) -> mi.Color3f:
 
 def reflectance_sparsity(render: PointRender, target: mi.TensorXf,
                          edges: tuple[mi.UInt32, mi.UInt32], falloff: float = 50.0,
-                         power: float = 0.9, eps: float = 1e-4) -> mi.Float:
+                         power: float = 0.9, eps: float = 1e-4,
+                         reference: mi.Color3f | None = None) -> mi.Float:
     """(B,) eq. 5.13 without its weight: 1/N sum_i sum_{j in N_i} w_ij ||r_i - r_j||^p over the
     render's lanes, edges between lanes (each undirected edge stands for both of its ordered
     pairs). w_ij = exp(-falloff ||chr(I(u_i)) - chr(I(u_j))||) are constants read from the
     image at the (detached) projections: neighbours of one chromaticity in the image are
     likely to share one reflectance. The thesis reads them at the previous iteration's
     parameters; here the current ones, detached, which differ by one step. A pair with an end
-    facing away has no image evidence and weight 1."""
+    facing away has no image evidence and weight 1. FML (eq. 6.11) reads the chromaticity of
+    the rendered colours instead: `reference` (per lane, detached)."""
     ei, ej = edges
     lanes = _lane_image(render)
-    observed = chromaticity(bilinear(target, dr.detach(render.uv), lanes))
+    observed = chromaticity(bilinear(target, dr.detach(render.uv), lanes)
+                            if reference is None else reference)
     oi = dr.gather(mi.Color3f, dr.ravel(observed), ei)
     oj = dr.gather(mi.Color3f, dr.ravel(observed), ej)
     both = dr.gather(mi.Bool, render.front, ei) & dr.gather(mi.Bool, render.front, ej)
@@ -334,6 +339,58 @@ def energy(render: PointRender, target: mi.TensorXf, w: LossWeights = LossWeight
         e = e + w.grad * gradient_alignment(render, target, surface.edges) + \
             w.lap * laplacian(surface.displacement, surface.edges)
     return e
+
+
+@dataclass(frozen=True)
+class FMLWeights:
+    """The weights of FML's loss (thesis eq. 6.8-6.12, ch. 6.2.5): lambda_pho 1.6 / |V|
+    (`photo` times the mean squared residual over the visible vertices), lambda_lan 4.7
+    (landmarks in image-width units, as `landmarks`), lambda_smo 1e-3 (graph node
+    displacements in mm), lambda_spa 1e-7 with eta 80 and p 0.9, lambda_ble 1e-8 (the
+    expression's sigma-scaled coefficients)."""
+
+    photo: float = 1.6
+    land: float = 4.7
+    smooth: float = 1e-3
+    sparsity: float = 1e-7
+    expression: float = 1e-8
+    falloff: float = 80.0
+    power: float = 0.9
+    eps: float = 1e-4
+
+
+def graph_smoothness(nodes: mi.Vector3f, edges: tuple[mi.UInt32, mi.UInt32],
+                     per_person: int) -> mi.Float:
+    """(P,) eq. 6.10: sum_i sum_{j in N_i} ||t_i - t_j||^2 over the graph's node displacements
+    t (P people of `per_person` nodes; `edges` batched with offsets p * G, each undirected
+    edge standing for both ordered pairs)."""
+    ei, ej = edges
+    ti = dr.gather(mi.Vector3f, dr.ravel(nodes), ei)
+    tj = dr.gather(mi.Vector3f, dr.ravel(nodes), ej)
+    out = dr.zeros(mi.Float, dr.width(nodes) // per_person)
+    dr.scatter_add(out, 2.0 * dr.squared_norm(ti - tj), ei // per_person)
+    return out
+
+
+def fml_energy(render: PointRender, target: mi.TensorXf, w: FMLWeights, *,
+               code: tuple[mi.TensorXf, CodeLayout], nodes: mi.Vector3f, n_nodes: int,
+               graph_edges: tuple[mi.UInt32, mi.UInt32],
+               lane_edges: tuple[mi.UInt32, mi.UInt32], frames: int,
+               landmark_targets: LandmarkTargets | None = None) -> mi.Float:
+    """(P * M,) FML's energy per frame (eq. 6.8-6.12): the frame's photometric consistency,
+    landmarks and expression prior; the person's graph smoothness and appearance sparsity
+    (on the frame's render, weighed by its rendered chromaticity) shared out over its M
+    frames, so that the frames of a person sum to eq. 6.8's value for it."""
+    e = w.photo * photometric(render, target, w.eps, off_frame=True, power=2.0)
+    if landmark_targets is not None and w.land:
+        e = e + w.land * landmarks(render, landmark_targets, target.shape[2])
+    e = e + w.expression * regulariser(code[0], code[1], LossWeights(beta=0.0, delta=1.0))
+    person = dr.arange(mi.UInt32, render.batch) // frames
+    smooth = dr.gather(mi.Float, graph_smoothness(nodes, graph_edges, n_nodes), person)
+    sparse = render.per_image * reflectance_sparsity(
+        render, target, lane_edges, w.falloff, w.power, w.eps,
+        reference=dr.detach(render.color))
+    return e + (w.smooth * smooth + w.sparsity * sparse) / frames
 
 
 def multilevel_energy(base: PointRender, final: PointRender, target: mi.TensorXf,

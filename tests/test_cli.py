@@ -308,6 +308,30 @@ def test_multilevel_train_eval_and_fit_init(tmp_path, fit_inputs):
     assert r.returncode == 2 and "unknown corrective_weights" in r.stderr, r.stderr
 
 
+def test_fml_corpus_train_eval_and_fit_init(tmp_path, fit_inputs):
+    corpus = tmp_path / "corpus"
+    r = run("corpus", "-o", corpus, "--images", 4, "--size", 96, "--renderer", "raster",
+            "--frames", 2, "--shard-size", 4)
+    assert r.returncode == 0 and "(2 people)" in r.stdout, r.stdout + r.stderr
+    cfg = tmp_path / "train.toml"
+    cfg.write_text(f'[train]\ndata = "{corpus}"\nout = "{tmp_path / "run"}"\nwidth = 8\n'
+                   'batch_size = 2\nsteps = 2\nsamples = 300\nnetwork = "fml"\n'
+                   'graph_nodes = 40\nidentity_dims = 4\nappearance_dims = 4\n'
+                   'landmarks = true\n')
+    r = run("train", "--config", cfg)
+    assert r.returncode == 0, r.stdout + r.stderr
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    r = run("eval", ckpt, corpus, "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["frames"] == 2 and res["geometric_single_mm"] > 0
+    r = run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts", "--init",
+            ckpt, "--iterations", 1, "--samples", 300, "-o", tmp_path / "f")
+    assert r.returncode == 0, r.stderr
+    r = run("corpus", "-o", tmp_path / "odd", "--images", 3, "--frames", 2)
+    assert r.returncode == 2 and "multiples of --frames" in r.stderr
+
+
 def test_mesh_ae_data_train_resume_eval_sample_interpolate(tmp_path):
     data = tmp_path / "meshes.npz"
     r = run("mesh-ae", "data", "--identities", 2, "--intensities", 1, "--decimation", 16,

@@ -15,6 +15,9 @@ def register(sub) -> None:
     c.add_argument("--shard-size", type=int, default=32)
     c.add_argument("--workers", type=int, default=1, help="rendering processes")
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--frames", type=int, default=1, help="frames per person (multi-frame "
+                   "data for FML): one identity and albedo, per-frame pose, expression, light "
+                   "and background; --images counts frames")
     c.add_argument("--sh-only", action="store_true", help="random SH light only")
     c.add_argument("--renderer", default="path", choices=RENDERERS,
                    help="raster: mi_face's own SH-Lambertian image formation, no model error "
@@ -26,6 +29,8 @@ def cmd_corpus(args) -> int:
     from ..data.corpus import generate
 
     m = generate(args.output, args.images, args.model, args.size, args.spp, args.shard_size,
-                 args.seed, args.workers, envmaps=not args.sh_only, renderer=args.renderer)
-    print(f"corpus of {m['images']} images in {args.output}")
+                 args.seed, args.workers, envmaps=not args.sh_only, renderer=args.renderer,
+                 frames=args.frames)
+    people = f" ({m['images'] // m['frames']} people)" if m["frames"] > 1 else ""
+    print(f"corpus of {m['images']} images{people} in {args.output}")
     return 0

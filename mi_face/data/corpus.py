@@ -8,10 +8,13 @@ and four times faster to render. Images are grouped in shards of `shard_size`; s
 from its own seed (seed, k), so generation is deterministic, parallel over processes, and
 resumable: an interrupted run leaves complete shards (written atomically) and continues with
 the missing ones. The same settings with more images grow a corpus: its complete shards are
-kept, and the result is the corpus a fresh run of the larger size renders. Layout of a corpus
-folder:
+kept, and the result is the corpus a fresh run of the larger size renders.
 
-    manifest.json          model, renderer, image size, spp, counts, camera, seed
+With `frames` M > 1 (multi-frame data for FML, thesis ch. 6.2.1) the images come in groups of M
+consecutive frames of one person: image i shows person i // M, all M with one identity and
+albedo, each with its own pose, expression, light and background. Layout of a corpus folder:
+
+    manifest.json          model, renderer, image size, spp, counts, frames, camera, seed
     shard_00000.npz        images (n, H, W, 3) float16 linear RGB, codes (n, size) float32,
                            landmarks (n, 68, 2), confidence (n, 68), masks (n, H, W) bool
 """
@@ -37,7 +40,7 @@ def shard_path(root: Path, k: int) -> Path:
 
 
 def _render_shard(args) -> int:
-    root, k, n, model_spec, size, spp, seed, use_envmaps, renderer = args
+    root, k, n, model_spec, size, spp, seed, use_envmaps, renderer, frames = args
     from ..camera import Camera
     from ..model.importers import load_model
     from ..resources import envmap_files
@@ -48,7 +51,13 @@ def _render_shard(args) -> int:
     envmaps = envmap_files() if use_envmaps else []
     rng = np.random.default_rng([seed, k])
     lay = model.layout()
-    cases = [make_case(model, camera, rng, envmaps, kind=renderer, spp=spp) for _ in range(n)]
+    cases = []
+    for _ in range(n // frames):
+        person = None
+        for _ in range(frames):
+            cases.append(make_case(model, camera, rng, envmaps, kind=renderer, spp=spp,
+                                   identity=person))
+            person = person or (cases[-1].code.alpha, cases[-1].code.beta)
     out = shard_path(Path(root), k)
     with atomic_path(out) as tmp:
         with open(tmp, "wb") as f:
@@ -62,11 +71,16 @@ def _render_shard(args) -> int:
 
 def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 240,
              spp: int = 64, shard_size: int = 32, seed: int = 0, workers: int = 1,
-             envmaps: bool = True, renderer: str = "path", progress=print) -> dict:
-    """Render (or complete) a corpus; returns its manifest."""
-    if n_images < 1 or size < 16 or spp < 1 or shard_size < 1 or workers < 1:
-        raise ConfigError("--images, --spp, --shard-size and --workers must be >= 1, "
-                          "--size >= 16")
+             envmaps: bool = True, renderer: str = "path", progress=print,
+             frames: int = 1) -> dict:
+    """Render (or complete) a corpus; returns its manifest. With `frames` M, `n_images`
+    and `shard_size` must be multiples of M (a shard holds whole people)."""
+    if n_images < 1 or size < 16 or spp < 1 or shard_size < 1 or workers < 1 or frames < 1:
+        raise ConfigError("--images, --spp, --shard-size, --frames and --workers must be "
+                          ">= 1, --size >= 16")
+    if n_images % frames or shard_size % frames:
+        raise ConfigError(f"--images ({n_images}) and --shard-size ({shard_size}) must be "
+                          f"multiples of --frames ({frames})")
     if renderer not in RENDERERS:
         raise ConfigError(f"--renderer must be one of {', '.join(RENDERERS)}, not {renderer!r}")
     root = Path(out_dir)
@@ -78,17 +92,18 @@ def generate(out_dir, n_images: int, model_spec: str = "builtin", size: int = 24
         raise OutputError(f"cannot create {root}: {e.strerror}") from None
     with folder_lock(root):  # a second `mi-face corpus` into this folder fails at once
         return _generate(root, n_images, model_spec, size, spp, shard_size, seed, workers,
-                         envmaps, renderer, progress)
+                         envmaps, renderer, progress, frames)
 
 
 def _generate(root: Path, n_images, model_spec, size, spp, shard_size, seed, workers, envmaps,
-              renderer, progress) -> dict:
+              renderer, progress, frames) -> dict:
     manifest = {"format": FORMAT, "model": model_spec, "size": size, "spp": spp,
                 "images": n_images, "shard_size": shard_size, "seed": seed,
-                "fov_y_deg": 25.0, "envmaps": envmaps, "renderer": renderer}
+                "fov_y_deg": 25.0, "envmaps": envmaps, "renderer": renderer, "frames": frames}
     mpath = root / "manifest.json"
     if mpath.is_file():
-        old = {"renderer": "path", **json.loads(mpath.read_text())}  # older: path traced
+        # Older corpora: path traced, one frame per person.
+        old = {"renderer": "path", "frames": 1, **json.loads(mpath.read_text())}
         # Everything but the count must agree: a larger count grows the corpus.
         if {k: old.get(k) for k in manifest if k != "images"} != \
                 {k: v for k, v in manifest.items() if k != "images"}:
@@ -103,7 +118,7 @@ def _generate(root: Path, n_images, model_spec, size, spp, shard_size, seed, wor
         if state[k] == "damaged":
             progress(f"  {shard_path(root, k).name} is damaged (truncated or unreadable); "
                      "rendering it again")
-    jobs = [(str(root), k, count[k], model_spec, size, spp, seed, envmaps, renderer)
+    jobs = [(str(root), k, count[k], model_spec, size, spp, seed, envmaps, renderer, frames)
             for k in todo]
     done = n_shards - len(todo)
     progress(f"corpus {root}: {n_shards} shards, {done} already complete")

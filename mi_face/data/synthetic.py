@@ -73,9 +73,10 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
               kind: str = "path", spp: int = 256, id_scale: float = 0.8,
               expression_scale: float = 0.5, landmark_noise_px: float = 2.0,
               background_kind: str = "noise", appearance: str = "model",
-              detail_kinds=None) -> Case:
+              detail_kinds=None, identity: tuple | None = None) -> Case:
     """`detail_kinds`: which kinds of `skin_detail.DETAIL_KINDS` a "detailed" appearance
-    applies (default all)."""
+    applies (default all). `identity` (alpha, beta) gives the person instead of a random one
+    (the frames of one person in a multi-frame corpus); the rest is drawn as always."""
     from ..errors import ConfigError
     from ..integrators import path
     from ..integrators.render import code_under, render_image
@@ -89,6 +90,8 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
     lay = model.layout()
     c = lay.default()
     c.alpha, c.delta, c.beta = model.sample(rng, id_scale, expression_scale)
+    if identity is not None:
+        c.alpha, c.beta = (np.array(v, dtype=np.float64) for v in identity)
     c.rotation = np.radians([rng.uniform(-15, 15), rng.uniform(-45, 45), rng.uniform(-15, 15)])
     c.translation = np.array([rng.uniform(-10, 10), rng.uniform(-10, 10),
                               rng.uniform(560, 640)])

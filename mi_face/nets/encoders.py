@@ -106,7 +106,7 @@ class AlexNetLike(nn.Module):
         return self.fc(self.features(x))
 
 
-class _Block(nn.Module):
+class ResidualBlock(nn.Module):
     def __init__(self, cin: int, cout: int, stride: int):
         super().__init__()
         self.c1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
@@ -129,7 +129,7 @@ class ResNet18Like(nn.Module):
                                   nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
         layers, cin = [], w
         for i, cout in enumerate((w, 2 * w, 4 * w, 8 * w)):
-            layers += [_Block(cin, cout, 1 if i == 0 else 2), _Block(cout, cout, 1)]
+            layers += [ResidualBlock(cin, cout, 1 if i == 0 else 2), ResidualBlock(cout, cout, 1)]
             cin = cout
         self.layers = nn.Sequential(*layers)
         self.pool = nn.Sequential(nn.AdaptiveAvgPool2d(grid), nn.Flatten())

@@ -72,8 +72,11 @@ def _base_codes(out) -> np.ndarray:
 
 def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
              batch: int = 8, truth_model=None) -> dict:
+    from .fml import FMLNet
     from .multilevel import MultiLevelNet
 
+    if isinstance(encoder, FMLNet):
+        return evaluate_fml(encoder, model, camera, corpus, n_images, truth_model)
     truth_model = model if truth_model is None else truth_model
     lay, truth_lay = model.layout(), truth_model.layout()
     multilevel = isinstance(encoder, MultiLevelNet)
@@ -129,4 +132,59 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             **{k: float(np.mean(v)) for k, v in final.items()},
             "photometric": float(np.mean(photo)), "landmark_px": float(np.mean(lmk)),
             "depth_mm": float(np.mean(depth)), "depth_baseline_mm": float(np.mean(depth_base)),
+            "inference_ms": float(np.mean(ms))}
+
+
+def evaluate_fml(net, model, camera, corpus, n_images: int | None = None,
+                 truth_model=None) -> dict:
+    """FML on a multi-frame corpus (M frames per person), per frame: the geometric error of
+    the reconstruction from all M frames of its person (`geometric_mm`) and from the frame
+    alone (`geometric_single_mm`), the learned identity's error under the true expression
+    (`identity_mm`, `identity_single_mm`), the photometric error of the multi-frame
+    reconstruction and its landmark error, next to the mean face (`baseline_mm`,
+    `identity_baseline_mm`: the mean identity under the true expression)."""
+    from .fml import frame_model
+
+    truth_model = model if truth_model is None else truth_model
+    frames = corpus.manifest.get("frames", 1)
+    n = len(corpus) if n_images is None else min(n_images, len(corpus))
+    n -= n % frames
+    fm = frame_model(model)
+    lay, truth_lay = fm.layout(), truth_model.layout()
+    rows = {k: [] for k in ("geometric_mm", "geometric_single_mm", "identity_mm",
+                            "identity_single_mm", "baseline_mm", "identity_baseline_mm",
+                            "photometric", "landmark_px")}
+    ms = []
+    was_training = net.training
+    net.eval()
+    for start in range(0, n, frames):
+        b = corpus.get(list(range(start, start + frames)))
+        images = torch.from_numpy(b["images"]).permute(0, 3, 1, 2).contiguous()
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            together = net(images, frames)
+            ms.append(1e3 * (time.perf_counter() - t0) / frames)
+            alone = [net(images[f:f + 1], 1) for f in range(frames)]
+        for f in range(frames):
+            truth = truth_lay.split(b["codes"][f].astype(np.float64))
+            V_true = truth_model.shape(truth.alpha, truth.delta)
+            true_expression = fm.shape(None, truth.delta)
+            for key, code, row in (("", together, f), ("_single", alone[f], 0)):
+                x = code.frames[row].double().numpy()
+                offset = code.vertex_offset[row].double().numpy().reshape(-1, 3)
+                V = fm.shape(None, lay.split(x).delta) + offset
+                rows[f"geometric{key}_mm"].append(geometric_error(model, V, V_true))
+                rows[f"identity{key}_mm"].append(geometric_error(
+                    model, true_expression + offset, V_true))
+                if not key:
+                    albedo = together.albedo[row].double().numpy().reshape(-1, 3)
+                    rows["photometric"].append(photometric_error(
+                        fm, camera, x, V, b["images"][f], b["masks"][f], albedo))
+                    rows["landmark_px"].append(landmark_error(
+                        fm, camera, x, V, b["landmarks"][f], b["confidence"][f]))
+            baseline = mean_face_errors(truth_model, truth, V_true)
+            rows["baseline_mm"].append(baseline["geometric_mm"])
+            rows["identity_baseline_mm"].append(baseline["identity_mm"])
+    net.train(was_training)
+    return {"images": n, "frames": frames, **{k: float(np.mean(v)) for k, v in rows.items()},
             "inference_ms": float(np.mean(ms))}

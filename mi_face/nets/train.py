@@ -1,5 +1,6 @@
 """Self-supervised MoFA training: encoder -> code -> Dr.Jit decoder -> MoFA loss (ch. 4.5-4.7),
-and the multi-level model's (`network = "multilevel"`, ch. 5.5, `nets.multilevel`).
+the multi-level model's (`network = "multilevel"`, ch. 5.5, `nets.multilevel`) and face model
+learning from multi-frame data (`network = "fml"`, ch. 6, `nets.fml`).
 
 `mi-face train --config FILE.toml [--resume]`. The loop is deterministic given the seed: the
 batch and the vertex samples of step t are drawn from generators seeded with (seed, t), so a
@@ -15,6 +16,9 @@ The multi-level model trains in the two phases of ch. 5.5.3: the base level alon
 `corrective_lr` times `lr`; the thesis' fine-tuning weights are a `weight_schedule` that
 starts at `pretrain_steps` (docs/mofa.md). `identity_modes` keeps a model's first identity
 modes only: the deficient base of the experiment, whose codes then differ from the corpus'.
+
+FML trains on a multi-frame corpus (`mi-face corpus --frames M`): a batch is `batch_size`
+people with all their frames, and a distributed run shares the people out.
 
 Distributed data-parallel: run under `torchrun --nproc_per_node N -m mi_face.cli train ...`;
 each process takes its share of every batch, gradients are averaged over gloo, rank 0 writes.
@@ -55,6 +59,10 @@ class TrainConfig:
     # Rate multipliers of the corrective groups over `lr` (thesis ch. 5.5.3: 5 and 10)
     corrective_lr: dict = field(default_factory=dict)
     pretrain_steps: int = 0  # multilevel: steps of the base level alone before the correctives
+    graph_nodes: int = 521  # fml: nodes of the deformation graph (thesis)
+    identity_dims: int = 64  # fml: g, the learned identity's size (thesis: 500)
+    appearance_dims: int = 64  # fml: the learned appearance's size
+    fml_weights: dict = field(default_factory=dict)  # fml: losses.FMLWeights fields
     encoder: str = "resnet18"  # or "alexnet"
     width: int = 32  # backbone width (64 is ResNet-18 / AlexNet size)
     grid: int = 4  # the last feature map is pooled to grid x grid cells (1: global average)
@@ -98,14 +106,28 @@ class TrainConfig:
                 self.geometry_correctives < 1 or self.reflectance_correctives < 1:
             raise ConfigError("config: identity_modes and pretrain_steps must be >= 0, the "
                               "corrective sizes >= 1")
+        if self.network == "fml" and self.supervised_identity:
+            raise ConfigError("config: supervised_identity is for the mofa and multilevel "
+                              "networks (FML learns its identity model)")
         if self.identity_modes and self.supervised_identity:
             raise ConfigError("config: supervised_identity needs the corpus' identity modes; "
                               "it cannot be used with identity_modes")
-        from ..losses import CorrectiveWeights
+        from ..losses import CorrectiveWeights, FMLWeights
         from .multilevel import CORRECTIVE_LR
 
+        if self.network == "fml":
+            if self.encoder != "resnet18" or self.mirror:
+                raise ConfigError("config: fml needs encoder = resnet18 and no mirroring (a "
+                                  "mirrored frame shows another identity than its person's)")
+            if self.weights or self.weight_schedule:
+                raise ConfigError("config: fml's loss weights are fml_weights (weights and "
+                                  "weight_schedule are MoFA's)")
+            if self.graph_nodes < 4 or self.identity_dims < 1 or self.appearance_dims < 1:
+                raise ConfigError("config: graph_nodes must be >= 4, identity_dims and "
+                                  "appearance_dims >= 1")
         for name, allowed in (("corrective_weights", CorrectiveWeights.__dataclass_fields__),
-                              ("corrective_lr", CORRECTIVE_LR)):
+                              ("corrective_lr", CORRECTIVE_LR),
+                              ("fml_weights", FMLWeights.__dataclass_fields__)):
             bad = set(getattr(self, name)) - set(allowed)
             if bad:
                 raise ConfigError(f"config: unknown {name} key(s) {', '.join(sorted(bad))}; "
@@ -142,7 +164,7 @@ class TrainConfig:
                                   "with steps >= 0 in increasing order and finite values")
 
 
-NETWORKS = ("mofa", "multilevel")
+NETWORKS = ("mofa", "multilevel", "fml")
 
 
 def _is_weight(v) -> bool:
@@ -205,6 +227,12 @@ def build(cfg: TrainConfig):
 
 def make_decoder(cfg: TrainConfig, model, camera):
     """The decoder + loss of the run's network at step 0's weights."""
+    if cfg.network == "fml":
+        from ..losses import FMLWeights
+        from .fml import FMLDecoder, deformation_graph
+
+        return FMLDecoder(model, deformation_graph(model, cfg.graph_nodes), camera,
+                          FMLWeights(**cfg.fml_weights), cfg.samples or None, seed=cfg.seed)
     if cfg.network == "multilevel":
         from ..losses import CorrectiveWeights
         from .multilevel import MultiLevelDecoder
@@ -234,13 +262,21 @@ def _networks(cfg: TrainConfig, manifest: dict):
     model = corpus_model(cfg, manifest)
     if cfg.identity_modes:
         model = model.truncated(n_id=cfg.identity_modes)
-    layout = model.layout()
     camera = Camera.from_fov(manifest["size"], manifest["size"], manifest["fov_y_deg"])
     torch.manual_seed(cfg.seed)
+    if cfg.network == "fml":
+        from .fml import FMLNet, deformation_graph, frame_model
+
+        layout = frame_model(model).layout()
+    else:
+        layout = model.layout()
     encoder = Encoder(layout, layout.join(layout.default()), cfg.encoder, cfg.width,
                       blendshapes=model.expression_kind == "blendshape", grid=cfg.grid,
                       input_size=cfg.input_size)
-    if cfg.network == "multilevel":
+    if cfg.network == "fml":
+        encoder = FMLNet(model, deformation_graph(model, cfg.graph_nodes), encoder,
+                         cfg.identity_dims, cfg.appearance_dims)
+    elif cfg.network == "multilevel":
         from .multilevel import MultiLevelNet
 
         encoder = MultiLevelNet(model, encoder, cfg.geometry_correctives,
@@ -279,10 +315,14 @@ def training_batch(cfg: TrainConfig, corpus, step: int, width: int, rank: int = 
     """Process `rank`'s share of step `step`'s augmented batch. The augmentation is drawn for
     the whole batch before it is shared out, so the processes of a distributed run see the
     batch one process would (each its own images with their own shifts and gains), not
-    copies of one share's draws."""
-    b = augment(corpus.get(batch_indices(cfg, step, len(corpus))), cfg.seed, step, width,
-                cfg.mirror, cfg.shift, cfg.gain)
-    return {k: v[rank::world] for k, v in b.items()}
+    copies of one share's draws. For FML the batch is `batch_size` people with all their
+    frames (consecutive rows), shared out by person."""
+    frames = corpus.manifest.get("frames", 1) if cfg.network == "fml" else 1
+    people = batch_indices(cfg, step, len(corpus) // frames)
+    rows = (people[:, None] * frames + np.arange(frames)).ravel()
+    b = augment(corpus.get(rows), cfg.seed, step, width, cfg.mirror, cfg.shift, cfg.gain)
+    mine = (np.arange(len(rows)) // frames) % world == rank
+    return {k: v[mine] for k, v in b.items()}
 
 
 def _save(path: Path, encoder, optimizer, step: int, cfg: TrainConfig,
@@ -306,16 +346,21 @@ def load_encoder_state(encoder, state: dict, path) -> None:
 def init_from(net, state: dict, path) -> None:
     """Start `net` from another run's weights (`init`): a run of the same network loads as
     a whole; a MoFA encoder starts a multi-level network's base encoder (its pre-training,
-    ch. 5.5.3). An encoder of more identity modes than `net`'s model gives its first ones (a
-    model truncated by `identity_modes` keeps the leading modes)."""
+    ch. 5.5.3) or an FML network's per-frame towers (without its identity and albedo heads,
+    which FML replaces). An encoder of more identity modes than `net`'s model gives its first
+    ones (a model truncated by `identity_modes` keeps the leading modes)."""
+    from .fml import FMLNet
     from .multilevel import MultiLevelNet
 
     weights = dict(state["encoder"])
     target = net
-    if isinstance(net, MultiLevelNet) and not any(k.startswith("correctives.")
-                                                  for k in weights):
+    mofa = not any(k.startswith(("correctives.", "identity_basis")) for k in weights)
+    if isinstance(net, (MultiLevelNet, FMLNet)) and mofa:
         target = net.encoder
     own = target.state_dict()
+    if isinstance(net, FMLNet) and mofa:
+        weights = {k: v for k, v in weights.items()
+                   if not k.startswith(("head.parts.alpha.", "head.parts.beta."))}
     for key in ("head.parts.alpha.weight", "head.parts.alpha.bias",
                 "encoder.head.parts.alpha.weight", "encoder.head.parts.alpha.bias"):
         if key in weights and key in own and weights[key].shape[0] > own[key].shape[0]:
@@ -410,6 +455,7 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
         progress(f"encoder initialised from {cfg.init}")
     net = encoder
     multilevel = cfg.network == "multilevel"
+    frames = corpus.manifest.get("frames", 1)
     if world > 1:
         # The multi-level heads have no gradient while the base pre-trains.
         net = torch.nn.parallel.DistributedDataParallel(encoder,
@@ -435,12 +481,13 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
         # Vertex samples from (seed, step, rank) as well: a resumed run repeats them exactly.
         decoder.sampler.reseed([cfg.seed, step, rank])
         _set_learning_rate(cfg, optimizer, step)
-        weights = loss_weights(cfg, step)
+        weights = loss_weights(cfg, step) if cfg.network != "fml" else decoder.w
         if weights != decoder.w:
             progress(f"  step {step + 1}: loss weights {dataclasses.asdict(weights)}")
             decoder.w = weights
         images = torch.from_numpy(b["images"])
-        codes = net(images.permute(0, 3, 1, 2).contiguous())
+        nchw = images.permute(0, 3, 1, 2).contiguous()
+        codes = net(nchw, frames) if cfg.network == "fml" else net(nchw)
         lm = (torch.from_numpy(b["landmarks"]), torch.from_numpy(b["confidence"])) \
             if cfg.landmarks else (None, None)
         if multilevel:
@@ -448,7 +495,8 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
             if final != decoder.render_final:
                 progress(f"  step {step + 1}: {'both levels' if final else 'base level'}")
                 decoder.render_final = final
-        loss = decoder(codes, images, *lm).mean()
+        loss = (decoder(codes, images, frames, *lm) if cfg.network == "fml" else
+                decoder(codes, images, *lm)).mean()
         codes = codes.base if multilevel else codes
         if cfg.supervised_identity:
             loss = loss + cfg.supervised_identity * supervised_identity_loss(codes, b, alpha)

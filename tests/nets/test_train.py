@@ -39,6 +39,25 @@ def test_corpus_is_complete_and_resumable(corpus, tmp_path):
         generate(d, 6, "builtin", size=96, spp=4, shard_size=4, progress=lambda m: None)
 
 
+def test_a_multi_frame_corpus_shows_each_person_in_several_frames(tmp_path):
+    d = tmp_path / "mf"
+    generate(d, 6, "builtin", size=48, spp=2, shard_size=4, frames=2, renderer="raster",
+             progress=lambda m: None)
+    from mi_face.model.importers import load_model
+
+    s = load_model("builtin").layout().slices()
+    codes = Corpus(d).get(range(6))["codes"]
+    for part, shared in (("alpha", True), ("beta", True), ("delta", False),
+                         ("rotation", False), ("gamma", False)):
+        same = [np.array_equal(codes[2 * p, s[part]], codes[2 * p + 1, s[part]])
+                for p in range(3)]
+        assert all(same) if shared else not any(same), part
+    assert not np.array_equal(codes[0, s["alpha"]], codes[2, s["alpha"]])
+    assert Corpus(d).manifest["frames"] == 2
+    with pytest.raises(ConfigError, match="multiples of --frames"):
+        generate(tmp_path / "odd", 5, "builtin", size=48, frames=2, progress=lambda m: None)
+
+
 def test_a_corpus_grows_to_the_corpus_of_its_larger_size(corpus, tmp_path):
     d = tmp_path / "g"
     generate(d, 5, "builtin", size=64, spp=4, shard_size=4, progress=lambda m: None)
@@ -282,7 +301,12 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\npart_lr = 3\n', "part_lr must be dict, not int"),
     ('[train]\ndata = "x"\nweight_schedule = 3\n', "weight_schedule must be dict"),
     ('[train]\ndata = "x"\nsteps = "many"\n', "steps must be int, not str"),
-    ('[train]\ndata = "x"\nnetwork = "fml"\n', "mofa or multilevel"),
+    ('[train]\ndata = "x"\nnetwork = "gan"\n', "mofa or multilevel or fml"),
+    ('[train]\ndata = "x"\nnetwork = "fml"\nmirror = true\n', "no mirroring"),
+    ('[train]\ndata = "x"\nnetwork = "fml"\nencoder = "alexnet"\n', "resnet18"),
+    ('[train]\ndata = "x"\nnetwork = "fml"\nweights = { photo = 1 }\n', "fml_weights"),
+    ('[train]\ndata = "x"\nnetwork = "fml"\ngraph_nodes = 2\n', "graph_nodes"),
+    ('[train]\ndata = "x"\nfml_weights = { shading = 1 }\n', "unknown fml_weights"),
     ('[train]\ndata = "x"\nidentity_modes = -3\n', "identity_modes"),
     ('[train]\ndata = "x"\ngeometry_correctives = 0\n', "corrective sizes"),
     ('[train]\ndata = "x"\ncorrective_lr = { shape = 2 }\n', "unknown corrective_lr"),

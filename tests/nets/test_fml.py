@@ -1,0 +1,213 @@
+"""FML (thesis ch. 6): the deformation graph and its skinning, the orthogonal complement layer,
+the loss terms against torch references and finite differences, the multi-frame network, and
+training with resume, evaluation and a fit's start on a multi-frame corpus."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mi_face.backend import dr, mi
+from mi_face.camera import Camera
+from mi_face.data.corpus import generate
+from mi_face.losses import FMLWeights, graph_smoothness, photometric
+from mi_face.nets.encoders import Encoder
+from mi_face.nets.fml import (
+    FMLDecoder,
+    FMLNet,
+    deformation_graph,
+    expression_complement,
+    frame_model,
+    ocl,
+)
+from mi_face.nets.train import load_checkpoint, load_encoder, train
+
+from .conftest import config
+
+CAM = Camera.from_fov(48, 48, 25)
+
+
+@pytest.fixture(scope="module")
+def graph(small):
+    return deformation_graph(small, 60)
+
+
+@pytest.fixture(scope="module")
+def net(small, graph):
+    lay = frame_model(small).layout()
+    torch.manual_seed(0)
+    return FMLNet(small, graph, Encoder(lay, lay.join(lay.default()), "resnet18", 8, grid=2),
+                  identity=5, appearance=4)
+
+
+def test_the_skinning_is_local_and_moves_a_rigid_translation_exactly(small, graph):
+    S = graph.weights
+    assert S.shape == (small.n_vertices, 60) and len(graph.nodes) == 60
+    assert np.allclose(np.asarray(S.sum(1)).ravel(), 1.0)
+    assert (np.diff(S.indptr) <= 4).all() and S.data.min() >= 0
+    t = np.array([1.0, -2.0, 0.5])
+    assert np.allclose(S @ np.tile(t, (60, 1)), t)
+    # Graph neighbours skin a common vertex.
+    i, j = graph.edges[0]
+    shared = (S[:, i].toarray().ravel() > 0) & (S[:, j].toarray().ravel() > 0)
+    assert shared.any()
+
+
+def test_ocl_removes_the_expression_span_from_the_identity(small, graph):
+    Q = torch.from_numpy(expression_complement(small, graph))
+    theta = torch.randn(Q.shape[0], 7, dtype=torch.float64)
+    out = ocl(theta, Q)
+    assert float((Q.T @ out).abs().max()) < 1e-10  # B_G^T OCL(theta) = 0 (eq. 6.5)
+    assert torch.allclose(ocl(out, Q), out)  # a projection
+    assert Q.shape[1] == small.n_exp and torch.allclose(Q.T @ Q, torch.eye(small.n_exp,
+                                                                          dtype=Q.dtype))
+
+
+def test_graph_smoothness_and_squared_photometric_match_torch():
+    rng = np.random.default_rng(0)
+    P, G = 2, 5
+    e = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [0, 4]])
+    T = rng.normal(size=(P, G, 3))
+    t = dr.unravel(mi.Vector3f, mi.Float(T.ravel().astype(np.float32)))
+    dr.enable_grad(t)
+    off = (np.arange(P) * G)[:, None]
+    edges = tuple(mi.UInt32((e[:, k][None] + off).ravel().astype(np.uint32)) for k in (0, 1))
+    value = graph_smoothness(t, edges, G)
+    dr.backward(dr.sum(value))
+    Tt = torch.from_numpy(T).requires_grad_(True)
+    ref = 2 * ((Tt[:, e[:, 0]] - Tt[:, e[:, 1]]) ** 2).sum((1, 2))
+    ref.sum().backward()
+    assert np.allclose(np.array(value), ref.detach().numpy(), rtol=1e-5)
+    assert np.allclose(np.array(dr.ravel(dr.grad(t))).reshape(P, G, 3), Tt.grad.numpy(),
+                       rtol=1e-4)
+
+
+def test_the_network_pools_identity_over_any_number_of_frames(small, net):
+    images = torch.rand(6, 3, 48, 48)
+    with torch.no_grad():
+        net.heads["alpha"].weight.normal_(0, 0.1)  # a non-trivial identity
+        three = net(images, 3)
+        one = net(images, 1)
+        net.heads["alpha"].weight.zero_()
+    assert three.frames.shape == (6, frame_model(small).layout().size)
+    assert three.alpha.shape == (2, 5) and one.alpha.shape == (6, 5)
+    N3 = small.n_vertices * 3
+    assert three.vertex_offset.shape == (6, N3) and three.albedo.shape == (6, N3)
+    # One identity per person: the frames of a person share it, people differ.
+    assert torch.equal(three.vertex_offset[0], three.vertex_offset[2])
+    assert not torch.equal(three.vertex_offset[0], three.vertex_offset[3])
+    assert not torch.equal(one.vertex_offset[0], one.vertex_offset[1])
+    # The pooled identity of frames 0-2 is the identity of their mean mid-level features.
+    assert torch.allclose(three.node_displacement.reshape(2, -1)[0],
+                          (ocl(net.identity_basis, net.complement) @ three.alpha[0]).ravel(),
+                          atol=1e-5)
+
+
+def test_decoder_gradient_matches_finite_differences(small, graph, net):
+    rng = np.random.default_rng(2)
+    img = torch.from_numpy(rng.uniform(0, 1, (2, 48, 48, 3)).astype(np.float32))
+    dec = FMLDecoder(small, graph, CAM, FMLWeights(sparsity=1e-2), samples=300)
+    with torch.no_grad():
+        code = net.eval()(img.permute(0, 3, 1, 2).contiguous(), 2)  # one person: no batch stats
+    net.train()
+    code.frames[:, frame_model(small).layout().slices()["gamma"].start] += 0.5
+    code.node_displacement += torch.from_numpy(rng.normal(size=code.node_displacement.shape)
+                                               .astype(np.float32))
+    x = code.albedo.clone().requires_grad_(True)
+
+    def energy(albedo):
+        code.albedo = albedo
+        dec.sampler.reseed(0)
+        return dec(code, img, 2).sum()
+
+    energy(x).backward()
+    d = torch.from_numpy(rng.normal(size=x.shape).astype(np.float32))
+    h = 1e-2
+    fd = (float(energy(x.detach() + h * d)) - float(energy(x.detach() - h * d))) / (2 * h)
+    assert float((x.grad * d).sum()) == pytest.approx(fd, rel=2e-2)
+    # The node displacements' gradient is the smoothness term's (no render depends on them).
+    t = code.node_displacement.clone().requires_grad_(True)
+    code.node_displacement = t
+    code.albedo = x.detach()
+    dec.sampler.reseed(0)
+    dec(code, img, 2).sum().backward()
+    e = graph.edges
+    ref = t.detach().clone().requires_grad_(True)
+    (2 * ((ref[:, e[:, 0]] - ref[:, e[:, 1]]) ** 2).sum() * dec.w.smooth).backward()
+    assert torch.allclose(t.grad, ref.grad, rtol=1e-3, atol=1e-7)
+
+
+def test_squared_photometric_is_the_mean_squared_residual(small):
+    from mi_face.integrators.point import PointIntegrator, code_tensor
+
+    lay = small.layout()
+    x = code_tensor(lay, lay.default())
+    r = PointIntegrator(small).render(x, CAM)
+    img = mi.TensorXf(np.full((1, 48, 48, 3), 0.3, np.float32))
+    col = np.array(r.color).T
+    vis = np.array(r.visible)
+    ref = (((0.3 - col) ** 2).sum(1) + 1e-8)[vis].mean()
+    assert float(photometric(r, img, power=2.0)[0]) == pytest.approx(ref, rel=1e-4)
+
+
+@pytest.fixture(scope="module")
+def frames_corpus(tmp_path_factory):
+    d = tmp_path_factory.mktemp("frames")
+    generate(d, 8, "builtin", size=64, spp=2, shard_size=4, frames=2, renderer="raster",
+             progress=lambda m: None)
+    return d
+
+
+def test_fml_trains_resumes_evaluates_and_starts_a_fit(frames_corpus, tmp_path, builtin):
+    kw = dict(network="fml", graph_nodes=60, identity_dims=4, appearance_dims=3,
+              landmarks=True, samples=0)
+    train(config(frames_corpus, tmp_path / "a", **kw), progress=lambda m: None)
+    cut = config(frames_corpus, tmp_path / "b", **kw)
+
+    def killed_in_step_3(message):
+        if "step 3/" in message:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cut, progress=killed_in_step_3)
+    train(cut, resume=True, progress=lambda m: None)
+    a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
+    b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    # Agreement up to rounding, which Adam turns into steps of its full rate where the
+    # gradient is about zero (the identity branch behind its zero-initialised heads): a few
+    # entries in 10^3 move by more than 1e-5.
+    for k, v in a["encoder"].items():
+        if v.is_floating_point():
+            diff = (v - b["encoder"][k]).abs()
+            assert diff.max() < 1e-3 and (diff > 1e-5).float().mean() < 1e-3, k
+    assert "skinning" not in a["encoder"]  # rebuilt from the model, not stored
+    val = json.loads((tmp_path / "a" / "val.jsonl").read_text().splitlines()[-1])
+    assert val["frames"] == 2 and val["images"] == 2
+    assert {"geometric_mm", "geometric_single_mm", "identity_mm", "identity_single_mm",
+            "baseline_mm", "photometric", "landmark_px"} <= set(val)
+
+    # A MoFA encoder starts the per-frame towers (at rate 0 they keep its weights).
+    train(config(frames_corpus, tmp_path / "mofa", steps=1, val_data=""),
+          progress=lambda m: None)
+    train(config(frames_corpus, tmp_path / "init", steps=1, val_data="", lr=0.0,
+                 init=str(tmp_path / "mofa" / "checkpoint.pt"), **kw), progress=lambda m: None)
+    m = load_checkpoint(tmp_path / "mofa" / "checkpoint.pt")["encoder"]
+    f = load_checkpoint(tmp_path / "init" / "checkpoint.pt")["encoder"]
+    assert torch.equal(f["encoder.head.parts.delta.weight"], m["head.parts.delta.weight"])
+    assert "encoder.head.parts.alpha.weight" not in f
+
+    from mi_face.data.corpus import Corpus
+    from mi_face.nets.inference import predict_start
+
+    net, _, camera, _ = load_encoder(tmp_path / "a" / "checkpoint.pt")
+    images = list(Corpus(frames_corpus).get([0, 1])["images"])
+    start = predict_start(tmp_path / "a" / "checkpoint.pt", builtin, camera, images)
+    with torch.no_grad():
+        out = net(torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).contiguous(), 2)
+    assert start.codes.shape == (2, builtin.layout().size)
+    assert not start.codes[:, builtin.layout().slices()["alpha"]].any()
+    assert np.allclose(start.model.mean_shape, builtin.mean_shape + out.vertex_offset[0].numpy(
+        ).reshape(-1, 3), atol=1e-4)
+    assert np.allclose(start.model.albedo_mean, np.clip(out.albedo[0].numpy().reshape(-1, 3),
+                                                        0, 1), atol=1e-5)
