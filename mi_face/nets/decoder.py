@@ -35,16 +35,23 @@ class MoFADecoder(torch.nn.Module):
                 landmarks_conf: torch.Tensor | None = None) -> torch.Tensor:
         """codes (B, size), images (B, H, W, 3) linear RGB; optional landmarks (B, 68, 2) px
         and confidences (B, 68) for the surrogate landmark term (eq. 4.9)."""
-        B = codes.shape[0]
-        if landmarks_uv is not None and self.w.land:
-            lanes = self.sampler.draw(B, self.model.landmarks, landmarks_uv.detach().numpy(),
-                                      landmarks_conf.detach().numpy())
-        else:
-            lanes = self.sampler.draw(B)
-        return _energy(self, codes.float().contiguous(), images.float().contiguous(), lanes)
+        lanes = draw_lanes(self, codes.shape[0], landmarks_uv, landmarks_conf)
+        return mofa_energy(self, codes.float().contiguous(), images.float().contiguous(), lanes)
 
 
-def _energy(dec: MoFADecoder, codes, images, lanes):
+def draw_lanes(dec, batch: int, landmarks_uv=None, landmarks_conf=None):
+    """The lanes of a decoder's evaluation (`dec.sampler`): with the landmark vertices when
+    landmarks are given and weighted (`dec.w.land`), for the landmark term."""
+    if landmarks_uv is None or not dec.w.land:
+        return dec.sampler.draw(batch)
+    return dec.sampler.draw(batch, dec.model.landmarks, landmarks_uv.detach().numpy(),
+                            landmarks_conf.detach().numpy())
+
+
+def mofa_energy(dec, codes, images, lanes):
+    """(B,) MoFA's energy of the codes (B, size) for images (B, H, W, 3), through dr.wrap;
+    `dec` holds the integrator, camera, weights and layout (MoFA's decoder, or the
+    multi-level decoder while its base level trains alone)."""
     @dr.wrap(source="torch", target="drjit")
     def wrapped(x, img):
         r = dec.integ.render(x, dec.camera, lanes.vertex_ids)

@@ -1,8 +1,9 @@
 """Evaluation of an encoder on a corpus with ground truth (`mi-face eval CHECKPOINT DATA`).
 
 Per image: geometric error (mm, per-vertex distance over the face area after a similarity
-alignment), split into what the identity and the expression cost (the error of the predicted
-identity under the true expression, and of the true identity under the predicted expression,
+alignment; `*_inner_mm` over the inner face, within 95 mm of the nose tip), split into what
+the identity and the expression cost (the error of the predicted identity under the true
+expression, and of the true identity under the predicted expression,
 each next to its do-nothing baseline: the mean identity, the neutral expression), photometric
 error (mean RGB L2 in [0, 1] between the image and the raster of the prediction over the true
 face mask), landmark error (px, visible landmarks), depth error (mm, between the predicted and
@@ -25,7 +26,13 @@ import time
 import numpy as np
 import torch
 
-from ..metrics import depth_error, geometric_error, landmark_error, photometric_error
+from ..metrics import (
+    depth_error,
+    geometric_error,
+    inner_face_mask,
+    landmark_error,
+    photometric_error,
+)
 
 
 def geometry_parts(model, code, truth, V_true: np.ndarray, truth_model=None) -> dict:
@@ -80,10 +87,10 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
     truth_model = model if truth_model is None else truth_model
     lay, truth_lay = model.layout(), truth_model.layout()
     multilevel = isinstance(encoder, MultiLevelNet)
-    final = {k: [] for k in ("geometric_final_mm", "photometric_final", "corrective_mm")} \
-        if multilevel else {}
+    final = {k: [] for k in ("geometric_final_mm", "geometric_final_inner_mm",
+                             "photometric_final", "corrective_mm")} if multilevel else {}
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
-    geo, base, photo, lmk, ms, depth, depth_base = [], [], [], [], [], [], []
+    geo, inner, base, photo, lmk, ms, depth, depth_base = [], [], [], [], [], [], [], []
     mean_translation = lay.default().translation
     blendshapes = model.expression_kind == "blendshape"
     parts = {k: [] for k in ("identity_mm", "identity_baseline_mm", "expression_mm",
@@ -100,6 +107,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
             c = lay.split(X[j])
             V = model.shape(c.alpha, c.delta)
             geo.append(geometric_error(model, V, V_true))
+            mask = inner_face_mask(model, V_true)
+            inner.append(geometric_error(model, V, V_true, mask))
             depth.append(depth_error(c.translation, truth.translation))
             depth_base.append(depth_error(mean_translation, truth.translation))
             for key, value in geometry_parts(model, c, truth, V_true, truth_model).items():
@@ -120,6 +129,8 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
                 F_r = out.albedo_offset[j].double().numpy().reshape(-1, 3)
                 V_f = V + F_g
                 final["geometric_final_mm"].append(geometric_error(model, V_f, V_true))
+                final["geometric_final_inner_mm"].append(geometric_error(model, V_f, V_true,
+                                                                         mask))
                 final["photometric_final"].append(photometric_error(
                     model, camera, out.final(lay)[j].double().numpy(), V_f, b["images"][j],
                     b["masks"][j], model.albedo(c.beta) + F_r))
@@ -127,6 +138,7 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
                     F_g[model.face_mask], axis=1).mean()))
     encoder.train(was_training)
     return {"images": n, "geometric_mm": float(np.mean(geo)),
+            "geometric_inner_mm": float(np.mean(inner)),
             "geometric_std_mm": float(np.std(geo)), "baseline_mm": float(np.mean(base)),
             **{k: float(np.mean(v)) for k, v in parts.items()},
             **{k: float(np.mean(v)) for k, v in final.items()},
@@ -151,9 +163,10 @@ def evaluate_fml(net, model, camera, corpus, n_images: int | None = None,
     n -= n % frames
     fm = frame_model(model)
     lay, truth_lay = fm.layout(), truth_model.layout()
-    rows = {k: [] for k in ("geometric_mm", "geometric_single_mm", "identity_mm",
-                            "identity_single_mm", "baseline_mm", "identity_baseline_mm",
-                            "photometric", "landmark_px")}
+    rows = {k: [] for k in ("geometric_mm", "geometric_single_mm", "geometric_inner_mm",
+                            "geometric_single_inner_mm", "identity_mm", "identity_single_mm",
+                            "baseline_mm", "identity_baseline_mm", "photometric",
+                            "landmark_px")}
     ms = []
     was_training = net.training
     net.eval()
@@ -169,11 +182,13 @@ def evaluate_fml(net, model, camera, corpus, n_images: int | None = None,
             truth = truth_lay.split(b["codes"][f].astype(np.float64))
             V_true = truth_model.shape(truth.alpha, truth.delta)
             true_expression = fm.shape(None, truth.delta)
+            mask = inner_face_mask(model, V_true)
             for key, code, row in (("", together, f), ("_single", alone[f], 0)):
                 x = code.frames[row].double().numpy()
                 offset = code.vertex_offset[row].double().numpy().reshape(-1, 3)
                 V = fm.shape(None, lay.split(x).delta) + offset
                 rows[f"geometric{key}_mm"].append(geometric_error(model, V, V_true))
+                rows[f"geometric{key}_inner_mm"].append(geometric_error(model, V, V_true, mask))
                 rows[f"identity{key}_mm"].append(geometric_error(
                     model, true_expression + offset, V_true))
                 if not key:

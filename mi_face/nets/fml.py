@@ -37,6 +37,7 @@ from ..camera import Camera
 from ..energy import LaneSampler
 from ..integrators.point import PointIntegrator
 from ..losses import FMLWeights, fml_energy
+from .decoder import draw_lanes
 from .encoders import Encoder, ResidualBlock
 
 SKINNING_NODES = 4  # nodes per vertex (Sumner et al. 2007 use k = 4)
@@ -249,11 +250,7 @@ class FMLDecoder(torch.nn.Module):
         """(P * M,) energies of the frames; images (P * M, H, W, 3) linear RGB, optional
         landmarks (P * M, 68, 2) px and confidences (P * M, 68)."""
         B = code.frames.shape[0]
-        if landmarks_uv is not None and self.w.land:
-            lanes = self.sampler.draw(B, self.model.landmarks, landmarks_uv.detach().numpy(),
-                                      landmarks_conf.detach().numpy())
-        else:
-            lanes = self.sampler.draw(B)
+        lanes = draw_lanes(self, B, landmarks_uv, landmarks_conf)
         N = self.model.n_vertices
         # The appearance sparsity runs over the mesh edges between the sampled lanes: the
         # lanes of vertex ids, then the edges both of whose ends were drawn.

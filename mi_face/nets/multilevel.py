@@ -31,7 +31,8 @@ from ..camera import Camera
 from ..energy import LaneSampler
 from ..geometry import edges as mesh_edges
 from ..integrators.point import PointIntegrator
-from ..losses import CorrectiveTerms, CorrectiveWeights, LossWeights, energy, multilevel_energy
+from ..losses import CorrectiveTerms, CorrectiveWeights, LossWeights, multilevel_energy
+from .decoder import draw_lanes, mofa_energy
 from .encoders import PART_SCALE, Encoder
 
 # Initial RMS size of one corrective mode: 1 mm of displacement, 0.05 of reflectance.
@@ -185,15 +186,11 @@ class MultiLevelDecoder(torch.nn.Module):
         """(B,) energies of the batch's codes for images (B, H, W, 3) linear RGB; optional
         landmarks (B, 68, 2) px and confidences (B, 68) for eq. 5.10."""
         B = code.base.shape[0]
-        if landmarks_uv is not None and self.w.land:
-            lanes = self.sampler.draw(B, self.model.landmarks, landmarks_uv.detach().numpy(),
-                                      landmarks_conf.detach().numpy())
-        else:
-            lanes = self.sampler.draw(B)
+        lanes = draw_lanes(self, B, landmarks_uv, landmarks_conf)
         images = images.float().contiguous()
         base = code.base.float().contiguous()
         if not self.render_final:
-            return _base_energy(self, base, images, lanes)
+            return mofa_energy(self, base, images, lanes)
         return _multilevel_energy(self, base, code.final(self.layout).float().contiguous(),
                                   code.vertex_offset.float().contiguous(),
                                   code.albedo_offset.float().contiguous(), images, lanes,
@@ -222,16 +219,6 @@ def _batched(e: np.ndarray, B: int, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _u32(a) -> mi.UInt32:
     return mi.UInt32(np.ascontiguousarray(a, dtype=np.uint32))
-
-
-def _base_energy(dec: MultiLevelDecoder, base, images, lanes):
-    @dr.wrap(source="torch", target="drjit")
-    def wrapped(x, img):
-        r = dec.integ.render(x, dec.camera, lanes.vertex_ids)
-        return energy(r, img, dec.w, code=(x, dec.layout),
-                      landmark_targets=lanes.landmark_targets, off_frame=True)
-
-    return wrapped(base, images)
 
 
 def _multilevel_energy(dec: MultiLevelDecoder, base, final, F_g, F_r, images, lanes, idx):

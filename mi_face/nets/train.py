@@ -14,7 +14,7 @@ per validation; `curves.png` plots both. `init = CHECKPOINT` fine-tunes another 
 The multi-level model trains in the two phases of ch. 5.5.3: the base level alone for
 `pretrain_steps`, then both levels with the correctives' priors, whose rates are
 `corrective_lr` times `lr`; the thesis' fine-tuning weights are a `weight_schedule` that
-starts at `pretrain_steps` (docs/mofa.md). `identity_modes` keeps a model's first identity
+starts at `pretrain_steps` (docs/model_learning.md). `identity_modes` keeps a model's first identity
 modes only: the deficient base of the experiment, whose codes then differ from the corpus'.
 
 FML trains on a multi-frame corpus (`mi-face corpus --frames M`): a batch is `batch_size`
@@ -52,7 +52,7 @@ class TrainConfig:
     out: str = "train_out"
     model: str = ""  # default: the corpus' model
     identity_modes: int = 0  # keep the model's first K identity modes (0: all of them)
-    network: str = "mofa"  # or "multilevel": base model + learned correctives (ch. 5)
+    network: str = "mofa"  # "multilevel": + learned correctives (ch. 5); "fml": ch. 6
     geometry_correctives: int = 64  # C of F_g (thesis: 500)
     reflectance_correctives: int = 64  # C of F_r (thesis: 500)
     corrective_weights: dict = field(default_factory=dict)  # losses.CorrectiveWeights fields
@@ -214,8 +214,9 @@ def _dist():
 
 def build(cfg: TrainConfig):
     """(corpus, model, camera, encoder, decoder) of a training run; for the multi-level
-    network the "encoder" is a `MultiLevelNet` (encoder, heads and corrective bases) and the
-    decoder a `MultiLevelDecoder`."""
+    network and FML the "encoder" is the whole network (`MultiLevelNet`: encoder, heads and
+    corrective bases; `FMLNet`: towers, identity branch and the learned face model) and the
+    decoder theirs."""
     from ..data.corpus import Corpora
 
     corpus = Corpora([cfg.data] if isinstance(cfg.data, str) else cfg.data)

@@ -23,7 +23,7 @@ from mi_face.nets.fml import (
 )
 from mi_face.nets.train import load_checkpoint, load_encoder, train
 
-from .conftest import config
+from .conftest import assert_replayed, config, killed_and_resumed
 
 CAM = Camera.from_fov(48, 48, 25)
 
@@ -163,24 +163,9 @@ def test_fml_trains_resumes_evaluates_and_starts_a_fit(frames_corpus, tmp_path, 
     kw = dict(network="fml", graph_nodes=60, identity_dims=4, appearance_dims=3,
               landmarks=True, samples=0)
     train(config(frames_corpus, tmp_path / "a", **kw), progress=lambda m: None)
-    cut = config(frames_corpus, tmp_path / "b", **kw)
-
-    def killed_in_step_3(message):
-        if "step 3/" in message:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cut, progress=killed_in_step_3)
-    train(cut, resume=True, progress=lambda m: None)
+    b = killed_and_resumed(config(frames_corpus, tmp_path / "b", **kw))
     a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
-    b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
-    # Agreement up to rounding, which Adam turns into steps of its full rate where the
-    # gradient is about zero (the identity branch behind its zero-initialised heads): a few
-    # entries in 10^3 move by more than 1e-5.
-    for k, v in a["encoder"].items():
-        if v.is_floating_point():
-            diff = (v - b["encoder"][k]).abs()
-            assert diff.max() < 1e-3 and (diff > 1e-5).float().mean() < 1e-3, k
+    assert_replayed(a, b)
     assert "skinning" not in a["encoder"]  # rebuilt from the model, not stored
     val = json.loads((tmp_path / "a" / "val.jsonl").read_text().splitlines()[-1])
     assert val["frames"] == 2 and val["images"] == 2

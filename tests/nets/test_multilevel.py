@@ -31,7 +31,7 @@ from mi_face.nets.multilevel import (
 )
 from mi_face.nets.train import load_checkpoint, load_encoder, train
 
-from .conftest import config
+from .conftest import assert_replayed, config, killed_and_resumed
 
 CAM = Camera.from_fov(48, 48, 25)
 
@@ -209,25 +209,9 @@ def test_multilevel_training_resumes_exactly_evaluates_both_levels_and_starts_a_
     train(config(corpus, tmp_path / "a", **kw), progress=messages.append)
     assert any("step 1: base level" in m for m in messages)
     assert any("step 3: both levels" in m for m in messages)
-    cut = config(corpus, tmp_path / "b", **kw)
-
-    def killed_in_step_3(message):
-        if "step 3/" in message:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cut, progress=killed_in_step_3)
-    train(cut, resume=True, progress=lambda m: None)
+    b = killed_and_resumed(config(corpus, tmp_path / "b", **kw))
     a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
-    b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
-    # Agreement up to the rounding of parallel float reductions. Adam turns the rounding
-    # noise of the basis entries whose gradient is about zero into steps of its full rate,
-    # so for the bases: all but a few entries in 10^3.
-    for k, v in a["encoder"].items():
-        if k.startswith("correctives."):
-            assert ((v - b["encoder"][k]).abs() > 1e-3).float().mean() < 1e-3, k
-        elif v.is_floating_point():
-            assert torch.allclose(v, b["encoder"][k], rtol=1e-3, atol=1e-5), k
+    assert_replayed(a, b, lr=1e-2)  # the reflectance correctives' rate (10 x 1e-3)
     # The correctives moved once both levels were on; the base started from the MoFA run's
     # first 5 identity modes.
     m = load_checkpoint(mofa / "checkpoint.pt")

@@ -15,7 +15,7 @@ from mi_face.data.corpus import Corpora, Corpus, generate, shard_path
 from mi_face.errors import ConfigError
 from mi_face.nets.train import TrainConfig, load_checkpoint, train, training_batch
 
-from .conftest import config
+from .conftest import config, killed_and_resumed
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -171,17 +171,8 @@ def test_train_resume_is_exact_and_eval_runs(corpus, tmp_path):
     assert straight["steps"] == 4
     staged = [m for m in messages if "loss weights" in m]
     assert len(staged) == 1 and "step 3:" in staged[0] and "'photo': 0.5" in staged[0]
-    cut = config(corpus, tmp_path / "b", **kw)
-
-    def killed_in_step_3(message):  # after step 3 is logged, before its checkpoint
-        if "step 3/" in message:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cut, progress=killed_in_step_3)
-    train(cut, resume=True, progress=lambda m: None)
+    b = killed_and_resumed(config(corpus, tmp_path / "b", **kw))
     a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")
-    b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")
     assert a["step"] == b["step"] == 4
     # The same batches and vertex samples; parameters agree up to the rounding of parallel
     # (atomic) float reductions, which differs from run to run.
