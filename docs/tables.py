@@ -378,6 +378,8 @@ TABLES = {
     "mofa_identity_steps": mofa_identity_steps,
     "mofa_signal": mofa_signal,
     "mofa_throughput": mofa_throughput,
+    "correctives": lambda: benchmark("correctives").table(load("correctives_ict.json")),
+    "fml": lambda: benchmark("fml").table(load("fml_ict.json")),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
     "mesh_ae_ict": lambda: mesh_ae("ict"),
     "mesh_ae_fitting": mesh_ae_fitting,
