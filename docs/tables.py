@@ -380,6 +380,7 @@ TABLES = {
     "mofa_throughput": mofa_throughput,
     "correctives": lambda: benchmark("correctives").table(load("correctives_ict.json")),
     "fml": lambda: benchmark("fml").table(load("fml_ict.json")),
+    "fml_s2000": lambda: benchmark("fml").table(load("fml_ict_s2000.json")),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
     "mesh_ae_ict": lambda: mesh_ae("ict"),
     "mesh_ae_fitting": mesh_ae_fitting,

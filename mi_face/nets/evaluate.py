@@ -160,7 +160,12 @@ def evaluate_fml(net, model, camera, corpus, n_images: int | None = None,
     truth_model = model if truth_model is None else truth_model
     frames = corpus.manifest.get("frames", 1)
     n = len(corpus) if n_images is None else min(n_images, len(corpus))
-    n -= n % frames
+    n = max(frames, n - n % frames)  # whole people, at least one
+    if len(corpus) < n or len(corpus) % frames:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"FML is scored on whole people of {frames} frames; this corpus "
+                          f"has {len(corpus)} images")
     fm = frame_model(model)
     lay, truth_lay = fm.layout(), truth_model.layout()
     rows = {k: [] for k in ("geometric_mm", "geometric_single_mm", "geometric_inner_mm",

@@ -192,7 +192,9 @@ def test_decoder_gradient_matches_finite_differences(small, net):
 
         energy(x).backward()
         d = torch.from_numpy(rng.normal(size=x.shape).astype(np.float32))
-        h = 1e-2
+        # The geometry's terms are quadratic, so a large step is exact and rises above the
+        # rounding of the energy's parallel sums (at 1e-2 they cost 3 % in one run of ten).
+        h = 0.1 if field == "vertex_offset" else 1e-2
         fd = (float(energy(x.detach() + h * d)) - float(energy(x.detach() - h * d))) / (2 * h)
         setattr(code, field, x.detach())
         assert float((x.grad * d).sum()) == pytest.approx(fd, rel=2e-2), field
