@@ -67,16 +67,13 @@ def modes_figure(net, model, codes, path: Path) -> None:
     """The learned geometry modes that vary most over the held-out images: each mode's
     displacement along the normal (mm, scaled by its coefficient's spread) on the mean face,
     and the reflectance modes' change of brightness."""
-    import io
-
     import matplotlib
-    from PIL import Image
+    from _figures import save_png
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from mi_face.fileio import atomic_path
 
     V, n = model.mean_shape, model.vertex_normals()
     rows = []
@@ -102,11 +99,7 @@ def modes_figure(net, model, codes, path: Path) -> None:
             fig.colorbar(sc, ax=ax, fraction=0.046, label="mm along the normal"
                          if kind == "geometry" else "reflectance")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    with atomic_path(path) as tmp:  # a 64-colour palette: a tenth of the size, same picture
-        Image.open(buf).convert("RGB").quantize(64).save(tmp, format="png")
+    save_png(fig, path)
 
 
 def table(result: dict) -> str:

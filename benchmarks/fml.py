@@ -30,17 +30,14 @@ def modes_figure(net, model, codes, path: Path) -> None:
     """The learned identity modes that vary most over the held-out people: each mode's
     displacement along the normal (mm, scaled by its coefficient's spread), on the mean face;
     and the learned mean appearance."""
-    import io
-
     import matplotlib
-    from PIL import Image
+    from _figures import save_png
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
     import torch
 
-    from mi_face.fileio import atomic_path
     from mi_face.nets.fml import ocl
 
     V, n = model.mean_shape, model.vertex_normals()
@@ -69,11 +66,7 @@ def modes_figure(net, model, codes, path: Path) -> None:
         ax.set_aspect("equal")
         ax.axis("off")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    with atomic_path(path) as tmp:  # a 64-colour palette: a tenth of the size, same picture
-        Image.open(buf).convert("RGB").quantize(64).save(tmp, format="png")
+    save_png(fig, path)
 
 
 def table(result: dict) -> str:

@@ -179,6 +179,7 @@ class MultiLevelDecoder(torch.nn.Module):
         self.lane_edges = lane_of[inner]
         self.skin_lanes = lane_of[skin_constancy_mask(model)]
         self.skin_lanes = self.skin_lanes[self.skin_lanes >= 0]
+        self._fixed = {}  # batch size -> `_fixed_indices`
 
     def forward(self, code: MultiLevelCode, images: torch.Tensor,
                 landmarks_uv: torch.Tensor | None = None,
@@ -200,15 +201,24 @@ class MultiLevelDecoder(torch.nn.Module):
         """The batch's index arrays of `losses.CorrectiveTerms` (offsets per image); the skin
         pairs G_i are drawn afresh (from the sampler's stream, so a resumed run repeats
         them)."""
-        N, S = self.model.n_vertices, len(self.final_lanes)
+        S = len(self.final_lanes)
         M = len(self.skin_lanes)
         k = self.cw.constancy_pairs
         partners = self.skin_lanes[self.sampler.rng.integers(0, M, (B, M, k))]
         own = np.broadcast_to(self.skin_lanes[None, :, None], (B, M, k))
         off = np.arange(B)[:, None, None]
-        return {"mesh": _batched(self.edges, B, N), "lane": _batched(self.lane_edges, B, S),
-                "skin": ((own + off * S).ravel(), (partners + off * S).ravel()),
-                "inverse_degree": np.tile(self.inverse_degree, B), "skin_lanes": M}
+        return {**self._fixed_indices(B),
+                "skin": ((own + off * S).ravel(), (partners + off * S).ravel()), "skin_lanes": M}
+
+    def _fixed_indices(self, B: int) -> dict:
+        """The index arrays that depend on the batch size only, built once per size (not at
+        every training step)."""
+        if B not in self._fixed:
+            N, S = self.model.n_vertices, len(self.final_lanes)
+            self._fixed[B] = {"mesh": _batched(self.edges, B, N),
+                              "lane": _batched(self.lane_edges, B, S),
+                              "inverse_degree": np.tile(self.inverse_degree, B)}
+        return self._fixed[B]
 
 
 def _batched(e: np.ndarray, B: int, n: int) -> tuple[np.ndarray, np.ndarray]:
