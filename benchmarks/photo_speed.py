@@ -1,14 +1,15 @@
 """What a user waits for: `mi-face fit` on a real photo, cold and warm.
 
-    python benchmarks/photo_speed.py [--model builtin ict] [--images 24]
+    python benchmarks/photo_speed.py [--model builtin ict] [--images 24] [--detector dlib]
 
 Cold: one photo, one fresh process, from the command to the last file written (`mi-face fit
 astronaut.png --stages landmarks,opt`, the face detected), the median of 3 runs, split into
 start-up (`mi-face --help`), the stages (fit.json) and the rest (model load, detection,
 writing). Warm: a batch of `--images` photos in one process (`fit --each`, the same 512x512
 photo copied), per image medians of the whole and of reading, detection, each stage and
-writing. The astronaut is scikit-image's (dev extra); the detector is dlib's (detect extra).
-Writes benchmarks/results/photo_speed.json and prints the table.
+writing. The astronaut is scikit-image's (dev extra); the detector dlib's (detect extra) or
+MediaPipe's (dense extra, its dense points fitted). Writes benchmarks/results/photo_speed.json
+(dlib) or photo_speed_<detector>.json and prints the table.
 """
 
 from __future__ import annotations
@@ -39,9 +40,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", nargs="+", default=["builtin", "ict"])
     ap.add_argument("--images", type=int, default=24)
-    ap.add_argument("-o", "--output", type=Path,
-                    default=Path("benchmarks/results/photo_speed.json"))
+    ap.add_argument("--detector", default="dlib")
+    ap.add_argument("-o", "--output", type=Path)
     args = ap.parse_args()
+    args.output = args.output or Path("benchmarks/results") / (
+        "photo_speed.json" if args.detector == "dlib" else f"photo_speed_{args.detector}.json")
 
     import skimage.data
     from PIL import Image
@@ -62,7 +65,8 @@ def main() -> int:
         for k in range(3):
             out = tmp / f"cold_{name}_{k}"
             seconds, stdout = wall([*cli, "fit", str(photo), "--model", name, "--stages",
-                                    ",".join(STAGES), "-o", str(out), "--json"])
+                                    ",".join(STAGES), "--detector", args.detector, "-o",
+                                    str(out), "--json"])
             log = {e["stage"]: e["seconds"] for e in json.loads(stdout)["log"]}
             cold.append({"seconds": seconds, **{s: log[s] for s in STAGES}})
         batch = tmp / f"batch_{name}"
@@ -70,7 +74,7 @@ def main() -> int:
         for i in range(args.images):
             shutil.copy(photo, batch / f"p{i:02d}.png")
         model = load_model(name)
-        det = detector("dlib")
+        det = detector(args.detector)
         t0 = time.perf_counter()
         summary = fit_each([batch], tmp / f"warm_{name}", model,
                            FitSettings(stages=STAGES), detector=det, show_bar=False,
@@ -90,7 +94,8 @@ def main() -> int:
                      "batch_seconds": batch_seconds})
         print(f"  {name}: cold {c['seconds']:.2f} s, warm {med['seconds']:.2f} s per image")
     shutil.rmtree(tmp, ignore_errors=True)
-    result = {"photo": "skimage astronaut, 512x512", "stages": list(STAGES), "rows": rows}
+    result = {"photo": "skimage astronaut, 512x512", "stages": list(STAGES),
+              "detector": args.detector, "rows": rows}
     args.output.parent.mkdir(parents=True, exist_ok=True)
     from mi_face.fileio import atomic_write_text
 

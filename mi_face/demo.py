@@ -112,7 +112,7 @@ def reconstruct_astronaut(model, out: Path, progress=print) -> dict | None:
 
     image = srgb_to_linear(skimage.data.astronaut() / 255.0).astype(np.float32)
     camera = Camera.from_fov(image.shape[1], image.shape[0], 25.0)
-    faces = detector().detect(image) if available() else []
+    faces = detector("dlib").detect(image) if "dlib" in available() else []
     if faces:
         pts, conf, source = faces[0].landmarks, faces[0].confidence, "detected (dlib)"
     else:
@@ -126,7 +126,7 @@ def reconstruct_astronaut(model, out: Path, progress=print) -> dict | None:
     out.mkdir(parents=True, exist_ok=True)
     write_png(out / "astronaut.png", image)
     summary = write_outputs(out, model, camera, obs, result, ["astronaut"], settings)
-    progress(f"astronaut: fitted (landmarks, Opt, Refine) in {time.perf_counter() - t:.1f} s "
-             f"-> {out}")
+    progress(f"astronaut: fitted ({', '.join(settings.stages)}) in "
+             f"{time.perf_counter() - t:.1f} s -> {out}")
     return {**summary, "landmarks_from": source}
 

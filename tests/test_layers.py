@@ -17,7 +17,7 @@ LAYERS = [
      "detect"),
     ("integrators",),
     ("losses", "energy", "metrics", "data.synthetic", "data.skin_detail", "data.corpus",
-     "validation"),
+     "validation", "detect.measure"),
     ("fitting",),
     ("nets",),
     ("cli", "demo", "doctor", ""),

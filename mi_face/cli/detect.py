@@ -1,4 +1,5 @@
-"""`mi-face detect`: faces and their 68 landmarks in photos, as .pts / JSON and an overlay."""
+"""`mi-face detect`: faces and their 68 (and dense) landmarks in photos, as .pts / JSON and an
+overlay."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ def register(sub) -> None:
     d = sub.add_parser("detect", help="detect faces and their 68 iBUG landmarks "
                        "(pip install mi_face[detect])")
     d.add_argument("images", nargs="+", help="photos (PNG, JPEG, PPM, ...)")
-    d.add_argument("--detector", default="dlib", help="the face detector (dlib)")
+    d.add_argument("--detector", default="dlib", help="the face detector: dlib, or mediapipe "
+                   "(478 dense points too, in the JSON)")
     d.add_argument("-o", "--output", required=True, help="output folder: NAME.face<k>.pts and "
                    ".json per face, NAME_detect.png, detect.json")
     d.add_argument("--overwrite", action="store_true", help="replace an output folder that "
@@ -44,10 +46,11 @@ def cmd_detect(args) -> int:
                 write_pts(out / f"{stem}.pts", f.landmarks)
                 face = {"box": list(f.box), "score": f.score, "size_px": f.size,
                         "fittable": f.size >= MIN_FACE_PX, "landmarks": f.landmarks.tolist(),
-                        "confidence": f.confidence.tolist()}
+                        "confidence": f.confidence.tolist(),
+                        **({"dense": f.dense.tolist()} if f.dense is not None else {})}
                 atomic_write_text(out / f"{stem}.json", json.dumps(face, indent=1))
-                entry["faces"].append({"file": f"{stem}.pts", **{k_: v for k_, v in face.items()
-                                                                 if k_ != "landmarks"}})
+                entry["faces"].append({"file": f"{stem}.pts", **{
+                    k_: v for k_, v in face.items() if k_ not in ("landmarks", "dense")}})
             # the overlay is an sRGB picture already: written as it is, not re-encoded
             write_png(out / f"{name}_detect.png", _linear(detection_overlay(image, faces,
                                                                             MIN_FACE_PX)))

@@ -20,7 +20,8 @@ def register(sub) -> None:
                    "per image (default: detect the faces, `pip install mi_face[detect]`)")
     f.add_argument("--face", type=int, help="without --landmarks: fit only detected face K "
                    "(0 = the largest; default: every face of one image, each on its own)")
-    f.add_argument("--detector", default="dlib", help="the face detector (dlib)")
+    f.add_argument("--detector", default="dlib", help="the face detector: dlib (68 points) or "
+                   "mediapipe (dense points too, pip install mi_face[dense])")
     f.add_argument("--model", default="builtin", help="builtin, ict, or an mi_face .npz")
     f.add_argument("--stages", default="landmarks,opt",
                    help="comma-separated subset of landmarks,opt,refine (refine: per-vertex "
@@ -110,7 +111,7 @@ def cmd_fit(args) -> int:
                                args.face, args.fov, max_size, progress,
                                show_bar=not args.json)
         else:
-            people, camera = _people(args, det, max_size, progress)
+            people, camera = _people(args, det, max_size, progress, model)
             init = None
             if args.init:
                 # One person (checked by _people): a multi-level network's start is a model
@@ -138,10 +139,11 @@ def cmd_fit(args) -> int:
     return 0
 
 
-def _people(args, det, max_size, progress):
+def _people(args, det, max_size, progress, model):
     """The people of a (non-batch) run and their camera: one person from the given landmark
-    files, else the detected faces (`fitting.inputs.detected_people`)."""
-    from ..fitting.inputs import detected_people, read_observations
+    files, else the detected faces (`fitting.inputs.detected_people`), with a dense
+    detector's points at the model's correspondence."""
+    from ..fitting.inputs import detected_people, detector_correspondence, read_observations
 
     observations, camera, scales = read_observations(args.images, args.landmarks, args.fov,
                                                      max_size)
@@ -154,7 +156,8 @@ def _people(args, det, max_size, progress):
         names = [f"{n}_{i}" for i, n in enumerate(names)]
     if args.landmarks:
         return [(names, observations)], camera
-    people = detected_people(observations, names, det, args.face, progress=progress)
+    people = detected_people(observations, names, det, args.face, progress=progress,
+                             correspondence=detector_correspondence(model, det))
     if args.init and len(people) > 1:
         raise ConfigError(f"--init starts one face, but {len(people)} were found; pick one "
                           "with --face K")

@@ -1,9 +1,11 @@
-"""`mi-face model import|info|export`: face-model files."""
+"""`mi-face model import|info|export|correspondence`: face-model files and their metadata."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+import numpy as np
 
 from ..errors import ConfigError
 from .common import code_for, print_json
@@ -33,6 +35,18 @@ def register(sub) -> None:
     me.add_argument("--overwrite", action="store_true", help="replace an existing file")
     me.add_argument("--yaw", type=float, help=argparse.SUPPRESS)
     me.set_defaults(func=cmd_model_export)
+    mc = msub.add_parser("correspondence", help="measure where a dense detector's points sit "
+                         "on a model (pip install mi_face[dense])")
+    mc.add_argument("model", help="builtin, ict, or an mi_face .npz")
+    mc.add_argument("--detector", default="mediapipe", help="a dense detector (mediapipe)")
+    mc.add_argument("--views", type=int, default=24, help="path-traced faces to measure on")
+    mc.add_argument("--size", type=int, default=320, help="their size (px)")
+    mc.add_argument("--spp", type=int, default=64)
+    mc.add_argument("-o", "--output", type=Path, help="the JSON file (default: the user's "
+                    "cache, where fits look for it)")
+    mc.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    mc.add_argument("--json", action="store_true")
+    mc.set_defaults(func=cmd_model_correspondence)
 
 
 def cmd_model_import(args) -> int:
@@ -82,4 +96,38 @@ def cmd_model_export(args) -> int:
     V = model.shape(code.alpha, code.delta)
     model.export_mesh(args.output, V, model.albedo(code.beta))
     print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_model_correspondence(args) -> int:
+    from ..detect import detector
+    from ..detect.correspondence import user_file
+    from ..detect.measure import build_correspondence
+    from ..fileio import atomic_write_text, check_output_file
+    from ..model.importers import load_model
+    from ..resources import envmap_files
+    from .common import progress_printer
+
+    if args.views < 3 or args.size < 64 or args.spp < 1:
+        raise ConfigError("--views must be at least 3, --size at least 64, --spp at least 1")
+    det = detector(args.detector)
+    if not getattr(det, "dense", False):
+        raise ConfigError(f"the {args.detector} detector has no dense points; use mediapipe")
+    model = load_model(args.model)
+    out = args.output or user_file(det.name, model)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    check_output_file(out, args.overwrite)
+    corr = build_correspondence(model, det, args.views, args.size, args.spp, envmap_files(),
+                                progress=progress_printer(args.json))
+    atomic_write_text(out, corr.to_json())
+    report = {"output": str(out), "detector": det.name, "topology": corr.topology,
+              "views": corr.views, "points": len(corr.vertices), "kept": int(corr.used.sum()),
+              "median_spread_mm": float(np.nanmedian(corr.spread_mm[corr.used])),
+              "sigma_share": corr.sigma_share}
+    if args.json:
+        print_json(report)
+    else:
+        print(f"wrote {out}: {report['kept']} of {report['points']} points kept, median "
+              f"spread {report['median_spread_mm']:.2f} mm over {corr.views} views; noise "
+              f"{report['sigma_share']:.4f} of the box size")
     return 0

@@ -1,4 +1,4 @@
-"""Face detection and 68-point iBUG landmarks for real photos: image -> faces.
+"""Face detection, 68-point iBUG and dense landmarks for real photos: image -> faces.
 
     from mi_face.detect import detector
     faces = detector("dlib").detect(image)     # image: (H, W, 3) linear RGB, as read_image
@@ -12,6 +12,9 @@ package from the registry, so nothing is downloaded at run time. Backends:
   predictor was trained on the iBUG 300-W data, which is licensed for research use only).
   `pip install mi_face[detect]`.
 - `dlib-hog`: the same without the CNN's confirmation: faster, more false faces.
+- `mediapipe`: MediaPipe's BlazeFace and its 478-point face mesh (`Face.dense`), the 68 iBUG
+  points picked from the mesh; Apache-2.0 models. `pip install mi_face[dense]`. Where its
+  points sit on a face model is that model's dense correspondence (`detect.correspondence`).
 
 Landmarks are in continuous pixel coordinates (the first pixel's centre at 0.5), the
 convention of `mi_face.data.landmarks2d`.
@@ -25,19 +28,22 @@ import numpy as np
 
 from ..errors import ConfigError
 
-BACKENDS = ("dlib", "dlib-hog")
+BACKENDS = ("dlib", "dlib-hog", "mediapipe")
 INSTALL_HINT = "install the detector extra: pip install 'mi_face[detect]'"
+INSTALL_HINT_DENSE = "install the dense detector extra: pip install 'mi_face[dense]'"
 
 
 @dataclass(frozen=True)
 class Face:
     """One detected face: `box` (x0, y0, x1, y1) px, the detector's `score`, `landmarks`
-    (68, 2) px and their per-point `confidence` (68,) in [0, 1]."""
+    (68, 2) px and their per-point `confidence` (68,) in [0, 1]; a dense detector's points
+    (P, 2) px in `dense`."""
 
     box: tuple[float, float, float, float]
     score: float
     landmarks: np.ndarray
     confidence: np.ndarray
+    dense: np.ndarray | None = None
 
     @property
     def size(self) -> float:
@@ -54,6 +60,10 @@ def detector(name: str = "dlib"):
     """The detector backend `name` (see the module docstring)."""
     if name not in BACKENDS:
         raise ConfigError(f"unknown detector {name!r}; choose from {', '.join(BACKENDS)}")
+    if name == "mediapipe":
+        from .mediapipe_backend import MediaPipeDetector
+
+        return MediaPipeDetector()
     from .dlib_backend import DlibDetector
 
     return DlibDetector(verify=name == "dlib")
@@ -63,4 +73,6 @@ def available() -> list[str]:
     """The backends whose packages are installed."""
     from importlib.util import find_spec
 
-    return list(BACKENDS) if find_spec("dlib") and find_spec("face_recognition_models") else []
+    dlib = find_spec("dlib") is not None and find_spec("face_recognition_models") is not None
+    return [n for n in BACKENDS if (find_spec("mediapipe") is not None if n == "mediapipe"
+                                    else dlib)]

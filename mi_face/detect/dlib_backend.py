@@ -44,6 +44,8 @@ def _models_dir() -> Path:
 
 
 class DlibDetector:
+    dense = False
+
     def __init__(self, verify: bool = True):
         try:
             import dlib

@@ -1,4 +1,5 @@
-"""A picture of what a detector found: boxes, the 68 points and the faces' numbers."""
+"""A picture of what a detector found: boxes, the 68 points (dense points smaller) and the faces'
+numbers."""
 
 from __future__ import annotations
 
@@ -18,6 +19,9 @@ def detection_overlay(image: np.ndarray, faces, min_size: float = 0.0) -> np.nda
     for k, f in enumerate(faces):
         colour = (40, 220, 60) if f.size >= min_size else (230, 40, 40)
         draw.rectangle(f.box, outline=colour, width=max(1, round(r)))
+        if f.dense is not None:
+            for x, y in f.dense:
+                draw.point((x, y), fill=(250, 220, 40))
         for x, y in f.landmarks:
             draw.ellipse((x - r, y - r, x + r, y + r), fill=colour)
         draw.text((f.box[0] + 2 * r, f.box[1] + 2 * r), str(k), fill=colour)

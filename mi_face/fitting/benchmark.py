@@ -24,6 +24,7 @@ from ..data.synthetic import make_case
 from ..errors import MiFaceError
 from ..fileio import atomic_write_text
 from ..metrics import geometric_error, inner_face_mask, landmark_error, photometric_error
+from .inputs import dense_points
 from .pipeline import FitSettings, Fitter
 from .problem import Observation
 
@@ -38,11 +39,18 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
     reference under the SH of the light) instead of path tracing: what Opt reaches without the
     model error of the SH-Lambertian simplification. With a `detector` each case is also
     fitted from the detector's 68 points (the face nearest the true landmarks; the landmark
-    stage assuming DETECTED_NOISE_PX of noise), next to the detector's own landmark error.
+    stage assuming DETECTED_NOISE_PX of noise), next to the detector's own landmark error;
+    a dense detector's points too, with the model's dense correspondence, alone ("dense")
+    and with the 68 ("dense+68"), next to their error against the projected correspondence.
     `background` "environment" puts the light's own map behind the face, `appearance`
     "detailed" gives the faces albedo detail outside the model's albedo space (`make_case`)."""
     settings = settings or FitSettings()
     camera = Camera.from_fov(size, size, 25)
+    correspondence = None
+    if detector is not None and getattr(detector, "dense", False):
+        from ..detect.correspondence import load_correspondence
+
+        correspondence = load_correspondence(model, detector.name)
     rng = np.random.default_rng(seed)
     fitter = Fitter(model, camera)
     rows = []
@@ -57,7 +65,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                 "inner_mm": geometric_error(model, mean, case.vertices, inner)}
         variants = [("exact", case.landmarks, case.confidence, settings),
                     ("noisy", case.noisy_landmarks, case.confidence, settings)]
-        detected_px = None
+        detected_px = dense_px = None
         if detector is not None:
             used = case.confidence > 0
             faces = detector.detect(case.image)
@@ -66,11 +74,20 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                     f.landmarks[used] - case.landmarks[used], axis=1).mean())
                 detected_px = float(np.linalg.norm(f.landmarks[used] - case.landmarks[used],
                                                    axis=1).mean())
-                variants.append(("detected", f.landmarks, f.confidence,
-                                 dataclasses.replace(settings, sigma_px=DETECTED_NOISE_PX)))
-        for variant, pts, conf, how in variants:
+                noisy = dataclasses.replace(settings, sigma_px=DETECTED_NOISE_PX)
+                variants.append(("detected", f.landmarks, f.confidence, noisy))
+                if correspondence is not None and f.dense is not None:
+                    dense = dense_points(f, correspondence)
+                    on = correspondence.used
+                    truth = camera.project_posed(case.vertices[correspondence.vertices[on]],
+                                                 case.code.rotation, case.code.translation)
+                    dense_px = float(np.linalg.norm(f.dense[on] - truth, axis=1).mean())
+                    variants.append(("dense", f.landmarks, np.zeros(68), noisy, dense))
+                    variants.append(("dense+68", f.landmarks, f.confidence, noisy, dense))
+        for variant, pts, conf, how, *dense in variants:
             try:
-                r = fitter.fit([Observation(case.image, pts, conf.copy())], how,
+                r = fitter.fit([Observation(case.image, pts, conf.copy(),
+                                            dense=dense[0] if dense else None)], how,
                                progress=lambda m: None)
             except MiFaceError as e:  # counted, not hidden: the pipeline refused the case
                 rows.append({"case": i, "landmarks": variant, "refused": str(e),
@@ -90,7 +107,9 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
             rows.append({"case": i, "landmarks": variant, "light": case.light,
                          "yaw": float(np.degrees(case.code.rotation[1])), "baseline": base,
                          "stages": scores, "render_seconds": render_s,
-                         "detector_error_px": detected_px if variant == "detected" else None})
+                         "detector_error_px": detected_px if variant != "exact" and
+                         variant != "noisy" else None,
+                         "dense_error_px": dense_px if variant.startswith("dense") else None})
         last = rows[-1].get("stages", {})
         progress(f"  case {i + 1}/{n_cases} ({case.light}, yaw "
                  f"{np.degrees(case.code.rotation[1]):+.0f}): baseline "
@@ -134,6 +153,9 @@ def summarise(rows: list, stages) -> dict:
         det = [r["detector_error_px"] for r in sel if r.get("detector_error_px") is not None]
         if det:
             out[variant]["detector_error_px"] = float(np.mean(det))
+        dense = [r["dense_error_px"] for r in sel if r.get("dense_error_px") is not None]
+        if dense:
+            out[variant]["dense_error_px"] = float(np.mean(dense))
         for st in stages:
             g = np.array([r["stages"][st]["geometric_mm"] for r in sel])
             out[variant][st] = {
@@ -181,7 +203,8 @@ def table(result: dict) -> str:
     for variant, s in result["summary"].items():
         label = variant
         if "detector_error_px" in s:
-            label = f"{variant} ({result.get('detector')}, {s['detector_error_px']:.1f} px off)"
+            label = f"{variant} ({result.get('detector')}, {s['detector_error_px']:.1f} px off" + \
+                (f", dense {s['dense_error_px']:.1f} px" if "dense_error_px" in s else "") + ")"
         if s.get("refused"):
             label += f", {s['refused']} refused"
         if "baseline_mm" not in s:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..camera import Camera
 from ..errors import ConfigError
-from .problem import Observation
+from .problem import DensePoints, Observation
 
 MIN_IMAGE_PX = 16
 # Photos are fitted with their longer side at most this long: the fit's accuracy is bounded
@@ -59,18 +61,53 @@ def read_observations(images: list, landmark_files: list | None = None,
 # are a few pixels apart, below what the landmark stage can resolve into a shape.
 MIN_FACE_PX = 64
 
+def detector_correspondence(model, detector):
+    """The model's dense correspondence for a dense `detector` (its `dense` attribute), else
+    None; a dense detector without one for this model is a ConfigError saying how to make
+    it."""
+    if detector is None or not getattr(detector, "dense", False):
+        return None
+    from ..detect.correspondence import load_correspondence
+
+    return load_correspondence(model, detector.name)
+
+
+def _observed(obs: Observation, face, correspondence) -> Observation:
+    """`obs` with a detected face's points: its dense points at the model's correspondence
+    where it has them, *instead of* its 68 (a dense detector's 68 are its own mesh points
+    picked by a map: they add that map's error and nothing else, measured in
+    docs/detection.md), else its 68."""
+    import dataclasses
+
+    dense = None if correspondence is None else dense_points(face, correspondence)
+    confidence = face.confidence if dense is None else np.zeros(len(face.confidence))
+    return dataclasses.replace(obs, landmarks=face.landmarks, confidence=confidence,
+                               dense=dense)
+
+
+def dense_points(face, correspondence) -> DensePoints | None:
+    """The dense points of a detected `face` at the vertices of the model's `correspondence`
+    (`detect.correspondence`), None for a face without dense points."""
+    if face.dense is None:
+        return None
+    on = correspondence.used
+    return DensePoints(uv=np.asarray(face.dense, np.float64)[on],
+                       vertices=correspondence.vertices[on],
+                       weight=correspondence.weights()[on],
+                       sigma_px=correspondence.sigma_share * face.size)
+
 
 def detected_people(observations: list[Observation], names: list[str], detector,
                     face: int | None = None, min_size: float = MIN_FACE_PX,
-                    progress=print) -> list[tuple[list[str], list[Observation]]]:
+                    progress=print, correspondence=None
+                    ) -> list[tuple[list[str], list[Observation]]]:
     """The people to fit when no landmark file is given: (output names, observations) each.
 
     One image: every face of at least `min_size` px, largest first, each a person of its own
     named NAME.face<k> (`face` picks one). Several images (one person): face `face` (default
     the largest) of each. Faces too small are reported through `progress`; an image without
-    a usable face is a `LandmarkError`."""
-    import dataclasses
-
+    a usable face is a `LandmarkError`. With the model's dense `correspondence` a dense
+    detector's points replace the 68 (`_observed`)."""
     from ..errors import LandmarkError
 
     per_image = []
@@ -87,8 +124,7 @@ def detected_people(observations: list[Observation], names: list[str], detector,
                                 f"{name}: every face found is smaller than {min_size:.0f} px")
         if face is not None and face >= len(big):
             raise LandmarkError(f"{name}: --face {face}, but {len(big)} face(s) were found")
-        per_image.append([dataclasses.replace(obs, landmarks=f.landmarks,
-                                              confidence=f.confidence) for f in big])
+        per_image.append([_observed(obs, f, correspondence) for f in big])
     if len(observations) == 1:
         faces = per_image[0]
         picked = range(len(faces)) if face is None else [face]

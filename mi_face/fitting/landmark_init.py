@@ -41,6 +41,9 @@ MIN_SPREAD_PX = 4.0
 MIN_ASPECT = 0.05
 OUTSIDE_MARGIN = 0.5
 OUTLIER_SIGMAS = 6.0
+# Dense points whose surface normal makes a cosine below this with the ray to the camera are
+# left out of the landmark stage (beyond about 72 degrees they follow the silhouette).
+GRAZING_COS = 0.3
 # A landmark fit whose RMS exceeds this share of the landmarks' spread (and 3 sigma_px) explains
 # no face: measured, exact or 2 px-noisy landmarks of faces 96-240 px tall end at 0.02-0.17 of
 # it, the same points in a random order at 0.8-0.9.
@@ -49,12 +52,14 @@ MAX_RMS_SHARE = 0.4
 
 @dataclass
 class LandmarkFit:
+    """Per point J = the 68, followed by the dense points when the fit had them."""
+
     code: object  # Code with pose, alpha, delta set
-    vertices: np.ndarray  # (68,) model vertex per landmark (-1 where unused)
+    vertices: np.ndarray  # (J,) model vertex per landmark (-1 where unused)
     rms_px: float  # reprojection RMS over the used landmarks
-    used: np.ndarray  # (68,) bool
-    residual_px: np.ndarray  # (68,) reprojection distance, NaN where unused
-    dropped: np.ndarray | None = None  # (68,) bool: outliers the robust fit left out
+    used: np.ndarray  # (J,) bool
+    residual_px: np.ndarray  # (J,) reprojection distance, NaN where unused
+    dropped: np.ndarray | None = None  # (J,) bool: outliers the robust fit left out
 
 
 def slide_contour(model, camera: Camera, V: np.ndarray, rotation, translation,
@@ -85,22 +90,47 @@ def contour_landmark_vertices(model, camera: Camera, code, pts: np.ndarray,
 
 def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
                   sigma_px: float = 2.0, iterations: int = 3, shape: bool = True,
-                  code=None, warm: bool = False) -> LandmarkFit:
+                  code=None, warm: bool = False, dense=None) -> LandmarkFit:
     """Pose (and identity + expression) from 68 detected landmarks; see the module docstring.
 
     `code` carries the other parts (albedo, light) through; with `warm` its pose, identity and
-    expression start the solve."""
+    expression start the solve. `dense` (`problem.DensePoints`) adds a dense detector's
+    points at their fixed vertices, each weighted by its inverse variance relative to
+    `sigma_px`; after the pose search those facing the camera at a grazing angle are left
+    out (`GRAZING_COS`)."""
     layout = model.layout()
     if warm and code is None:
         raise ValueError("a warm start needs the code to start from")
     start = copy.deepcopy(code) if warm else None  # for the cold fallback
     code = code or layout.default()
+    pts68, conf68 = pts, confidence
     vertices = model_landmark_vertices(model, confidence)
+    if dense is not None:
+        vertices = np.concatenate([vertices, np.where(dense.weight > 0, dense.vertices, -1)])
+        pts = np.concatenate([pts, dense.uv])
+        confidence = np.concatenate([confidence, dense.confidence_at(sigma_px)])
     used = vertices >= 0
     if used.sum() < 6:
         raise LandmarkError(f"only {int(used.sum())} usable landmarks (the model defines "
                             f"{int((model.landmarks >= 0).sum())}); at least 6 are needed")
     w = np.sqrt(confidence) / sigma_px
+    n68 = len(pts68)
+
+    def facing(V, p):
+        """(J,) bool: the dense points whose surface faces the camera by more than
+        GRAZING_COS at pose p (the 68 all True). Near the outline a dense detector's
+        points slide with the silhouette, as the jaw's do: they are left out."""
+        out = np.ones(len(pts), bool)
+        if dense is not None:
+            R, t = pose_to_camera(p[:3], p[3:6])
+            ids = np.maximum(vertices[n68:], 0)
+            n = model.vertex_normals(V)[ids] @ R.T
+            P = V[ids] @ R.T + t
+            out[n68:] = np.einsum("ij,ij->i", n, -P / np.linalg.norm(P, axis=1,
+                                                                     keepdims=True)) > GRAZING_COS
+        return out
+
+    base_used = used
     k_id, k_exp = model.n_id if shape else 0, model.n_exp if shape else 0
     lo = np.full(6 + k_id + k_exp, -np.inf)
     hi = np.full(6 + k_id + k_exp, np.inf)
@@ -180,6 +210,8 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     for _ in range(max(1, iterations)):
         Vall = model.shape(*coefficients(p))
         vertices = slide_contour(model, camera, Vall, p[:3], p[3:6], pts, vertices)
+        if dense is not None:
+            used = base_used & facing(Vall, p)
         ids = vertices[used]
         if shape:
             sol = least_squares(residuals, np.clip(p, lo, hi), jac=jacobian, bounds=(lo, hi),
@@ -201,7 +233,8 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     if warm and fit.rms_px > WARM_FALLBACK * _spread(pts[used]):
         # A start in the wrong basin (an encoder off its training distribution): the cold
         # search from the mean face, and the better of the two fits.
-        cold = fit_landmarks(model, camera, pts, confidence, sigma_px, iterations, shape, start)
+        cold = fit_landmarks(model, camera, pts68, conf68, sigma_px, iterations, shape, start,
+                             dense=dense)
         fit = min(fit, cold, key=lambda f: f.rms_px)
     return fit
 
@@ -221,31 +254,52 @@ def check_landmark_set(pts: np.ndarray, confidence: np.ndarray, where: str = "la
 
 def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
                          sigma_px: float = 2.0, code=None, warm: bool = False,
-                         rounds: int = 3, where: str = "landmarks") -> LandmarkFit:
+                         rounds: int = 3, where: str = "landmarks", dense=None) -> LandmarkFit:
     """`fit_landmarks` that survives outliers: a degenerate set is refused, points far outside
     the image are left out, then after each fit the points whose residual exceeds
     OUTLIER_SIGMAS times the robust residual scale (1.4826 x the median, at least sigma_px)
-    are left out and the fit repeated. On landmarks without outliers it is `fit_landmarks`."""
+    are left out and the fit repeated. On landmarks without outliers it is `fit_landmarks`.
+    With `dense` points the 68 and the dense points are screened alike (`LandmarkFit` arrays
+    cover both)."""
+    import dataclasses
+
+    n68 = len(pts)
     confidence = np.array(confidence, dtype=np.float64)
+    dense_weight = None if dense is None else np.array(dense.weight, dtype=np.float64)
+
+    def joined(a68, a_dense):
+        return a68 if dense is None else np.concatenate([a68, a_dense])
+
+    every = joined(np.asarray(pts, np.float64), None if dense is None else dense.uv)
+    weight = joined(confidence, dense_weight)
     margin = OUTSIDE_MARGIN * np.array([camera.width, camera.height])
-    far = np.any((pts < -margin) | (pts > np.array([camera.width, camera.height]) + margin), 1)
-    dropped = far & (confidence > 0)
-    if (confidence > 0).sum() - dropped.sum() < 6:
+    far = np.any((every < -margin) |
+                 (every > np.array([camera.width, camera.height]) + margin), 1)
+    dropped = far & (weight > 0)
+    if (weight > 0).sum() - dropped.sum() < 6:
         raise LandmarkError(f"{where}: {int(dropped.sum())} of the landmarks lie far outside the "
                             f"{camera.width}x{camera.height} image; is this the right file?")
-    confidence[dropped] = 0.0
-    check_landmark_set(pts, confidence, where)
+
+    def leave_out(mask):
+        confidence[mask[:n68]] = 0.0
+        if dense_weight is not None:
+            dense_weight[mask[n68:]] = 0.0
+
+    leave_out(dropped)
+    check_landmark_set(every, joined(confidence, dense_weight), where)
     for _ in range(rounds):
-        f = fit_landmarks(model, camera, pts, confidence, sigma_px, code=code, warm=warm)
+        f = fit_landmarks(model, camera, pts, confidence, sigma_px, code=code, warm=warm,
+                          dense=None if dense is None else
+                          dataclasses.replace(dense, weight=dense_weight.copy()))
         r = f.residual_px
         scale = max(sigma_px, 1.4826 * float(np.nanmedian(r)))
         out = f.used & (r > OUTLIER_SIGMAS * scale)
         if not out.any() or f.used.sum() - out.sum() < 6:
             break
-        confidence[out] = 0.0
+        leave_out(out)
         dropped |= out
     f.dropped = dropped
-    spread = _spread(pts[f.used])
+    spread = _spread(every[f.used])
     if f.rms_px > max(MAX_RMS_SHARE * spread, 3 * sigma_px):
         raise LandmarkError(f"{where}: the landmark fit leaves {f.rms_px:.1f} px RMS for "
                             f"landmarks that spread {spread:.1f} px: they do not look like a "

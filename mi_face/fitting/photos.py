@@ -77,13 +77,14 @@ def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_file
     docstring); returns the summary written as summary.json."""
     from tqdm import tqdm
 
-    from .inputs import MAX_FIT_PX, detected_people, read_observations
+    from .inputs import MAX_FIT_PX, detected_people, detector_correspondence, read_observations
 
     files = image_files(paths)
     if not files:
         raise MiFaceError("no image files to fit")
     if landmark_files and len(landmark_files) != len(files):
         raise MiFaceError(f"{len(files)} images but {len(landmark_files)} landmark files")
+    correspondence = None if landmark_files else detector_correspondence(model, detector)
     fitters: dict[Camera, Fitter] = {}
     rows, tiles = [], []
     names = _unique([f.stem for f in files])
@@ -96,7 +97,8 @@ def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_file
                 MAX_FIT_PX if max_size is None else max_size)
             t_read = time.perf_counter()
             people = [([name], [obs])] if landmark_files else \
-                detected_people([obs], [name], detector, face, progress=progress)
+                detected_people([obs], [name], detector, face, progress=progress,
+                                correspondence=correspondence)
             t_detect = time.perf_counter()
             if camera not in fitters:
                 fitters[camera] = Fitter(model, camera)

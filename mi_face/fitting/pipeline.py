@@ -193,12 +193,18 @@ class Fitter:
                 # and shape instead of searching the pose of the mean face.
                 f = fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
                                          settings.sigma_px, code=lay.split(X[b]),
-                                         warm=init is not None, where=f"image {b + 1}")
+                                         warm=init is not None, where=f"image {b + 1}",
+                                         dense=obs.dense)
                 X[b] = lay.join(f.code)
-                # Opt uses the landmarks the robust fit kept, with the contour it slid.
+                # Opt uses the landmarks the robust fit kept (dense points: and used, not
+                # grazing), with the contour it slid.
+                n = len(obs.landmarks)
                 obs_used[b] = dataclasses.replace(
-                    obs, landmark_vertices=f.vertices,
-                    confidence=np.where(f.dropped, 0.0, obs.confidence))
+                    obs, landmark_vertices=f.vertices[:n],
+                    confidence=np.where(f.dropped[:n], 0.0, obs.confidence),
+                    dense=None if obs.dense is None else dataclasses.replace(
+                        obs.dense, weight=np.where(f.dropped[n:] | ~f.used[n:], 0.0,
+                                                   obs.dense.weight)))
                 rms.append(f.rms_px)
                 dropped.append(np.flatnonzero(f.dropped).tolist())
                 if f.dropped.any():
@@ -367,8 +373,13 @@ def _overlay(model, camera: Camera, result: FitResult, b: int, obs: Observation,
     lv = model.landmarks if lv is None else lv
     c = model.layout().split(result.x[b])
     used = (lv >= 0) & (obs.confidence > 0)
-    fitted = camera.project_posed(V[lv[used]], c.rotation, c.translation)
-    for (x, y), colour in [*((p, (60, 230, 60)) for p in obs.landmarks[used]),
+    given, at = obs.landmarks[used], lv[used]
+    if obs.dense is not None:
+        on = (obs.dense.vertices >= 0) & (obs.dense.weight > 0)
+        given, at = np.concatenate([given, obs.dense.uv[on]]), \
+            np.concatenate([at, obs.dense.vertices[on]])
+    fitted = camera.project_posed(V[at], c.rotation, c.translation)
+    for (x, y), colour in [*((p, (60, 230, 60)) for p in given),
                            *((p, (240, 50, 50)) for p in fitted)]:
         draw.ellipse((x - r, y - r, x + r, y + r), fill=colour)
     return srgb_to_linear(np.asarray(im) / 255.0).astype(np.float32)

@@ -41,15 +41,34 @@ def opt_parts(names) -> tuple[str, ...]:
 
 
 @dataclass(frozen=True)
+class DensePoints:
+    """A dense detector's points on one face: `uv` (D, 2) px, the model vertex each sits on
+    (D,) (-1 where unused, from the model's `detect.correspondence`), and per-point `weight`
+    (D,) relative to a point of the detector's noise `sigma_px`."""
+
+    uv: np.ndarray
+    vertices: np.ndarray
+    weight: np.ndarray
+    sigma_px: float
+
+    def confidence_at(self, sigma_px: float) -> np.ndarray:
+        """(D,) the weights as confidences of landmarks whose unit noise is `sigma_px`:
+        the inverse-variance ratio (sigma_px / self.sigma_px)^2, 0 where unused."""
+        return np.where(self.vertices >= 0, self.weight, 0.0) * (sigma_px / self.sigma_px) ** 2
+
+
+@dataclass(frozen=True)
 class Observation:
     """One image to fit: linear RGB (H, W, 3), optional landmarks (68, 2) px + confidences,
     and the model vertex of each landmark (68,), -1 where unused (default: the model's, see
-    `landmark_vertices_of`; the pipeline passes the ones with the jaw contour slid)."""
+    `landmark_vertices_of`; the pipeline passes the ones with the jaw contour slid); optional
+    `dense` points of a dense detector, which both landmark terms use next to the 68."""
 
     image: np.ndarray
     landmarks: np.ndarray | None = None
     confidence: np.ndarray | None = None
     landmark_vertices: np.ndarray | None = None
+    dense: DensePoints | None = None
 
     @property
     def has_landmarks(self) -> bool:
@@ -61,12 +80,23 @@ def model_landmark_vertices(model, confidence: np.ndarray) -> np.ndarray:
     return np.where(np.asarray(confidence) > 0, model.landmarks, -1)
 
 
+# The landmark noise Opt's landmark weight stands for (FitSettings.sigma_px's default): a dense
+# point of noise sigma enters Opt with confidence (OPT_SIGMA_PX / sigma)^2 x its weight.
+OPT_SIGMA_PX = 2.0
+
+
 def landmark_lanes_args(model, obs: Observation, weights: LossWeights) -> tuple:
     """What `energy.LaneSampler.draw` takes after the batch size for this observation's
-    landmark term: (vertices, uv (1, J, 2), confidence (1, J)), or () without one."""
+    landmark term: (vertices, uv (1, J, 2), confidence (1, J)), or () without one; J is the
+    68 followed by the dense points, if any."""
     if not (weights.land and obs.has_landmarks):
         return ()
-    return (landmark_vertices_of(model, obs), obs.landmarks[None], obs.confidence[None])
+    vertices, uv, conf = landmark_vertices_of(model, obs), obs.landmarks, obs.confidence
+    if obs.dense is not None:
+        vertices = np.concatenate([vertices, obs.dense.vertices])
+        uv = np.concatenate([uv, obs.dense.uv])
+        conf = np.concatenate([conf, obs.dense.confidence_at(OPT_SIGMA_PX)])
+    return (vertices, uv[None], conf[None])
 
 
 def landmark_vertices_of(model, obs: Observation) -> np.ndarray | None:

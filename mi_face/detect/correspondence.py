@@ -1,0 +1,116 @@
+"""Where a dense detector's points sit on a face model: its dense correspondence.
+
+Made by measurement, not by hand: the detector runs on path-traced faces of the model
+(`data.synthetic.make_case`: random identity, expression, pose within +-45 degrees of yaw, HDR
+light and background), and each detected point's camera ray is intersected with the rendered
+mesh. The hit triangle and barycentrics name a point of the model's *topology*, the same for
+every identity and expression, and place it on the mean shape. Over the views, a point's
+placements agree where the detector reads a fixed place on the face (a lip corner) and scatter
+where it does not (an outline point that follows the silhouette, a point the face hides from
+the camera, an iris on a model without eyeballs):
+
+- its position is the mean of the placements within INLIER_MM of their median;
+- it is kept when at least MIN_INLIER_SHARE of the views place it as an inlier (a ray that
+  misses the model's face area counts against it) and the inliers' RMS distance from their
+  mean (`spread_mm`) is below MAX_SPREAD_MM;
+- it is stored as the corner nearest that position of the triangles it hit (the landmark
+  terms work on vertices), so a point lies within half an edge of where the detector puts it.
+
+The detector's noise is measured on the same views: per kept point, the per-axis sigma of
+its distance from where its vertex projects (from the median distance, so that a view where
+the detector failed does not dominate), in units of the face's box size
+(`noise_share`); the fit gives a point the noise `sigma_share` (the median point's) times the
+box size and the weight (sigma_share / noise_share)^2, at most 1 (`weights`).
+
+The files are data, like the models' landmark maps:
+`mi_face/detect/correspondences/<detector>_<topology>.json` for the built-in and ICT models
+(made by `mi-face model correspondence`), the user's cache for others. The measurement itself
+is `detect.measure` (it renders, so it sits above the integrators; its thresholds are there).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError
+
+PACKAGED = Path(__file__).with_name("correspondences")
+
+
+@dataclass(frozen=True)
+class DenseCorrespondence:
+    """Per detector point (P of them): the model `vertices` (P,) it sits on (-1 where it is
+    not used), the RMS `spread_mm` (P,) of its placements over the views and its measured
+    `noise_share` (P,) (NaN where unused; see the module docstring)."""
+
+    detector: str
+    topology: str
+    vertices: np.ndarray
+    spread_mm: np.ndarray
+    noise_share: np.ndarray
+    views: int
+
+    @property
+    def used(self) -> np.ndarray:
+        return self.vertices >= 0
+
+    @property
+    def sigma_share(self) -> float:
+        """The noise of a point of weight 1, in units of the face's box size."""
+        return float(np.median(self.noise_share[self.used]))
+
+    def weights(self) -> np.ndarray:
+        """(P,) per-point inverse-variance weight relative to `sigma_share`, at most 1; 0 where
+        unused."""
+        s = np.maximum(np.nan_to_num(self.noise_share, nan=np.inf), self.sigma_share)
+        return np.where(self.used, (self.sigma_share / s) ** 2, 0.0)
+
+    def to_json(self) -> str:
+        def floats(a, digits):
+            return [None if not np.isfinite(v) else round(float(v), digits) for v in a]
+
+        return json.dumps({"detector": self.detector, "topology": self.topology,
+                           "views": self.views, "vertices": self.vertices.tolist(),
+                           "spread_mm": floats(self.spread_mm, 3),
+                           "noise_share": floats(self.noise_share, 5)}, indent=0)
+
+    @classmethod
+    def from_json(cls, text: str) -> DenseCorrespondence:
+        d = json.loads(text)
+
+        def floats(a):
+            return np.array([np.nan if v is None else v for v in a], np.float64)
+
+        return cls(d["detector"], d["topology"], np.asarray(d["vertices"], np.int64),
+                   floats(d["spread_mm"]), floats(d["noise_share"]), int(d["views"]))
+
+
+def topology_key(model) -> str:
+    """A short fingerprint of the model's mesh (its triangles): what a correspondence is of."""
+    t = np.ascontiguousarray(model.triangles, dtype=np.int64)
+    return hashlib.sha1(t.tobytes() + str(model.n_vertices).encode()).hexdigest()[:12]
+
+
+def _file_name(detector: str, model) -> str:
+    return f"{detector}_{topology_key(model)}.json"
+
+
+def user_file(detector: str, model) -> Path:
+    from ..resources import cache_dir
+
+    return cache_dir() / "correspondences" / _file_name(detector, model)
+
+
+def load_correspondence(model, detector: str) -> DenseCorrespondence:
+    """The model's correspondence for `detector`: packaged, else from the user's cache."""
+    for path in (PACKAGED / _file_name(detector, model), user_file(detector, model)):
+        if path.is_file():
+            return DenseCorrespondence.from_json(path.read_text())
+    raise ConfigError(f"model {model.name!r} has no dense correspondence for the {detector} "
+                      f"detector yet; make it once with: mi-face model correspondence "
+                      f"--model MODEL --detector {detector}")

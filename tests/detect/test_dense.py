@@ -1,0 +1,238 @@
+"""Dense landmarks: the correspondence's measurement and data file (no detector needed), the
+landmark stage and Opt with dense points, and the MediaPipe backend on small photos (skipped
+without `pip install mi_face[dense]`)."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from importlib.util import find_spec
+
+import numpy as np
+import pytest
+
+from mi_face.camera import Camera
+from mi_face.detect.correspondence import DenseCorrespondence, load_correspondence, topology_key
+from mi_face.errors import ConfigError
+
+needs_mediapipe = pytest.mark.skipif(find_spec("mediapipe") is None, reason="the dense detector "
+                                     "extra is not installed (pip install mi_face[dense])")
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "mi_face.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=600, env=dict(os.environ))
+
+
+def test_surface_hits_find_the_projected_surface_points(small):
+    """A ray through the projection of a point inside a front-facing triangle hits that
+    triangle at that point's barycentrics."""
+    from mi_face.detect.measure import surface_hits
+    from mi_face.geometry import vertex_normals
+
+    cam = Camera.from_fov(200, 200, 25)
+    code = small.layout().default()
+    code.translation = np.array([0.0, 0.0, 600.0])
+    V = small.mean_shape.astype(np.float64)
+    F = small.triangles
+    n = vertex_normals(V, F)
+    front = np.flatnonzero(n[F].mean(1)[:, 2] > 0.9)[::40][:20]  # facing the camera
+    bary = np.array([0.2, 0.3, 0.5])
+    P = np.einsum("k,tkd->td", bary, V[F[front]])
+    tri, b = surface_hits(small, cam, code, V, cam.project_posed(P, code.rotation,
+                                                                 code.translation))
+    hit = tri == front
+    assert hit.mean() > 0.8  # a few may lie behind a nearer surface
+    np.testing.assert_allclose(b[hit], np.broadcast_to(bary, b[hit].shape), atol=2e-3)
+    far = surface_hits(small, cam, code, V, np.array([[1.0, 1.0]]))[0]
+    assert far[0] == -1
+
+
+def test_placements_keep_consistent_points_only():
+    """A point placed within 1 mm over the views is kept at the corner nearest its mean; one
+    that scatters by 20 mm, or that the rays miss in half the views, is not."""
+    from mi_face.detect.measure import _placements
+
+    rng = np.random.default_rng(0)
+    mean = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [50, 50, 0]])
+    K = 12
+    placed = np.zeros((K, 3, 3))
+    placed[:, 0] = [1.0, 1.0, 0] + rng.normal(0, 0.5, (K, 3))
+    placed[:, 1] = rng.normal(0, 20, (K, 3))
+    placed[:, 2] = [9.0, 1.0, 0]
+    placed[: K // 2, 2] = np.nan
+    corners = np.broadcast_to(np.array([0, 1, 2]), (K, 3, 3)).copy()
+    vertices, spread = _placements(placed, corners, mean)
+    assert vertices.tolist() == [0, -1, -1]
+    assert 0.3 < spread[0] < 1.5
+
+
+def test_correspondence_file_round_trip_and_weights():
+    c = DenseCorrespondence("d", "abc", np.array([3, -1, 7]), np.array([1.0, np.nan, 2.0]),
+                            np.array([0.01, np.nan, 0.03]), 5)
+    back = DenseCorrespondence.from_json(c.to_json())
+    assert back.vertices.tolist() == [3, -1, 7] and np.isnan(back.spread_mm[1])
+    assert back.sigma_share == pytest.approx(0.02)
+    np.testing.assert_allclose(back.weights(), [1.0, 0.0, (0.02 / 0.03) ** 2])
+
+
+def test_packaged_correspondences_and_a_missing_one(builtin, ict_face):
+    for model in (builtin, ict_face):
+        c = load_correspondence(model, "mediapipe")
+        assert c.topology == topology_key(model) and c.vertices.shape == (478,)
+        assert 150 < c.used.sum() < 478 and c.vertices.max() < model.n_vertices
+        w = c.weights()
+        assert np.all((w >= 0) & (w <= 1)) and np.all(w[~c.used] == 0)
+        assert 0.005 < c.sigma_share < 0.05
+    other = dataclasses.replace(builtin, triangles=builtin.triangles[:-10])
+    with pytest.raises(ConfigError, match="mi-face model correspondence"):
+        load_correspondence(other, "mediapipe")
+
+
+def dense_case(model, n_points=200, noise=0.0, seed=0):
+    """A posed face and exact (or noisy) projections of `n_points` of its vertices that face
+    the camera."""
+    from mi_face.camera import pose_to_camera
+    from mi_face.fitting.problem import DensePoints
+
+    rng = np.random.default_rng(seed)
+    cam = Camera.from_fov(240, 240, 25)
+    code = model.layout().default()
+    code.alpha, code.delta, _ = model.sample(rng, 0.8, 0.3)
+    code.rotation = np.radians([5.0, 20.0, 0.0])
+    code.translation = np.array([0.0, 0.0, 600.0])
+    V = model.shape(code.alpha, code.delta)
+    R, t = pose_to_camera(code.rotation, code.translation)
+    P = V @ R.T + t
+    facing = np.einsum("ij,ij->i", model.vertex_normals(V) @ R.T,
+                       -P / np.linalg.norm(P, axis=1, keepdims=True))
+    front = np.flatnonzero(model.regions["face"] & (facing > 0.6))
+    vertices = rng.choice(front, n_points, replace=False)
+    uv = cam.project_posed(V[vertices], code.rotation, code.translation)
+    uv = uv + rng.normal(0, noise, uv.shape)
+    return cam, code, V, DensePoints(uv, vertices, np.ones(n_points), max(noise, 1.0))
+
+
+def test_landmark_stage_with_dense_points_alone_recovers_the_shape(builtin):
+    """No usable iBUG point (confidence 0) and 200 exact dense points: pose and shape are
+    recovered far better than the mean face; an outlier among them is left out."""
+    from mi_face.fitting.landmark_init import fit_landmarks_robust
+    from mi_face.metrics import geometric_error
+
+    cam, code, V, dense = dense_case(builtin)
+    uv = dense.uv.copy()
+    uv[3] += 60.0
+    dense = dataclasses.replace(dense, uv=uv)
+    f = fit_landmarks_robust(builtin, cam, np.zeros((68, 2)), np.zeros(68), 1.0, dense=dense)
+    assert f.vertices.shape == (68 + 200,) and f.dropped[68 + 3] and f.dropped.sum() <= 10
+    Vf = builtin.shape(f.code.alpha, f.code.delta)
+    mean = builtin.mean_shape.astype(np.float64)
+    assert geometric_error(builtin, Vf, V) < 0.6 * geometric_error(builtin, mean, V)
+    np.testing.assert_allclose(f.code.rotation, code.rotation, atol=0.04)  # size vs depth
+
+
+def test_grazing_dense_points_are_left_out(builtin):
+    """A dense point on the far side of the face (its normal away from the camera) is not
+    used, whatever its position; the others are."""
+    from mi_face.camera import pose_to_camera
+    from mi_face.fitting.landmark_init import fit_landmarks
+
+    cam, code, V, dense = dense_case(builtin, 40)
+    R, t = pose_to_camera(code.rotation, code.translation)
+    P = V @ R.T + t
+    cos = np.einsum("ij,ij->i", builtin.vertex_normals(V) @ R.T,
+                    -P / np.linalg.norm(P, axis=1, keepdims=True))
+    away = int(np.flatnonzero(builtin.regions["face"] & (cos < -0.3))[0])
+    vertices = dense.vertices.copy()
+    vertices[0] = away
+    f = fit_landmarks(builtin, cam, np.zeros((68, 2)), np.zeros(68), 1.0,
+                      dense=dataclasses.replace(dense, vertices=vertices))
+    assert not f.used[68] and f.used[69:].all()
+
+
+def test_dense_confidence_is_the_inverse_variance_ratio():
+    from mi_face.fitting.problem import DensePoints
+
+    d = DensePoints(np.zeros((3, 2)), np.array([1, -1, 2]), np.array([1.0, 1.0, 0.5]), 4.0)
+    np.testing.assert_allclose(d.confidence_at(2.0), [0.25, 0.0, 0.125])
+
+
+def test_opt_lanes_carry_the_dense_points(builtin):
+    from mi_face.fitting.problem import OPT_WEIGHTS, Observation, landmark_lanes_args
+
+    cam, code, V, dense = dense_case(builtin, 10)
+    obs = Observation(np.zeros((240, 240, 3), np.float32), np.zeros((68, 2)), np.ones(68),
+                      dense=dense)
+    vertices, uv, conf = landmark_lanes_args(builtin, obs, OPT_WEIGHTS)
+    assert vertices.shape == (78,) and uv.shape == (1, 78, 2) and conf.shape == (1, 78)
+    np.testing.assert_array_equal(vertices[68:], dense.vertices)
+    np.testing.assert_allclose(conf[0, 68:], dense.confidence_at(2.0))
+
+
+def test_fit_with_dense_points_runs_both_stages(builtin):
+    from mi_face.fitting import Fitter, Observation
+    from mi_face.fitting.pipeline import FitSettings
+    from mi_face.integrators.render import render_image
+
+    cam, code, V, dense = dense_case(builtin, 150, noise=1.0)
+    image = render_image(builtin, code, cam, "raster")
+    r = Fitter(builtin, cam).fit([Observation(image, np.zeros((68, 2)), np.zeros(68),
+                                              dense=dense)],
+                                 FitSettings(opt_iterations=1, pose_iterations=1),
+                                 progress=lambda m: None)
+    assert np.isfinite(r.x).all() and set(r.snapshots) == {"landmarks", "opt"}
+
+
+@needs_mediapipe
+def test_mediapipe_on_small_photos(shared_data):
+    """takeo.ppm: one face, 478 points around it, its 68 within 5 % of the annotation (NME);
+    Einstein at his lectern (a 90 px face in an 817 px greyscale photo) is found too."""
+    from mi_face.data.images import read_image
+    from mi_face.data.landmarks2d import read_landmarks
+    from mi_face.detect import detector
+
+    det = detector("mediapipe")
+    takeo = shared_data / "photos" / "takeo.ppm"
+    if not takeo.is_file():
+        pytest.skip(f"{takeo} not present")
+    faces = det.detect(read_image(takeo))
+    gt, _ = read_landmarks(takeo.with_suffix(".pts"))
+    assert len(faces) == 1 and faces[0].dense.shape == (478, 2)
+    w, h = gt.max(0) - gt.min(0)
+    nme = np.linalg.norm(faces[0].landmarks - gt, axis=1).mean() / np.sqrt(w * h)
+    assert nme < 0.05, nme
+    assert 0 < faces[0].score <= 1
+    einstein = read_image(shared_data / "photos" / "einstein.jpg")
+    assert len(det.detect(einstein)) >= 1
+    assert det.detect(np.full((120, 160, 3), 0.3, np.float32)) == []
+
+
+@needs_mediapipe
+def test_cli_fit_with_mediapipe_and_a_correspondence(tmp_path, shared_data):
+    takeo = shared_data / "photos" / "takeo.ppm"
+    if not takeo.is_file():
+        pytest.skip(f"{takeo} not present")
+    r = run("fit", takeo, "--detector", "mediapipe", "--iterations", 1, "-o", tmp_path / "f",
+            "--json")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "f" / "takeo.face0.ply").is_file()
+    r = run("detect", takeo, "--detector", "mediapipe", "-o", tmp_path / "d", "--json")
+    assert r.returncode == 0, r.stderr
+    face = json.loads((tmp_path / "d" / "takeo.face0.json").read_text())
+    assert len(face["dense"]) == 478
+
+
+@needs_mediapipe
+def test_cli_model_correspondence(tmp_path):
+    out = tmp_path / "c.json"
+    r = run("model", "correspondence", "builtin", "--views", 3, "--size", 240, "--spp", 16,
+            "-o", out, "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    c = DenseCorrespondence.from_json(out.read_text())
+    assert rep["kept"] == int(c.used.sum()) > 50 and c.views == 3
+    r = run("model", "correspondence", "builtin", "--views", 3, "-o", out)
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    r = run("model", "correspondence", "builtin", "--detector", "dlib", "-o", tmp_path / "x")
+    assert r.returncode == 2 and "no dense points" in r.stderr
