@@ -41,9 +41,6 @@ MIN_SPREAD_PX = 4.0
 MIN_ASPECT = 0.05
 OUTSIDE_MARGIN = 0.5
 OUTLIER_SIGMAS = 6.0
-# Dense points whose surface normal makes a cosine below this with the ray to the camera are
-# left out of the landmark stage (beyond about 72 degrees they follow the silhouette).
-GRAZING_COS = 0.3
 # A landmark fit whose RMS exceeds this share of the landmarks' spread (and 3 sigma_px) explains
 # no face: measured, exact or 2 px-noisy landmarks of faces 96-240 px tall end at 0.02-0.17 of
 # it, the same points in a random order at 0.8-0.9.
@@ -96,8 +93,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     `code` carries the other parts (albedo, light) through; with `warm` its pose, identity and
     expression start the solve. `dense` (`problem.DensePoints`) adds a dense detector's
     points at their fixed vertices, each weighted by its inverse variance relative to
-    `sigma_px`; after the pose search those facing the camera at a grazing angle are left
-    out (`GRAZING_COS`)."""
+    `sigma_px`."""
     layout = model.layout()
     if warm and code is None:
         raise ValueError("a warm start needs the code to start from")
@@ -114,23 +110,6 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         raise LandmarkError(f"only {int(used.sum())} usable landmarks (the model defines "
                             f"{int((model.landmarks >= 0).sum())}); at least 6 are needed")
     w = np.sqrt(confidence) / sigma_px
-    n68 = len(pts68)
-
-    def facing(V, p):
-        """(J,) bool: the dense points whose surface faces the camera by more than
-        GRAZING_COS at pose p (the 68 all True). Near the outline a dense detector's
-        points slide with the silhouette, as the jaw's do: they are left out."""
-        out = np.ones(len(pts), bool)
-        if dense is not None:
-            R, t = pose_to_camera(p[:3], p[3:6])
-            ids = np.maximum(vertices[n68:], 0)
-            n = model.vertex_normals(V)[ids] @ R.T
-            P = V[ids] @ R.T + t
-            out[n68:] = np.einsum("ij,ij->i", n, -P / np.linalg.norm(P, axis=1,
-                                                                     keepdims=True)) > GRAZING_COS
-        return out
-
-    base_used = used
     k_id, k_exp = model.n_id if shape else 0, model.n_exp if shape else 0
     lo = np.full(6 + k_id + k_exp, -np.inf)
     hi = np.full(6 + k_id + k_exp, np.inf)
@@ -210,8 +189,6 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     for _ in range(max(1, iterations)):
         Vall = model.shape(*coefficients(p))
         vertices = slide_contour(model, camera, Vall, p[:3], p[3:6], pts, vertices)
-        if dense is not None:
-            used = base_used & facing(Vall, p)
         ids = vertices[used]
         if shape:
             sol = least_squares(residuals, np.clip(p, lo, hi), jac=jacobian, bounds=(lo, hi),

@@ -196,15 +196,13 @@ class Fitter:
                                          warm=init is not None, where=f"image {b + 1}",
                                          dense=obs.dense)
                 X[b] = lay.join(f.code)
-                # Opt uses the landmarks the robust fit kept (dense points: and used, not
-                # grazing), with the contour it slid.
+                # Opt uses the landmarks the robust fit kept, with the contour it slid.
                 n = len(obs.landmarks)
                 obs_used[b] = dataclasses.replace(
                     obs, landmark_vertices=f.vertices[:n],
                     confidence=np.where(f.dropped[:n], 0.0, obs.confidence),
                     dense=None if obs.dense is None else dataclasses.replace(
-                        obs.dense, weight=np.where(f.dropped[n:] | ~f.used[n:], 0.0,
-                                                   obs.dense.weight)))
+                        obs.dense, weight=np.where(f.dropped[n:], 0.0, obs.dense.weight)))
                 rms.append(f.rms_px)
                 dropped.append(np.flatnonzero(f.dropped).tolist())
                 if f.dropped.any():

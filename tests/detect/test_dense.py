@@ -132,25 +132,6 @@ def test_landmark_stage_with_dense_points_alone_recovers_the_shape(builtin):
     np.testing.assert_allclose(f.code.rotation, code.rotation, atol=0.04)  # size vs depth
 
 
-def test_grazing_dense_points_are_left_out(builtin):
-    """A dense point on the far side of the face (its normal away from the camera) is not
-    used, whatever its position; the others are."""
-    from mi_face.camera import pose_to_camera
-    from mi_face.fitting.landmark_init import fit_landmarks
-
-    cam, code, V, dense = dense_case(builtin, 40)
-    R, t = pose_to_camera(code.rotation, code.translation)
-    P = V @ R.T + t
-    cos = np.einsum("ij,ij->i", builtin.vertex_normals(V) @ R.T,
-                    -P / np.linalg.norm(P, axis=1, keepdims=True))
-    away = int(np.flatnonzero(builtin.regions["face"] & (cos < -0.3))[0])
-    vertices = dense.vertices.copy()
-    vertices[0] = away
-    f = fit_landmarks(builtin, cam, np.zeros((68, 2)), np.zeros(68), 1.0,
-                      dense=dataclasses.replace(dense, vertices=vertices))
-    assert not f.used[68] and f.used[69:].all()
-
-
 def test_dense_confidence_is_the_inverse_variance_ratio():
     from mi_face.fitting.problem import DensePoints
 
