@@ -161,8 +161,8 @@ def photo_speed() -> str:
     return benchmark("photo_speed").table(load("photo_speed.json"))
 
 
-def detection() -> str:
-    return benchmark("detection").table(load("detection.json"))
+def detection(name: str = "detection.json") -> str:
+    return benchmark("detection").table(load(name))
 
 
 # -- image formation -----------------------------------------------------------------------
@@ -362,6 +362,9 @@ TABLES = {
     "opt_step": opt_step,
     "landmark_precision": landmark_precision,
     "detection": detection,
+    "detection_mediapipe": lambda: detection("detection_mediapipe.json"),
+    "fit_builtin_mediapipe_envbg": lambda: fit_table("fit_builtin_mediapipe_envbg.json"),
+    "fit_ict_mediapipe_envbg": lambda: fit_table("fit_ict_mediapipe_envbg.json"),
     "photo_speed": photo_speed,
     "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib_vis-off_robust-off.json"),
     "fit_builtin_envbg": lambda: fit_table("fit_builtin_envbg.json"),

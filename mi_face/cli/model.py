@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,7 @@ def cmd_model_correspondence(args) -> int:
     from ..detect.correspondence import user_file
     from ..detect.measure import build_correspondence
     from ..fileio import atomic_write_text, check_output_file
+    from ..fitting.dense import calibrate_noise
     from ..model.importers import load_model
     from ..resources import envmap_files
     from .common import progress_printer
@@ -117,17 +119,21 @@ def cmd_model_correspondence(args) -> int:
     out = args.output or user_file(det.name, model)
     out.parent.mkdir(parents=True, exist_ok=True)
     check_output_file(out, args.overwrite)
-    corr = build_correspondence(model, det, args.views, args.size, args.spp, envmap_files(),
-                                progress=progress_printer(args.json))
+    progress = progress_printer(args.json)
+    corr, views = build_correspondence(model, det, args.views, args.size, args.spp,
+                                       envmap_files(), progress=progress)
+    scale, _ = calibrate_noise(model, corr, views, progress)
+    corr = dataclasses.replace(corr, noise_scale=scale)
     atomic_write_text(out, corr.to_json())
     report = {"output": str(out), "detector": det.name, "topology": corr.topology,
               "views": corr.views, "points": len(corr.vertices), "kept": int(corr.used.sum()),
               "median_spread_mm": float(np.nanmedian(corr.spread_mm[corr.used])),
-              "sigma_share": corr.sigma_share}
+              "sigma_share": corr.sigma_share, "noise_scale": corr.noise_scale}
     if args.json:
         print_json(report)
     else:
         print(f"wrote {out}: {report['kept']} of {report['points']} points kept, median "
               f"spread {report['median_spread_mm']:.2f} mm over {corr.views} views; noise "
-              f"{report['sigma_share']:.4f} of the box size")
+              f"{report['sigma_share']:.4f} of the box size (x{corr.noise_scale:g} "
+              "calibrated)")
     return 0

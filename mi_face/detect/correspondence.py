@@ -16,11 +16,14 @@ the camera, an iris on a model without eyeballs):
 - it is stored as the corner nearest that position of the triangles it hit (the landmark
   terms work on vertices), so a point lies within half an edge of where the detector puts it.
 
-The detector's noise is measured on the same views: per kept point, the per-axis sigma of
-its distance from where its vertex projects (from the median distance, so that a view where
-the detector failed does not dominate), in units of the face's box size
-(`noise_share`); the fit gives a point the noise `sigma_share` (the median point's) times the
-box size and the weight (sigma_share / noise_share)^2, at most 1 (`weights`).
+The detector's noise is measured on the same views: per kept point, the per-axis RMS of its
+distance from where its vertex projects (over every view: the errors as a fit meets them), in
+units of the face's box size (`noise_share`). A point weighs (median / noise_share)^2, at most
+1 (`weights`). The errors are correlated over the points (a network's smooth error field), so
+the noise the fit assumes for a point of weight 1, `sigma_share` times the box size, is the
+median point's times `noise_scale`: the factor with which the landmark stage fits the
+measured views best (`fitting.dense.calibrate_noise`; those views are drawn apart from the
+benchmark's faces).
 
 The files are data, like the models' landmark maps:
 `mi_face/detect/correspondences/<detector>_<topology>.json` for the built-in and ICT models
@@ -54,6 +57,7 @@ class DenseCorrespondence:
     spread_mm: np.ndarray
     noise_share: np.ndarray
     views: int
+    noise_scale: float = 1.0  # see the module docstring
 
     @property
     def used(self) -> np.ndarray:
@@ -61,14 +65,16 @@ class DenseCorrespondence:
 
     @property
     def sigma_share(self) -> float:
-        """The noise of a point of weight 1, in units of the face's box size."""
-        return float(np.median(self.noise_share[self.used]))
+        """The noise of a point of weight 1 as the fit assumes it, in units of the face's box
+        size: the median point's, times `noise_scale`."""
+        return float(np.median(self.noise_share[self.used])) * self.noise_scale
 
     def weights(self) -> np.ndarray:
-        """(P,) per-point inverse-variance weight relative to `sigma_share`, at most 1; 0 where
-        unused."""
-        s = np.maximum(np.nan_to_num(self.noise_share, nan=np.inf), self.sigma_share)
-        return np.where(self.used, (self.sigma_share / s) ** 2, 0.0)
+        """(P,) per-point inverse-variance weight relative to the median point, at most 1; 0
+        where unused."""
+        median = float(np.median(self.noise_share[self.used]))
+        s = np.maximum(np.nan_to_num(self.noise_share, nan=np.inf), median)
+        return np.where(self.used, (median / s) ** 2, 0.0)
 
     def to_json(self) -> str:
         def floats(a, digits):
@@ -77,7 +83,8 @@ class DenseCorrespondence:
         return json.dumps({"detector": self.detector, "topology": self.topology,
                            "views": self.views, "vertices": self.vertices.tolist(),
                            "spread_mm": floats(self.spread_mm, 3),
-                           "noise_share": floats(self.noise_share, 5)}, indent=0)
+                           "noise_share": floats(self.noise_share, 5),
+                           "noise_scale": self.noise_scale}, indent=0)
 
     @classmethod
     def from_json(cls, text: str) -> DenseCorrespondence:
@@ -87,7 +94,8 @@ class DenseCorrespondence:
             return np.array([np.nan if v is None else v for v in a], np.float64)
 
         return cls(d["detector"], d["topology"], np.asarray(d["vertices"], np.int64),
-                   floats(d["spread_mm"]), floats(d["noise_share"]), int(d["views"]))
+                   floats(d["spread_mm"]), floats(d["noise_share"]), int(d["views"]),
+                   float(d.get("noise_scale", 1.0)))
 
 
 def topology_key(model) -> str:

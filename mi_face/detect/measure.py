@@ -3,6 +3,8 @@ in `detect.correspondence`'s docstring; this part renders, so it sits above the 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import ConfigError
@@ -44,10 +46,30 @@ def surface_hits(model, camera, code, V: np.ndarray, points: np.ndarray):
     return tri, np.clip(bary, 0.0, 1.0)
 
 
+# The faces measured on are drawn from their own random stream: `mi-face bench fit` draws its
+# cases from seed 0 upwards, and a correspondence measured on the benchmark's own faces
+# would score itself.
+SEED = 7919
+
+
+@dataclass(frozen=True)
+class View:
+    """One measured view: the detected dense points (P, 2) px, the face box's size, and the
+    true code, shape and camera (what `fitting.dense.calibrate_noise` fits against)."""
+
+    points: np.ndarray
+    size: float
+    code: object
+    vertices: np.ndarray
+    camera: object
+
+
 def build_correspondence(model, detector, views: int = 24, size: int = 320, spp: int = 64,
-                         envmaps=(), seed: int = 0, progress=print) -> DenseCorrespondence:
+                         envmaps=(), seed: int = SEED, progress=print
+                         ) -> tuple[DenseCorrespondence, list[View]]:
     """Measure the correspondence of `detector` (a backend with dense points) on `views`
-    path-traced faces of `model` (see the module docstring)."""
+    path-traced faces of `model` (see the module docstring); also the views it was measured
+    on."""
     from ..camera import Camera
     from ..data.synthetic import make_case
 
@@ -55,7 +77,7 @@ def build_correspondence(model, detector, views: int = 24, size: int = 320, spp:
     rng = np.random.default_rng(seed)
     mean = model.mean_shape.astype(np.float64)
     placed, corners, found = [], [], 0
-    seen = []  # per view: (detected points (P, 2), box size, every vertex's projection)
+    seen = []
     for k in range(views):
         case = make_case(model, camera, rng, envmaps, spp=spp,
                          background_kind="environment" if len(envmaps) else "noise")
@@ -71,8 +93,7 @@ def build_correspondence(model, detector, views: int = 24, size: int = 320, spp:
         pos[tri < 0] = np.nan
         placed.append(pos)
         corners.append(corner)
-        seen.append((face.dense, face.size, camera.project_posed(
-            case.vertices, case.code.rotation, case.code.translation)))
+        seen.append(View(face.dense, face.size, case.code, case.vertices, camera))
         found += 1
         progress(f"  view {k + 1}/{views}: yaw {np.degrees(case.code.rotation[1]):+.0f}, "
                  f"{int((tri >= 0).sum())} of {len(tri)} points on the face")
@@ -80,13 +101,17 @@ def build_correspondence(model, detector, views: int = 24, size: int = 320, spp:
         raise ConfigError(f"the {detector.name} detector found the face in only {found} of "
                           f"{views} views of {model.name!r}; no correspondence can be measured")
     vertices, spread = _placements(np.stack(placed), np.stack(corners), mean)
-    residual = np.stack([np.linalg.norm(points - uv[np.maximum(vertices, 0)], axis=1) / size
-                         for points, size, uv in seen])  # (K, P)
-    # Robust: a view where the detector failed on a point would dominate an RMS. The median
-    # distance of a 2D Gaussian is sqrt(2 ln 2) sigma.
-    noise = np.where(vertices >= 0, np.median(residual, 0) / np.sqrt(2 * np.log(2)), np.nan)
+    residual = np.stack([np.linalg.norm(v.points - v.camera.project_posed(
+        v.vertices[np.maximum(vertices, 0)], v.code.rotation, v.code.translation), axis=1)
+        / v.size for v in seen])  # (K, P)
+    # The per-axis RMS over the views, the views where the detector erred most included: the
+    # landmark stage's Gaussian term needs the errors' mean square, and a detector errs like
+    # that on photos too. (The median's sigma is 2.6x smaller on ICT and fitted worse:
+    # 12 % instead of 18 % of the mean face's error removed on ICT, -22 % instead of 3 % on
+    # the built-in model, docs/fitting.md.)
+    noise = np.where(vertices >= 0, np.sqrt(np.mean(residual ** 2, 0) / 2), np.nan)
     return DenseCorrespondence(detector.name, topology_key(model), vertices, spread, noise,
-                               found)
+                               found), seen
 
 
 def _placements(placed: np.ndarray, corners: np.ndarray, mean: np.ndarray):

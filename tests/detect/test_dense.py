@@ -70,11 +70,28 @@ def test_placements_keep_consistent_points_only():
 
 def test_correspondence_file_round_trip_and_weights():
     c = DenseCorrespondence("d", "abc", np.array([3, -1, 7]), np.array([1.0, np.nan, 2.0]),
-                            np.array([0.01, np.nan, 0.03]), 5)
+                            np.array([0.01, np.nan, 0.03]), 5, noise_scale=3.0)
     back = DenseCorrespondence.from_json(c.to_json())
     assert back.vertices.tolist() == [3, -1, 7] and np.isnan(back.spread_mm[1])
-    assert back.sigma_share == pytest.approx(0.02)
+    assert back.sigma_share == pytest.approx(0.06) and back.noise_scale == 3.0
     np.testing.assert_allclose(back.weights(), [1.0, 0.0, (0.02 / 0.03) ** 2])
+
+
+def test_noise_calibration_trusts_exact_points_most(small):
+    """Views whose dense points are the exact projections of the correspondence's vertices:
+    the least assumed noise fits the true shapes best."""
+    from mi_face.detect.measure import View
+    from mi_face.fitting.dense import NOISE_SCALES, calibrate_noise
+
+    _, _, _, dense = dense_case(small, 80)
+    corr = DenseCorrespondence("d", "t", dense.vertices, np.ones(80), np.full(80, 0.01), 3)
+    views = []
+    for seed in range(1, 4):
+        cam, code, V, _ = dense_case(small, 80, seed=seed)
+        uv = cam.project_posed(V[dense.vertices], code.rotation, code.translation)
+        views.append(View(uv, 120.0, code, V, cam))
+    best, errors = calibrate_noise(small, corr, views, progress=lambda m: None)
+    assert best == NOISE_SCALES[0] and set(errors) == set(NOISE_SCALES)
 
 
 def test_packaged_correspondences_and_a_missing_one(builtin, ict_face):
@@ -84,7 +101,7 @@ def test_packaged_correspondences_and_a_missing_one(builtin, ict_face):
         assert 150 < c.used.sum() < 478 and c.vertices.max() < model.n_vertices
         w = c.weights()
         assert np.all((w >= 0) & (w <= 1)) and np.all(w[~c.used] == 0)
-        assert 0.005 < c.sigma_share < 0.05
+        assert 0.005 < c.sigma_share < 0.2 and c.noise_scale >= 1.0
     other = dataclasses.replace(builtin, triangles=builtin.triangles[:-10])
     with pytest.raises(ConfigError, match="mi-face model correspondence"):
         load_correspondence(other, "mediapipe")
@@ -207,12 +224,13 @@ def test_cli_fit_with_mediapipe_and_a_correspondence(tmp_path, shared_data):
 @needs_mediapipe
 def test_cli_model_correspondence(tmp_path):
     out = tmp_path / "c.json"
-    r = run("model", "correspondence", "builtin", "--views", 3, "--size", 240, "--spp", 16,
+    r = run("model", "correspondence", "builtin", "--views", 3, "--size", 320, "--spp", 32,
             "-o", out, "--json")
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
     c = DenseCorrespondence.from_json(out.read_text())
     assert rep["kept"] == int(c.used.sum()) > 50 and c.views == 3
+    assert rep["noise_scale"] == c.noise_scale >= 1.0
     r = run("model", "correspondence", "builtin", "--views", 3, "-o", out)
     assert r.returncode == 2 and "--overwrite" in r.stderr
     r = run("model", "correspondence", "builtin", "--detector", "dlib", "-o", tmp_path / "x")
