@@ -3,11 +3,11 @@ correspondence was measured on (`detect.measure`).
 
 A fit that counts each of ~250 points as an independent measurement trusts them far more than
 they deserve: the detector's errors are a smooth field over the face (a network's output), and
-the landmark stage then bends the identity to follow it. Rather than guess a correlation model, the scale
-of the assumed noise is chosen where the landmark stage recovers the measured views' true
-shapes best (their geometric error after similarity alignment, `metrics.geometric_error`), over
-NOISE_SCALES. The views are path-traced faces with known shape drawn apart from the
-benchmark's, so this is calibration on training data, not on the benchmark.
+the landmark stage then bends the identity to follow it. Rather than guess a correlation
+model, the scale of the assumed noise is chosen from NOISE_SCALES where the landmark stage
+recovers the measured views' true shapes best (their geometric error after similarity
+alignment, `metrics.geometric_error`). The views are path-traced faces with known shape drawn
+apart from the benchmark's, so this is calibration on training data, not on the benchmark.
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..camera import Camera
@@ -61,6 +63,7 @@ def read_observations(images: list, landmark_files: list | None = None,
 # are a few pixels apart, below what the landmark stage can resolve into a shape.
 MIN_FACE_PX = 64
 
+
 def detector_correspondence(model, detector):
     """The model's dense correspondence for a dense `detector` (its `dense` attribute), else
     None; a dense detector without one for this model is a ConfigError saying how to make
@@ -76,9 +79,7 @@ def _observed(obs: Observation, face, correspondence) -> Observation:
     """`obs` with a detected face's points: its dense points at the model's correspondence
     where it has them, *instead of* its 68 (a dense detector's 68 are its own mesh points
     picked by a map: they add that map's error and nothing else, measured in
-    docs/detection.md), else its 68."""
-    import dataclasses
-
+    docs/fitting.md), else its 68."""
     dense = None if correspondence is None else dense_points(face, correspondence)
     confidence = face.confidence if dense is None else np.zeros(len(face.confidence))
     return dataclasses.replace(obs, landmarks=face.landmarks, confidence=confidence,

@@ -18,6 +18,7 @@ under the current pose. Blendshape expressions are kept in [0, 1].
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -238,8 +239,6 @@ def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.
     are left out and the fit repeated. On landmarks without outliers it is `fit_landmarks`.
     With `dense` points the 68 and the dense points are screened alike (`LandmarkFit` arrays
     cover both)."""
-    import dataclasses
-
     n68 = len(pts)
     confidence = np.array(confidence, dtype=np.float64)
     dense_weight = None if dense is None else np.array(dense.weight, dtype=np.float64)

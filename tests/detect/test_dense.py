@@ -16,6 +16,8 @@ from mi_face.camera import Camera
 from mi_face.detect.correspondence import DenseCorrespondence, load_correspondence, topology_key
 from mi_face.errors import ConfigError
 
+from .conftest import nme_to_annotation
+
 needs_mediapipe = pytest.mark.skipif(find_spec("mediapipe") is None, reason="the dense detector "
                                      "extra is not installed (pip install mi_face[dense])")
 
@@ -183,22 +185,16 @@ def test_fit_with_dense_points_runs_both_stages(builtin):
 
 
 @needs_mediapipe
-def test_mediapipe_on_small_photos(shared_data):
+def test_mediapipe_on_small_photos(shared_data, takeo):
     """takeo.ppm: one face, 478 points around it, its 68 within 5 % of the annotation (NME);
     Einstein at his lectern (a 90 px face in an 817 px greyscale photo) is found too."""
     from mi_face.data.images import read_image
-    from mi_face.data.landmarks2d import read_landmarks
     from mi_face.detect import detector
 
     det = detector("mediapipe")
-    takeo = shared_data / "photos" / "takeo.ppm"
-    if not takeo.is_file():
-        pytest.skip(f"{takeo} not present")
     faces = det.detect(read_image(takeo))
-    gt, _ = read_landmarks(takeo.with_suffix(".pts"))
     assert len(faces) == 1 and faces[0].dense.shape == (478, 2)
-    w, h = gt.max(0) - gt.min(0)
-    nme = np.linalg.norm(faces[0].landmarks - gt, axis=1).mean() / np.sqrt(w * h)
+    nme = nme_to_annotation(faces[0].landmarks, takeo)
     assert nme < 0.05, nme
     assert 0 < faces[0].score <= 1
     einstein = read_image(shared_data / "photos" / "einstein.jpg")
@@ -207,10 +203,7 @@ def test_mediapipe_on_small_photos(shared_data):
 
 
 @needs_mediapipe
-def test_cli_fit_with_mediapipe_and_a_correspondence(tmp_path, shared_data):
-    takeo = shared_data / "photos" / "takeo.ppm"
-    if not takeo.is_file():
-        pytest.skip(f"{takeo} not present")
+def test_cli_fit_with_mediapipe_and_a_correspondence(tmp_path, takeo):
     r = run("fit", takeo, "--detector", "mediapipe", "--iterations", 1, "-o", tmp_path / "f",
             "--json")
     assert r.returncode == 0, r.stderr
