@@ -157,8 +157,8 @@ def landmark_precision() -> str:
                *[f"sigma_px {s}" for s in sigmas]], rows)
 
 
-def photo_speed() -> str:
-    return benchmark("photo_speed").table(load("photo_speed.json"))
+def photo_speed(name: str = "photo_speed.json") -> str:
+    return benchmark("photo_speed").table(load(name))
 
 
 def detection(name: str = "detection.json") -> str:
@@ -366,6 +366,7 @@ TABLES = {
     "fit_builtin_mediapipe_envbg": lambda: fit_table("fit_builtin_mediapipe_envbg.json"),
     "fit_ict_mediapipe_envbg": lambda: fit_table("fit_ict_mediapipe_envbg.json"),
     "photo_speed": photo_speed,
+    "photo_speed_mediapipe": lambda: photo_speed("photo_speed_mediapipe.json"),
     "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib_vis-off_robust-off.json"),
     "fit_builtin_envbg": lambda: fit_table("fit_builtin_envbg.json"),
     "fit_ict_envbg": lambda: fit_table("fit_ict_envbg.json"),
