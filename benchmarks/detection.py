@@ -102,10 +102,7 @@ def main() -> int:
                          "found": f is not None, "seconds": seconds,
                          **(score(f.landmarks, case.landmarks, used) if f else {})})
             if f is not None and corr is not None:
-                on = corr.used
-                uv = camera.project_posed(case.vertices[corr.vertices[on]], case.code.rotation,
-                                          case.code.translation)
-                rows[-1]["dense_px"] = float(np.linalg.norm(f.dense[on] - uv, axis=1).mean())
+                rows[-1]["dense_px"] = corr.error_px(f.dense, camera, case.vertices, case.code)
             print(f"  {model.name} case {i}: " + (f"{rows[-1]['error_px']:.2f} px"
                                                  if f else "no face"))
         groups[f"{model.name}, path traced {args.size} px"] = rows

@@ -69,6 +69,13 @@ class DenseCorrespondence:
         size: the median point's, times `noise_scale`."""
         return float(np.median(self.noise_share[self.used])) * self.noise_scale
 
+    def error_px(self, points: np.ndarray, camera, vertices: np.ndarray, code) -> float:
+        """The mean distance (px) of detected dense `points` (P, 2) from where their vertices
+        of the true shape `vertices` project under `code`'s pose (the used points)."""
+        truth = camera.project_posed(vertices[self.vertices[self.used]], code.rotation,
+                                     code.translation)
+        return float(np.linalg.norm(points[self.used] - truth, axis=1).mean())
+
     def weights(self) -> np.ndarray:
         """(P,) per-point inverse-variance weight relative to the median point, at most 1; 0
         where unused."""

@@ -24,7 +24,7 @@ from ..data.synthetic import make_case
 from ..errors import MiFaceError
 from ..fileio import atomic_write_text
 from ..metrics import geometric_error, inner_face_mask, landmark_error, photometric_error
-from .inputs import dense_points
+from .inputs import detected_observation
 from .pipeline import FitSettings, Fitter
 from .problem import Observation
 
@@ -77,13 +77,13 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                 noisy = dataclasses.replace(settings, sigma_px=DETECTED_NOISE_PX)
                 variants.append(("detected", f.landmarks, f.confidence, noisy))
                 if correspondence is not None and f.dense is not None:
-                    dense = dense_points(f, correspondence)
-                    on = correspondence.used
-                    truth = camera.project_posed(case.vertices[correspondence.vertices[on]],
-                                                 case.code.rotation, case.code.translation)
-                    dense_px = float(np.linalg.norm(f.dense[on] - truth, axis=1).mean())
-                    variants.append(("dense", f.landmarks, np.zeros(68), noisy, dense))
-                    variants.append(("dense+68", f.landmarks, f.confidence, noisy, dense))
+                    # as `mi-face fit` observes it: the dense points instead of the 68
+                    seen = detected_observation(Observation(case.image), f, correspondence)
+                    dense_px = correspondence.error_px(f.dense, camera, case.vertices,
+                                                       case.code)
+                    variants.append(("dense", seen.landmarks, seen.confidence, noisy,
+                                     seen.dense))
+                    variants.append(("dense+68", f.landmarks, f.confidence, noisy, seen.dense))
         for variant, pts, conf, how, *dense in variants:
             try:
                 r = fitter.fit([Observation(case.image, pts, conf.copy(),

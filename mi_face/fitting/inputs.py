@@ -75,7 +75,7 @@ def detector_correspondence(model, detector):
     return load_correspondence(model, detector.name)
 
 
-def _observed(obs: Observation, face, correspondence) -> Observation:
+def detected_observation(obs: Observation, face, correspondence) -> Observation:
     """`obs` with a detected face's points: its dense points at the model's correspondence
     where it has them, *instead of* its 68 (a dense detector's 68 are its own mesh points
     picked by a map: they add that map's error and nothing else, measured in
@@ -108,7 +108,7 @@ def detected_people(observations: list[Observation], names: list[str], detector,
     named NAME.face<k> (`face` picks one). Several images (one person): face `face` (default
     the largest) of each. Faces too small are reported through `progress`; an image without
     a usable face is a `LandmarkError`. With the model's dense `correspondence` a dense
-    detector's points replace the 68 (`_observed`)."""
+    detector's points replace the 68 (`detected_observation`)."""
     from ..errors import LandmarkError
 
     per_image = []
@@ -125,7 +125,7 @@ def detected_people(observations: list[Observation], names: list[str], detector,
                                 f"{name}: every face found is smaller than {min_size:.0f} px")
         if face is not None and face >= len(big):
             raise LandmarkError(f"{name}: --face {face}, but {len(big)} face(s) were found")
-        per_image.append([_observed(obs, f, correspondence) for f in big])
+        per_image.append([detected_observation(obs, f, correspondence) for f in big])
     if len(observations) == 1:
         faces = per_image[0]
         picked = range(len(faces)) if face is None else [face]

@@ -151,6 +151,16 @@ def test_landmark_stage_with_dense_points_alone_recovers_the_shape(builtin):
     np.testing.assert_allclose(f.code.rotation, code.rotation, atol=0.04)  # size vs depth
 
 
+def test_dense_error_against_the_projected_correspondence(builtin):
+    cam, code, V, dense = dense_case(builtin, 30)
+    vertices = np.full(40, -1)
+    vertices[:30] = dense.vertices
+    corr = DenseCorrespondence("d", "t", vertices, np.ones(40), np.full(40, 0.01), 3)
+    points = np.concatenate([dense.uv, np.full((10, 2), 1e4)])  # unused points far off
+    assert corr.error_px(points, cam, V, code) == pytest.approx(0.0, abs=1e-9)
+    assert corr.error_px(points + [3.0, 4.0], cam, V, code) == pytest.approx(5.0)
+
+
 def test_dense_confidence_is_the_inverse_variance_ratio():
     from mi_face.fitting.problem import DensePoints
 
