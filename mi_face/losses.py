@@ -8,6 +8,9 @@ point-integrator outputs, in Dr.Jit, and `energy`: the one weighted sum that eve
   ||I(u_i) - c_i||_2 with bilinear sampling of the target image at the projected position;
   the norm is smoothed as sqrt(r^2 + eps^2) so it is differentiable at 0. Each image of a
   batch is averaged over its own visible vertices; an image with none contributes 0 (no NaN).
+- E_photo^img (`photometric_image`): the same l2,1 residual over the pixels of a rendered
+  image (the path-traced stage), summed with the prior and the landmark term by
+  `image_energy`.
 - E_land (eq. 4.9): sum_j c_j ||u_kj - s_j||^2 with confidences c_j; positions are measured
   in units of the image width so the thesis weights apply at any resolution.
 - E_reg (eq. 4.10): sum alpha^2 + w_beta sum beta^2 + w_delta sum delta^2.
@@ -170,6 +173,24 @@ def irls_weights(render: PointRender, target: mi.TensorXf, eps: float = 1e-4) ->
     """1 / ||r_i(x_old)||, detached (eq. 4.11): sum w r^2 equals the l2,1 term at x_old."""
     r = dr.detach(photometric_residuals(render, target))
     return dr.rcp(dr.sqrt(dr.squared_norm(r) + eps * eps))
+
+
+def photometric_image(image: mi.TensorXf, target: mi.TensorXf, pixel_weights: mi.Float,
+                      eps: float = 1e-4) -> mi.Float:
+    """(1,) the l2,1 photometric term of eq. 4.8 over the pixels of a rendered image (H, W, 3)
+    instead of the vertices: the mean over the pixels with weight > 0 of
+    w_p sqrt(||I_p - R_p||^2 + eps^2), `pixel_weights` (H * W,) the mask times the robust
+    data weights, held constant (as `photometric`'s lane weights are)."""
+    H, W = target.shape[-3], target.shape[-2]
+    p = dr.arange(mi.UInt32, H * W)
+    sq = mi.Float(0.0)
+    for c in range(3):
+        r = dr.gather(mi.Float, image.array, p * 3 + c) - \
+            dr.gather(mi.Float, target.array, p * 3 + c)
+        sq = sq + r * r
+    used = pixel_weights > 0
+    total = dr.sum(dr.select(used, pixel_weights * dr.sqrt(sq + eps * eps), 0.0))
+    return total / dr.maximum(dr.sum(dr.select(used, mi.Float(1.0), 0.0)), 1.0)
 
 
 def landmarks(render: PointRender, targets: LandmarkTargets, width: float) -> mi.Float:
@@ -338,6 +359,19 @@ def energy(render: PointRender, target: mi.TensorXf, w: LossWeights = LossWeight
     if surface is not None:
         e = e + w.grad * gradient_alignment(render, target, surface.edges) + \
             w.lap * laplacian(surface.displacement, surface.edges)
+    return e
+
+
+def image_energy(photo: mi.Float, render: PointRender, w: LossWeights, *,
+                 code: tuple[mi.TensorXf, CodeLayout],
+                 landmark_targets: LandmarkTargets | None, width: float) -> mi.Float:
+    """(1,) the energy of a batch whose photometric term was measured in rendered images
+    (`photometric_image`, summed over the B images in `photo`): the same weighted sum as
+    `energy`, with the prior and the landmark term on the point render of the same codes
+    (the path-traced stage, `fitting.path_stage`)."""
+    e = w.photo * photo + w.reg * dr.sum(regulariser(code[0], code[1], w))
+    if landmark_targets is not None and w.land:
+        e = e + w.land * dr.sum(landmarks(render, landmark_targets, width))
     return e
 
 

@@ -190,6 +190,20 @@ def _add_offset(values: mi.Float, row: int, offset: mi.Float | None, B: int, N: 
     return values + offset, N * 3
 
 
+def camera_frame(v: mi.Vector3f, x: mi.Float, layout: CodeLayout, B: int, lane_b: mi.UInt32,
+                 n: mi.Vector3f | None = None):
+    """The pose: model-frame points v of image lane_b -> the OpenCV camera frame,
+    p = F R v + t with R the code's rotation (view frame) and F = diag(1, -1, -1), from the
+    flat codes x (B rows); with normals n also their view-frame rotation R n."""
+    s = layout.slices()
+    rot = _rotation(x, s["rotation"].start, layout.size, B, lane_b)
+    tx, ty, tz = (_per_image(x, s["translation"].start + k, layout.size, lane_b)
+                  for k in range(3))
+    v_view = _apply(rot, v)
+    p = mi.Point3f(v_view.x + tx, -v_view.y + ty, -v_view.z + tz)
+    return p if n is None else (p, _apply(rot, n))
+
+
 def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
                  incidence: mi.UInt32, corners: mi.UInt32, triangles: mi.UInt32,
                  camera: Camera, layout: CodeLayout, B: int, S: int, D: int, row_v: int,
@@ -263,12 +277,8 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
     # pass) re-derives the normals from the one-ring gathers.
     dr.eval(v, n)
 
-    # Pose: model frame -> view frame (R) -> OpenCV camera frame (flip y, z) + t.
     flat, size = x, layout.size
-    rot = _rotation(flat, s["rotation"].start, size, B, b)
-    tx, ty, tz = (_per_image(flat, s["translation"].start + k, size, b) for k in range(3))
-    v_view, n_view = _apply(rot, v), _apply(rot, n)
-    p = mi.Point3f(v_view.x + tx, -v_view.y + ty, -v_view.z + tz)
+    p, n_view = camera_frame(v, x, layout, B, b, n)
     n_cam = mi.Normal3f(n_view.x, -n_view.y, -n_view.z)
 
     # Pinhole projection (OpenCV pixel convention).
