@@ -172,11 +172,14 @@ def fit_inputs(tmp_path_factory, builtin):
 
 def test_fit_end_to_end(tmp_path, fit_inputs):
     r = run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts",
-            "--iterations", 2, "--stages", "landmarks,opt,refine", "--refine-iterations", 10,
-            "--samples", 500, "-o", tmp_path / "out", "--json")
+            "--iterations", 2, "--stages", "landmarks,opt,path,refine", "--refine-iterations", 10,
+            "--path-seconds", 1, "--path-spp", 2, "--samples", 500, "-o", tmp_path / "out",
+            "--json")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
-    assert [e["stage"] for e in summary["log"]] == ["landmarks", "opt", "refine", "total"]
+    assert [e["stage"] for e in summary["log"]] == ["landmarks", "opt", "path", "refine",
+                                                    "total"]
+    assert summary["path"]["seconds"] == 1.0 and summary["log"][2]["iterations"] >= 1
     assert summary["log"][0]["landmark_rms_px"][0] < 2.0
     assert summary["landmark_noise_px"] == 2.0
     for f in summary["files"] + ["fit.json"]:
@@ -203,6 +206,8 @@ def test_fit_two_images_with_json_landmarks(tmp_path, fit_inputs):
     (["--landmark-noise", "nan"], "landmark noise must be a positive"),
     (["--samples", "-5"], "--samples must be 0 (all vertices) or a positive count"),
     (["--face", "-1"], "--face picks a detected face"),
+    (["--path-integrator", "path"], "the path stage's integrator must be one of"),
+    (["--path-seconds", "0"], "the path stage needs a positive time budget"),
 ])
 def test_fit_bad_input(tmp_path, fit_inputs, extra, message):
     args = ["fit", fit_inputs / "face.png", "-o", tmp_path / "o"]

@@ -31,6 +31,9 @@ def register(sub) -> None:
                     "harmonics (as for mi-face fit); the JSON's name gains _albedo-detail-K")
     bf.add_argument("--stages", help="comma-separated stages (as for mi-face fit); the JSON's "
                     "name gains _stages-A+B")
+    bf.add_argument("--path-seconds", type=float, help="the path stage's time budget per "
+                    "fit (as for mi-face fit; with --stages ...,path); the JSON's name gains "
+                    "_path-Ss")
     bf.add_argument("--samples", type=int, default=2000)
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
@@ -70,6 +73,10 @@ def cmd_bench_fit(args) -> int:
         parts["albedo_detail"] = args.albedo_detail
     if args.stages:
         parts["stages"] = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    if args.path_seconds is not None:
+        from ..fitting import PathSettings
+
+        parts["path"] = PathSettings(seconds=args.path_seconds)
     settings = FitSettings(opt_iterations=args.iterations, optimizer=args.optimizer,
                            samples=None if args.samples <= 0 else args.samples, **parts)
     progress = progress_printer(args.json)
@@ -90,7 +97,8 @@ def cmd_bench_fit(args) -> int:
             (f"_vis-{args.visibility}" if args.visibility else "") + \
             (f"_robust-{args.robust}" if args.robust else "") + \
             (f"_albedo-detail-{args.albedo_detail}" if args.albedo_detail is not None else "") + \
-            (f"_stages-{'+'.join(settings.stages)}" if args.stages else "")
+            (f"_stages-{'+'.join(settings.stages)}" if args.stages else "") + \
+            (f"_path-{args.path_seconds:g}s" if args.path_seconds is not None else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "

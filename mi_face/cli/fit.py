@@ -24,8 +24,9 @@ def register(sub) -> None:
                    "mediapipe (dense points too, pip install mi_face[dense])")
     f.add_argument("--model", default="builtin", help="builtin, ict, or an mi_face .npz")
     f.add_argument("--stages", default="landmarks,opt",
-                   help="comma-separated subset of landmarks,opt,refine (refine: per-vertex "
-                   "detail from shading, not a default: docs/fitting.md)")
+                   help="comma-separated subset of landmarks,opt,path,refine (path: Mitsuba's "
+                   "differentiable path tracing after Opt; refine: per-vertex detail from "
+                   "shading; neither a default: docs/fitting.md)")
     f.add_argument("--iterations", type=int, default=5, help="Gauss-Newton steps (after 2 "
                    "pose-only steps)")
     f.add_argument("--optimizer", choices=["gn", "adam"], default="gn",
@@ -50,6 +51,14 @@ def register(sub) -> None:
                    "0: the albedo modes only (docs/fitting.md)")
     f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
     f.add_argument("--refine-iterations", type=int, default=100)
+    f.add_argument("--path-seconds", type=float, default=60.0, metavar="S",
+                   help="the path stage's time budget per fit, after its first iteration "
+                   "(which compiles the kernels); it stops earlier after 40 iterations")
+    f.add_argument("--path-spp", type=int, default=4, help="the path stage's samples per "
+                   "pixel and iteration")
+    f.add_argument("--path-integrator", default="direct_projective",
+                   help="direct_projective (direct light and shadows) or prb_projective (+ "
+                   "interreflection, about 4x slower)")
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
                    help="the landmarks' detection noise that the landmark stage assumes, which "
                    "balances them against the model's prior: 2 for exact or sub-pixel "
@@ -70,7 +79,7 @@ def register(sub) -> None:
 
 
 def cmd_fit(args) -> int:
-    from ..fitting import FitSettings, Fitter, RefineSettings
+    from ..fitting import FitSettings, Fitter, PathSettings, RefineSettings
     from ..fitting.inputs import MAX_FIT_PX
     from ..fitting.photos import fit_each, fit_people
     from ..model.importers import load_model
@@ -89,6 +98,8 @@ def cmd_fit(args) -> int:
                            optimizer=args.optimizer,
                            samples=None if args.samples == 0 else args.samples,
                            refine=RefineSettings(iterations=args.refine_iterations),
+                           path=PathSettings(seconds=args.path_seconds, spp=args.path_spp,
+                                             integrator=args.path_integrator),
                            sigma_px=args.landmark_noise,
                            **({"visibility": args.visibility} if args.visibility else {}),
                            **({"robust": args.robust == "on"} if args.robust else {}),

@@ -1,4 +1,4 @@
-"""The fitting pipeline: landmarks -> Opt (pose, then all) -> Refine, and its outputs.
+"""The fitting pipeline: landmarks -> Opt (pose, then all) -> path -> Refine, and its outputs.
 
 `Fitter(model, camera).fit(observations, settings)` runs the stages on one or several images
 of one person (identity and albedo shared between images, expression, pose and light per
@@ -26,10 +26,11 @@ import numpy as np
 from ..camera import Camera
 from ..errors import ConfigError, LandmarkError
 from ..losses import LossWeights
+from .path_stage import PathSettings
 from .problem import OPT_WEIGHTS, STAGES, Observation, opt_parts
 from .refine import RefineSettings, refine
 
-STAGE_NAMES = ("landmarks", "opt", "refine")
+STAGE_NAMES = ("landmarks", "opt", "path", "refine")
 # Refine is not a default stage: on every path-traced benchmark it changes the shape by a few
 # hundredths of a millimetre, and where the skin has colour detail it carves that detail into
 # the surface, worse than Opt's shape on 40-70 % of the cases (docs/fitting.md).
@@ -47,6 +48,7 @@ class FitSettings:
     samples: int | None = 2000
     weights: LossWeights = OPT_WEIGHTS
     refine: RefineSettings = RefineSettings()
+    path: PathSettings = PathSettings()  # the path-traced stage (fitting/path_stage.py)
     sigma_px: float = 2.0  # landmark detection noise assumed by the landmark stage
     opt_parts: tuple = STAGES["all"]  # the code parts Opt's full steps change
     # What Opt's decoder knows of occlusion (integrators/transfer.py): "off" (backface
@@ -256,9 +258,24 @@ class Fitter:
                 _check_plausible(model, camera, X[b], "opt", progress)
             snapshots["opt"] = (X.copy(), _shapes(model, X), albedo)
             progress(f"  opt ({settings.optimizer}): {log[-1]['seconds']:.2f} s")
-        vertices = _shapes(model, X)
         if "opt" not in settings.stages:
             albedo = _albedos(model, X)
+        if "path" in settings.stages:
+            from .path_stage import fit_path
+
+            t0 = time.perf_counter()
+            p = fit_path(model, camera, X, obs_used, albedo, settings.path, progress)
+            X, albedo = p.x, p.albedo
+            for b in range(B):
+                _check_plausible(model, camera, X[b], "path", progress)
+            snapshots["path"] = (X.copy(), _shapes(model, X), albedo)
+            log.append({"stage": "path", "seconds": time.perf_counter() - t0,
+                        "iterations": p.iterations, "energies": p.energies,
+                        "resolution": list(p.resolution),
+                        "integrator": settings.path.integrator})
+            progress(f"  path ({settings.path.integrator}, {p.iterations} iterations at "
+                     f"{p.resolution[0]}x{p.resolution[1]}): {log[-1]['seconds']:.2f} s")
+        vertices = _shapes(model, X)
         if "refine" in settings.stages:
             t0 = time.perf_counter()
             refined = []
@@ -343,6 +360,8 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
                "visibility": settings.visibility, "robust": settings.robust,
                "albedo_detail": settings.albedo_detail,
+               **({"path": dataclasses.asdict(settings.path)} if "path" in settings.stages
+                  else {}),
                "log": result.log, "files": files}
     atomic_write_text(out / summary_name, json.dumps(summary, indent=1, default=_jsonable))
     return summary
