@@ -369,6 +369,10 @@ TABLES = {
     "photo_speed_mediapipe": lambda: photo_speed("photo_speed_mediapipe.json"),
     "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib_vis-off_robust-off.json"),
     "fit_builtin_envbg": lambda: fit_table("fit_builtin_envbg.json"),
+    "fit_builtin_envbg_path": lambda: fit_table(
+        "fit_builtin_envbg_stages-landmarks+opt+path.json"),
+    "fit_ict_envbg_path": lambda: fit_table("fit_ict_envbg_stages-landmarks+opt+path.json"),
+    "path_stage": lambda: benchmark("path_stage").table(load("path_stage_ict.json")["rows"]),
     "fit_ict_envbg": lambda: fit_table("fit_ict_envbg.json"),
     "fit_builtin_opt_parts": lambda: fit_table(
         "fit_builtin_opt-albedo+pose+light_vis-off_robust-off.json"),
