@@ -58,7 +58,7 @@ def register(sub) -> None:
                    "pixel and iteration")
     f.add_argument("--path-integrator", default="direct_projective",
                    help="direct_projective (direct light and shadows) or prb_projective (+ "
-                   "interreflection, about 4x slower)")
+                   "interreflection; it fitted worse on the benchmark: docs/fitting.md)")
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
                    help="the landmarks' detection noise that the landmark stage assumes, which "
                    "balances them against the model's prior: 2 for exact or sub-pixel "

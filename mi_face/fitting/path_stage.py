@@ -161,8 +161,8 @@ class PathEnergy:
 
     def __init__(self, model, camera: Camera, X: np.ndarray, observations: list[Observation],
                  albedo: list, settings: PathSettings):
-        self.model, self.settings, self.layout = model, settings, model.layout()
-        lay, N = self.layout, model.n_vertices
+        self.settings, self.layout = settings, model.layout()
+        lay = self.layout
         self.B = B = len(X)
         self.images = []
         for obs in observations:
@@ -220,7 +220,6 @@ class PathEnergy:
             self.masks.append(mask.ravel())
             self.targets_img.append(mi.TensorXf(np.ascontiguousarray(self.images[b])))
         self.pixel_weights = [mi.Float(m.astype(np.float32)) for m in self.masks]
-        self.n_vertices = N
 
     def __call__(self, x: mi.TensorXf, seed: int):
         """(energy, objective, images) at the codes x (B, size): `energy` (1,) its value,

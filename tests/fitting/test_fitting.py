@@ -19,11 +19,6 @@ CAM = Camera.from_fov(96, 96, 25)
 
 
 @pytest.fixture(scope="module")
-def small(builtin):
-    return builtin.truncated(8, 6, 4)
-
-
-@pytest.fixture(scope="module")
 def case(small):
     return make_case(small, CAM, np.random.default_rng(3), kind="raster")
 

@@ -19,11 +19,6 @@ CAM = Camera.from_fov(64, 64, 25)
 
 
 @pytest.fixture(scope="module")
-def small(builtin):
-    return builtin.truncated(8, 6, 4)
-
-
-@pytest.fixture(scope="module")
 def case(small):
     """A path-traced face under a random SH light (which the stage's map can show)."""
     return make_case(small, CAM, np.random.default_rng(5), spp=64)
