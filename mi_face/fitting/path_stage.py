@@ -231,7 +231,7 @@ class PathEnergy:
             # Mitsuba differentiates its own parameters as leaves; the chain rule down to the
             # code follows in one more pass (`chain`: sum q . dE/dq, whose gradient is the
             # code's). With the code's graph behind the mesh every backward pass of the
-            # projective integrator re-traversed it: 10x slower, measured.
+            # projective integrator re-traversed it: about 2 s instead of 0.15 s (measured).
             q = [dr.ravel(mi.Point3f(P.x, -P.y, -P.z)),  # OpenCV -> view frame
                  dr.clip(dr.ravel(R) + self._detail[b], 0.0, 1.0),
                  self.light.data(x.array, b, lay)]
