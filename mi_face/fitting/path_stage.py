@@ -172,7 +172,9 @@ class PathEnergy:
         f = camera.width / cam.width  # landmarks are in the photo's pixels, the render in cam's
         self.integrator = PointIntegrator(model)
 
-        # The landmark term's lanes: each image's landmark vertices (J, confidence 0 pads).
+        # The landmark term's lanes: each image's landmark vertices (J, confidence 0 pads;
+        # `energy.LaneSampler` shares one set of landmark vertices across a batch, and each
+        # image here has its own slid contour).
         args = [landmark_lanes_args(model, o, settings.weights) for o in observations]
         used = [np.flatnonzero(a[0] >= 0) if a else np.zeros(0, np.int64) for a in args]
         self.J = J = max(len(u) for u in used)
@@ -227,7 +229,8 @@ class PathEnergy:
         renders (detached)."""
         w, lay = self.settings.weights, self.layout
         photo, chain, images = mi.Float(0.0), mi.Float(0.0), []
-        for b, (P, R) in enumerate(_meshes(self.integrator.dm, x, lay, self.B)):
+        V, meshes = _meshes(self.integrator.dm, x, lay, self.B)
+        for b, (P, R) in enumerate(meshes):
             # Mitsuba differentiates its own parameters as leaves; the chain rule down to the
             # code follows in one more pass (`chain`: sum q . dE/dq, whose gradient is the
             # code's). With the code's graph behind the mesh every backward pass of the
@@ -249,7 +252,8 @@ class PathEnergy:
             dr.backward(e_img)
             photo += dr.detach(e_img)
             chain += sum(dr.sum(v * dr.grad(leaf)) for v, leaf in zip(q, leaves, strict=True))
-        render = self.integrator.render(x, self.camera, vertex_ids=self.lanes) \
+        # the landmark lanes of the same vertices (their basis product is not done twice)
+        render = self.integrator.render(x, self.camera, vertex_ids=self.lanes, vertices=V) \
             if self.J else None
         e = image_energy(photo, render, w, code=(x, lay), landmark_targets=self.targets,
                          width=self.camera.width)
@@ -290,6 +294,13 @@ def fit_path(model, camera: Camera, X: np.ndarray, observations: list[Observatio
     x0 = mi.Float(X.astype(np.float32).ravel())
     col = dr.arange(mi.UInt32, B * size) % size
 
+    # Blendshape weights stay in [0, 1], as in Opt: bounds on z where x0 + scale z is one.
+    bounds = None
+    if model.expression_kind == "blendshape":
+        lo, hi = np.full((B, size), -np.inf), np.full((B, size), np.inf)
+        d = s["delta"]
+        lo[:, d], hi[:, d] = -X[:, d] / scale[d], (1.0 - X[:, d]) / scale[d]
+        bounds = tuple(mi.Float(v.astype(np.float32).ravel()) for v in (lo, hi))
     opt = mi.ad.Adam(lr=1.0)
     opt["z"] = dr.zeros(mi.Float, B * size)
     opt["c"] = dr.zeros(mi.Float, size)
@@ -305,8 +316,8 @@ def fit_path(model, camera: Camera, X: np.ndarray, observations: list[Observatio
         if not math.isfinite(out.energies[-1]):
             raise ConfigError("the path stage's energy is not finite; check the image")
         opt.step()
-        if model.expression_kind == "blendshape":  # weights stay in [0, 1], as in Opt
-            _clamp_blendshapes(opt, X, scale, s["delta"], size)
+        if bounds is not None:
+            opt["z"] = dr.clip(opt["z"], *bounds)
         it += 1
         if settings.robust and it % settings.robust_every == 1:
             energy.reweight(images)
@@ -327,27 +338,21 @@ def fit_path(model, camera: Camera, X: np.ndarray, observations: list[Observatio
     return out
 
 
-def _meshes(dm, x: mi.TensorXf, layout, B: int):
-    """Per image b of the codes x (B, size): its vertices in the OpenCV camera frame
-    (mi.Point3f, N) and their albedo (mi.Color3f, N), differentiable in x."""
+def _meshes(dm, x: mi.TensorXf, layout, B: int) -> tuple[mi.Float, list]:
+    """The model-frame vertices of the codes x (B, size) (flat, as `PointIntegrator.render`
+    takes them) and per image its vertices in the OpenCV camera frame (mi.Point3f, N) and
+    their albedo (mi.Color3f, N), differentiable in x."""
     s, N = layout.slices(), dm.n_vertices
     V = basis_product(x, s["alpha"].start, dm.shape_basis, dm.shape_mean).array \
         if dm.n_id + dm.n_exp else dm.shape_mean.array
     A = basis_product(x, s["beta"].start, dm.albedo_basis, dm.albedo_mean).array \
         if dm.n_alb else dm.albedo_mean.array
     i = dr.arange(mi.UInt32, N)
+    meshes = []
     for b in range(B):
         rv = b * 3 * N if dr.width(V) > 3 * N else 0
         ra = b * 3 * N if dr.width(A) > 3 * N else 0
         v = mi.Vector3f(*(dr.gather(mi.Float, V, rv + 3 * i + k) for k in range(3)))
         a = mi.Color3f(*(dr.gather(mi.Float, A, ra + 3 * i + k) for k in range(3)))
-        yield camera_frame(v, x.array, layout, B, dr.full(mi.UInt32, b, N)), a
-
-
-def _clamp_blendshapes(opt, X, scale, part: slice, size: int) -> None:
-    """Keep blendshape weights x0 + scale z inside [0, 1] by clamping z."""
-    z = np.array(opt["z"], dtype=np.float64).reshape(len(X), size)
-    k = scale[part]
-    lo, hi = (0.0 - X[:, part]) / k, (1.0 - X[:, part]) / k
-    z[:, part] = np.clip(z[:, part], lo, hi)
-    opt["z"] = mi.Float(z.astype(np.float32).ravel())
+        meshes.append((camera_frame(v, x.array, layout, B, dr.full(mi.UInt32, b, N)), a))
+    return V, meshes

@@ -175,14 +175,9 @@ def test_refine_lowers_its_energy_with_small_displacements(small, case):
     assert np.all(r.displacement[~face] == 0)
 
 
-def test_multi_image_fit_shares_identity_and_albedo(small):
-    rng = np.random.default_rng(8)
-    a = make_case(small, CAM, rng, kind="raster")
-    b = make_case(small, CAM, rng, kind="raster")
+def test_multi_image_fit_shares_identity_and_albedo(small, two_image_fit):
     settings = FitSettings(stages=("landmarks", "opt"), opt_iterations=2, samples=500)
-    r = fit(small, CAM, [Observation(a.image, a.landmarks, a.confidence.copy()),
-                         Observation(b.image, b.landmarks, b.confidence.copy())], settings,
-            progress=lambda m: None)
+    r = two_image_fit(CAM, settings, kind="raster")
     s = small.layout().slices()
     assert np.allclose(r.x[0, s["alpha"]], r.x[1, s["alpha"]])
     assert np.allclose(r.x[0, s["beta"]], r.x[1, s["beta"]])

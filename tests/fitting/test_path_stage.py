@@ -11,7 +11,7 @@ import pytest
 from mi_face.camera import Camera
 from mi_face.data.synthetic import make_case
 from mi_face.errors import ConfigError
-from mi_face.fitting import FitSettings, Observation, PathSettings, fit, fit_path
+from mi_face.fitting import FitSettings, Observation, PathSettings, fit_path
 from mi_face.fitting.path_stage import PathEnergy, _meshes, face_pixels
 from mi_face.integrators import path
 
@@ -58,7 +58,7 @@ def test_mesh_of_the_code_and_its_derivative(small, case):
 
     xt = mi.TensorXf(X.astype(np.float32))
     dr.enable_grad(xt)
-    P, R = next(_meshes(dm, xt, lay, 1))
+    (P, R), = _meshes(dm, xt, lay, 1)[1]
     V, _, A = path.face_geometry(small, lay.split(X[0]))
     assert np.allclose(np.array(P).T, V, atol=1e-2) and np.allclose(np.array(R).T, A, atol=1e-5)
     dr.backward(dr.sum(dr.ravel(P) * mi.Float(w.ravel().astype(np.float32)))
@@ -117,15 +117,10 @@ def test_the_stage_moves_a_shifted_face_back(small, case):
     assert r.iterations == 60 and np.mean(r.energies[-5:]) < np.mean(r.energies[:3])
 
 
-def test_pipeline_runs_the_stage_and_keeps_one_identity(small):
-    rng = np.random.default_rng(8)
-    a = make_case(small, CAM, rng, spp=16)
-    b = make_case(small, CAM, rng, spp=16)
+def test_pipeline_runs_the_stage_and_keeps_one_identity(small, two_image_fit):
     settings = FitSettings(stages=("landmarks", "opt", "path"), opt_iterations=1,
                            samples=300, path=PathSettings(iterations=3))
-    r = fit(small, CAM, [Observation(a.image, a.landmarks, a.confidence.copy()),
-                         Observation(b.image, b.landmarks, b.confidence.copy())], settings,
-            progress=lambda m: None)
+    r = two_image_fit(CAM, settings, spp=16)
     s = small.layout().slices()
     assert np.allclose(r.x[0, s["alpha"]], r.x[1, s["alpha"]])
     assert np.allclose(r.x[0, s["beta"]], r.x[1, s["beta"]])
