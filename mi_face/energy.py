@@ -110,8 +110,9 @@ class Energy:
     # configuration.
     def _core_impl(self, V, R, x, target, vid, incidence, corners, triangles, lm_lanes, lm_uv,
                    lm_conf, occ_visible, occ_correction, lane_weights, B, S, H, W, n_landmarks,
-                   occluded, weighted):
-        dr.enable_grad(V, R, x)
+                   occluded, weighted, with_grad):
+        if with_grad:
+            dr.enable_grad(V, R, x)
         N = self.model.n_vertices
         out = shade_points(V, R, x, vid, incidence, corners, triangles, self.camera,
                            self.layout, B, S, self.dm.max_valence, 3 * N if self.k else 0,
@@ -123,6 +124,9 @@ class Energy:
         lm = LandmarkTargets(lm_lanes, lm_uv, lm_conf, n_landmarks) if n_landmarks else None
         e = energy(render, img, self.w, code=(xt, self.layout), landmark_targets=lm,
                    lane_weights=lane_weights if weighted else None)
+        if not with_grad:
+            dr.eval(e)
+            return e, V, R, x
         dr.backward(dr.sum(e))
         return e, dr.grad(V), dr.grad(R), dr.grad(x)
 
@@ -136,6 +140,20 @@ class Energy:
         all vertices; landmark_targets on those lanes (`LaneSampler.draw` makes both);
         occlusion: the B images' `transfer.Occlusion`, held constant; lane_weights (B, S):
         the photometric term's data weights on those lanes."""
+        return self._evaluate(X, target, vertex_ids, landmark_targets, occlusion,
+                              lane_weights, True)
+
+    def value(self, X: np.ndarray, target, vertex_ids: np.ndarray | None = None,
+              landmark_targets: LandmarkTargets | None = None,
+              occlusion: Occlusion | None = None,
+              lane_weights: np.ndarray | None = None) -> np.ndarray:
+        """The energy per image alone (no AD graph, no backward pass): what a solver's
+        step test needs. Arguments as `value_and_grad`."""
+        return self._evaluate(X, target, vertex_ids, landmark_targets, occlusion,
+                              lane_weights, False)
+
+    def _evaluate(self, X, target, vertex_ids, landmark_targets, occlusion, lane_weights,
+                  with_grad: bool):
         import torch
 
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float32)
@@ -158,7 +176,10 @@ class Energy:
             mi.Float(V.reshape(-1).numpy()), mi.Float(R.reshape(-1).numpy()),
             mi.Float(X.ravel()), img.array, mi.UInt32(ids.ravel().astype(np.uint32)),
             self.dm.incidence, self.dm.corners, self.dm.triangles, lm[0], lm[1], lm[2], *occ,
-            lw, B, S, H, W, lm[3], int(occlusion is not None), int(lane_weights is not None))
+            lw, B, S, H, W, lm[3], int(occlusion is not None), int(lane_weights is not None),
+            int(with_grad))
+        if not with_grad:
+            return np.array(e, dtype=np.float64)
         g = torch.from_dlpack(gx).reshape(B, -1).clone()
         if self.k:
             g[:, self.k0:self.k0 + self.k] += torch.from_dlpack(gV).reshape(B, -1) @ self.E.T

@@ -41,6 +41,8 @@ def test_matches_the_composable_path(small, sampled):
     e_ref, g_ref = composable(small, X, target, ids, lm, w)
     assert e.sum() == pytest.approx(e_ref, rel=1e-5)
     assert np.allclose(g, g_ref, rtol=1e-3, atol=1e-4 * np.abs(g_ref).max())
+    # The value alone (a solver's step test) is the same energy, per image.
+    assert np.allclose(energy.value(X, target, ids, lm), e, rtol=1e-6)
 
 
 def test_replays_follow_new_inputs(small):

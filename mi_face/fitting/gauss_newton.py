@@ -9,12 +9,13 @@ prior; with 1 / C_i it would count twice. Per landmark sqrt(w_land c_j) (u_kj - 
 the prior rows sqrt(w_reg) alpha, sqrt(w_reg w_beta) beta, sqrt(w_reg w_delta) delta.
 
 The Jacobian is exact. Lighting and albedo columns are closed-form (the colour is linear in
-both); the geometric columns (identity, expression, pose) come from one forward-mode AD pass of
-the point integrator's per-vertex part over a batch of copies, copy p carrying the unit tangent
-of parameter p (a shape copy moves its vertices along its basis row, V + t E_p with a unit
-tangent on t = 0, gathered inside the kernel; a pose copy has the tangent on its code entry):
-every geometric column at once, normals included, read out of one kernel, at the cost of P
-forward passes over the sampled vertices (`benchmarks/opt_step.py` times it). J^T J and J^T F
+both); the geometric columns (identity, expression, pose) come from forward-mode AD of the
+point integrator's per-vertex part, split at each lane's position v and unnormalised normal m:
+the shading's derivatives with respect to (v, m) and the pose entries from one pass over a
+few copies of the lanes, and d(v, m) along every basis row from one pass over the one-ring
+geometry alone (copy p moves its vertices along row p, V + t E_p with a unit tangent on
+t = 0, gathered inside the kernel), chained per lane (`benchmarks/opt_step.py` times it).
+J^T J and J^T F
 are then dense BLAS products and the damped normal equations
 (J^T J + lambda diag(J^T J)) d = -J^T F are solved by Cholesky; a step is taken only if the true
 (l2,1) energy decreases, otherwise lambda grows tenfold.
@@ -30,11 +31,15 @@ from scipy.linalg import cho_factor, cho_solve
 from ..backend import dr, mi
 from ..camera import Camera
 from ..energy import Energy, Lanes, LaneSampler
-from ..integrators.point import PointIntegrator, code_tensor, shade_points
+from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, vertex_geometry
 from ..integrators.transfer import Occlusion, OcclusionCaster
 from ..losses import LossWeights, bilinear, image_tensor
 from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
 from .robust import robust_lane_weights
+
+# Forward-mode flags that keep the tangents of targets other targets depend on (uv feeds the
+# sampled colour, v the normal m); the default clears them as interior nodes (to zero).
+KEEP_INTERIOR = dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput
 
 
 class GaussNewton:
@@ -88,9 +93,8 @@ class GaussNewton:
     def energy_of(self, x: np.ndarray, target, lanes: Lanes,
                   occlusion: Occlusion | None = None,
                   lane_weights: np.ndarray | None = None) -> float:
-        e, _ = self.energy.value_and_grad(x[None], target, lanes.vertex_ids,
-                                          lanes.landmark_targets, occlusion, lane_weights)
-        return float(e[0])
+        return float(self.energy.value(x[None], target, lanes.vertex_ids,
+                                       lanes.landmark_targets, occlusion, lane_weights)[0])
 
     def linearise(self, x: np.ndarray, target: mi.TensorXf, lanes: Lanes, free: np.ndarray,
                   prior_parts=("alpha", "delta", "beta"),
@@ -99,9 +103,8 @@ class GaussNewton:
         """(F (M,), J (M, P)) at x: residuals and their exact Jacobian over the free entries.
 
         Lighting and albedo enter the colour linearly, so their columns are closed-form
-        (-r_c Y_b(n) and -s_c E_r[k]); the geometric columns (shape, expression, pose) come
-        from one forward-mode pass over a batch of copies, one per column, each moving along
-        its basis row (no basis product is recomputed).
+        (-r_c Y_b(n) and -s_c E_r[k]); the geometric columns (shape, expression, pose) by
+        forward-mode AD (`_geometric_columns`; no basis product is recomputed).
         `irls_scale` (S,) replaces the IRLS row scaling of x (for finite-difference checks);
         the scaling used is stored in `self.last_scale`. `occlusion` (held constant) adds
         camera visibility and shadows to the shading."""
@@ -172,59 +175,97 @@ class GaussNewton:
         return np.concatenate(F), np.concatenate([J, np.diag(pf)[keep]], 0)
 
     def _geometric_columns(self, x, target, ids, geo, scale, lm, J, col, S, occlusion):
+        """The shape and pose columns of J (see `linearise`), by the chain rule through each
+        lane's position v and unnormalised one-ring normal m (`point.vertex_geometry`):
+
+            dF/dk = dF/d(v, m) d(v, m)/dk  (a shape column),   dF/dk directly (a pose column).
+
+        One forward-mode pass of the shading over 6 + n_pose copies of the S lanes gives the
+        local derivatives dF/d(v, m) and the pose columns; a second pass, over the geometry
+        alone, gives d(v, m)/dk along every basis row (copy p moves its vertices along row p,
+        V + t E_p, unit tangent on t = 0). The shading is not re-run per mode: a shape
+        column costs the one-ring gathers of one basis row, not the whole decoder."""
         import torch
 
         lay, s = self.layout, self.layout.slices()
-        dm, P = self.integ.dm, len(geo)
+        dm = self.integ.dm
         k_shape = dm.n_id + dm.n_exp
         xt = torch.from_numpy(x.astype(np.float32))
         V0 = torch.from_dlpack(dm.shape_mean)[0]
         if k_shape:
             V0 = V0 + xt[s["alpha"].start:s["alpha"].start + k_shape] @ \
                 torch.from_dlpack(dm.shape_basis)
+        V0 = mi.Float(V0.contiguous())
         R0 = torch.from_dlpack(dm.albedo_mean)[0]
         if dm.n_alb:
             R0 = R0 + xt[s["beta"]] @ torch.from_dlpack(dm.albedo_basis)
-        # Copy p moves along basis row `mode[p]` (a shape column, tangent on t) or carries a
-        # unit tangent on its code entry (a pose column); the primal is x for every copy.
         geo = np.asarray(geo)
-        shape_col = geo < s["delta"].stop
-        mode = np.where(shape_col, geo - s["alpha"].start, 0).astype(np.uint32)
-        tx = np.zeros((P, lay.size), np.float32)
-        tx[np.flatnonzero(~shape_col), geo[~shape_col]] = 1.0
-        t = dr.zeros(mi.Float, P)
-        X = mi.Float(np.tile(x.astype(np.float32), P))
-        dr.enable_grad(t, X)
-        dr.set_grad(t, mi.Float(shape_col.astype(np.float32)))
+        shape_cols = geo[geo < s["delta"].stop]
+        pose_cols = geo[geo >= s["delta"].stop]
+        n_local = 6 if len(shape_cols) else 0
+        C = n_local + len(pose_cols)  # copies: tangents on v (3), m (3), then pose entries
+        vid = mi.UInt32(ids.astype(np.uint32))
+        zero = dr.zeros(mi.UInt32, S)
+        v, m = vertex_geometry(V0, vid, zero, dm.incidence, dm.corners, dm.triangles, 1, S,
+                               dm.max_valence, 0)
+        dr.eval(v, m)
+        lane = dr.arange(mi.UInt32, C * S)
+        v_c, m_c = (mi.Vector3f(*(dr.gather(mi.Float, dr.detach(a[k]), lane % S)
+                                  for k in range(3))) for a in (v, m))
+        tx = np.zeros((C, lay.size), np.float32)
+        tx[n_local + np.arange(len(pose_cols)), pose_cols] = 1.0
+        X = mi.Float(np.tile(x.astype(np.float32), C))
+        dr.enable_grad(v_c, m_c, X)
+        for k in range(n_local):
+            unit = mi.Float((np.arange(C) == k).repeat(S).astype(np.float32))
+            dr.set_grad((v_c if k < 3 else m_c)[k % 3], unit)
         dr.set_grad(X, mi.Float(tx.ravel()))
-        vid = mi.UInt32(np.tile(ids, P).astype(np.uint32))
-        directions = (dm.shape_basis.array, mi.UInt32(mode), t) if k_shape else None
-        out = shade_points(mi.Float(V0.contiguous()), mi.Float(R0.contiguous()), X, vid,
-                           dm.incidence, dm.corners, dm.triangles, self.camera, lay, P, S,
-                           dm.max_valence, 0, 0, directions,
-                           occlusion=None if occlusion is None else
-                           (*occlusion.device_arrays(), 0))  # every copy is the one image
-        diff = bilinear(target, out["uv"], dr.zeros(mi.UInt32, P * S)) - out["color"]
-        res = [diff.x, diff.y, diff.z]
-        if lm is not None:
-            lanes = lm[2][0]
-            li = mi.UInt32((np.arange(P)[:, None] * S + lanes[None]).ravel().astype(np.uint32))
-            u = dr.gather(mi.Point2f, dr.ravel(out["uv"]), li)
-            res += [u.x, u.y]
-        dr.forward_to(*res)
+        out = shade_vertices(v_c, dr.normalize(m_c), mi.Float(R0.contiguous()), X,
+                             mi.UInt32(np.tile(ids, C).astype(np.uint32)), lane // S,
+                             self.camera, lay, C, S, 0,
+                             occlusion=None if occlusion is None else
+                             (*occlusion.device_arrays(), 0))  # every copy is the one image
+        diff = bilinear(target, out["uv"], dr.zeros(mi.UInt32, C * S)) - out["color"]
+        res = [diff.x, diff.y, diff.z, out["uv"].x, out["uv"].y]
+        dr.forward_to(*res, flags=KEEP_INTERIOR)
         # One kernel for all tangents: read one at a time, each would re-run the whole
         # forward pass (measured: three 19 ms kernels instead of one).
         grads = [dr.grad(r) for r in res]
         dr.eval(*grads)
-        cols = [col[int(k)] for k in geo]
+        G = np.stack([np.array(g).reshape(C, S) for g in grads])  # (5 outputs, C, S)
+        D = np.empty((5, len(geo), S))  # d output / d column, columns in the order of geo
+        D[:, len(shape_cols):] = G[:, n_local:]
+        if len(shape_cols):
+            D[:, :len(shape_cols)] = np.einsum("oks,kps->ops", G[:, :6],
+                                               self._shape_tangents(V0, vid, shape_cols, S))
+        cols = [col[int(k)] for k in (*shape_cols, *pose_cols)]
         for c in range(3):
-            J[c * S:(c + 1) * S, cols] = scale[:, None] * np.array(grads[c]).reshape(P, S).T
+            J[c * S:(c + 1) * S, cols] = scale[:, None] * D[c].T
         if lm is not None:
-            J_lm = len(lm[1][0])
+            lanes = lm[2][0]
+            J_lm = len(lanes)
             wl = np.sqrt(self.w.land * lm[1][0]) / self.camera.width
             for c in range(2):
                 J[3 * S + c * J_lm:3 * S + (c + 1) * J_lm, cols] = \
-                    wl[:, None] * np.array(grads[3 + c]).reshape(P, J_lm).T
+                    wl[:, None] * D[3 + c][:, lanes].T
+
+    def _shape_tangents(self, V0: mi.Float, vid: mi.UInt32, shape_cols: np.ndarray,
+                        S: int) -> np.ndarray:
+        """(6, P, S) d(v, m)/dk at the S lanes for the P shape columns (code indices)."""
+        dm, P = self.integ.dm, len(shape_cols)
+        mode = mi.UInt32((shape_cols - self.layout.slices()["alpha"].start).astype(np.uint32))
+        t = dr.zeros(mi.Float, P)
+        dr.enable_grad(t)
+        dr.set_grad(t, 1.0)
+        lane = dr.arange(mi.UInt32, P * S)
+        v, m = vertex_geometry(V0, dr.gather(mi.UInt32, vid, lane % S), lane // S,
+                               dm.incidence, dm.corners, dm.triangles, P, S, dm.max_valence,
+                               0, (dm.shape_basis.array, mode, t))
+        out = [*v, *m]
+        dr.forward_to(*out, flags=KEEP_INTERIOR)
+        grads = [dr.grad(o) for o in out]
+        dr.eval(*grads)
+        return np.stack([np.array(g).reshape(P, S) for g in grads])
 
     def _project(self, x: np.ndarray) -> np.ndarray:
         if self.model.expression_kind == "blendshape":
@@ -316,7 +357,7 @@ class GaussNewton:
             if progress:
                 progress(f"    Opt[{label}] {it + 1}/{iterations}: energy {e:.5f}"
                          f"{'' if accepted else ' (no decrease)'}")
-            if not accepted:
+            if not accepted or it == iterations - 1:
                 break
             # Fresh samples, occlusion and robust weights for the next step.
             lanes = [self.lanes(o) for o in obs]

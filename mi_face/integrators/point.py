@@ -207,29 +207,35 @@ def camera_frame(v: mi.Vector3f, x: mi.Float, layout: CodeLayout, B: int, lane_b
 def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
                  incidence: mi.UInt32, corners: mi.UInt32, triangles: mi.UInt32,
                  camera: Camera, layout: CodeLayout, B: int, S: int, D: int, row_v: int,
-                 row_r: int, directions: tuple | None = None,
-                 occlusion: tuple | None = None) -> dict:
+                 row_r: int, occlusion: tuple | None = None) -> dict:
     """The per-vertex part of the decoder for lanes l = b * S + k at vertex vid[l]: normals,
     pose, projection, shading, visibility, from the flat vertex positions V and albedos R_alb
-    (B rows of row_v / row_r values; a stride of 0 shares one row) and the flat codes x.
+    (B rows of row_v / row_r values; a stride of 0 shares one row) and the flat codes x:
+    `vertex_geometry`, then `shade_vertices` at the normalised one-ring normals.
 
     Every array is an argument (no captured state), so the function can be frozen
     (`dr.freeze`); B, S, D, the strides, camera and layout are the static configuration.
+    `occlusion`: see `shade_vertices`."""
+    b = dr.arange(mi.UInt32, B * S) // S
+    v, m = vertex_geometry(V, vid, b, incidence, corners, triangles, B, S, D, row_v)
+    n = dr.normalize(m)
+    # Evaluate here: without it, every later kernel (and every adjoint kernel of the backward
+    # pass) re-derives the normals from the one-ring gathers.
+    dr.eval(v, n)
+    return shade_vertices(v, n, R_alb, x, vid, b, camera, layout, B, S, row_r, occlusion)
+
+
+def vertex_geometry(V: mi.Float, vid: mi.UInt32, b: mi.UInt32, incidence: mi.UInt32,
+                    corners: mi.UInt32, triangles: mi.UInt32, B: int, S: int, D: int,
+                    row_v: int, directions: tuple | None = None):
+    """(v, m) per lane (B * S of them, lane l of image b[l] at vertex vid[l]): the position
+    and the area-weighted one-ring normal, unnormalised (the sum of the incident faces'
+    cross products), from the flat positions V (B rows of row_v values, 0 shares one row).
 
     `directions` (E, mode, t) moves image b's vertices along one row of E (K rows of one
-    image's flat positions):
-    V_b = V_b + t[b] E[mode[b]]. With t = 0 and unit tangents on t, a forward-mode pass gives
-    the derivative along each basis row (the Gauss-Newton Jacobian) without a tangent array
-    of B x row_v values.
-
-    `occlusion` (camera_visible, correction, stride) are `transfer.Occlusion.device_arrays()`
-    of the B images' vertices (stride N; 0 shares one image's among all B): the lanes the
-    camera cannot see are not visible, and channel c's shading gains
-    sum_b gamma_cb correction_cb (the face's own shadows and light it reflects onto itself),
-    both held constant (detached)."""
-    s = layout.slices()
-    lane = dr.arange(mi.UInt32, B * S)
-    b = lane // S
+    image's flat positions): V_b = V_b + t[b] E[mode[b]]. With t = 0 and unit tangents on t,
+    a forward-mode pass gives the derivative of (v, m) along each basis row (the
+    Gauss-Newton Jacobian) without a tangent array of B x row_v values."""
     # Positions come straight out of V: the lane's vertex, and the corners of its incident
     # faces (padded incidence and corner tables, NO_FACE marks unused slots). V is a leaf or a
     # custom-op output (not a Dr.Jit GEMM), so its many gather edges accumulate into one
@@ -250,8 +256,7 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
         return dr.cross(c1 - c0, c2 - c0)
 
     v = position(vid, b)
-    # Area-weighted one-ring normal: the sum of the incident (un-normalised) face normals.
-    n = dr.zeros(mi.Vector3f, B * S)
+    m = dr.zeros(mi.Vector3f, B * S)
     n_faces = dr.width(triangles) // 3
     if S * 3 >= n_faces:
         # Dense lanes (e.g. the whole mesh): each face normal once, then D gathers per lane;
@@ -262,7 +267,7 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
         for j in range(D):
             face = dr.gather(mi.UInt32, incidence, vid * D + j)
             valid = face != NO_FACE
-            n += dr.gather(mi.Vector3f, fn, b * n_faces + face, valid)
+            m += dr.gather(mi.Vector3f, fn, b * n_faces + face, valid)
     else:
         # Sparse lanes: the corner table gives each incident face as (v, a, b), so its normal
         # is (a - v) x (b - v) from two gathered positions (v is the lane's own).
@@ -271,12 +276,24 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
             c = dr.gather(mi.UInt32, corners, (vid * D + j) * 2 + 1)
             valid = a != NO_FACE
             pa, pc = position(a, b, valid), position(c, b, valid)
-            n += dr.select(valid, dr.cross(pa - v, pc - v), 0.0)
-    n = dr.normalize(n)
-    # Evaluate here: without it, every later kernel (and every adjoint kernel of the backward
-    # pass) re-derives the normals from the one-ring gathers.
-    dr.eval(v, n)
+            m += dr.select(valid, dr.cross(pa - v, pc - v), 0.0)
+    return v, m
 
+
+def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
+                   vid: mi.UInt32, b: mi.UInt32, camera: Camera, layout: CodeLayout, B: int,
+                   S: int, row_r: int, occlusion: tuple | None = None) -> dict:
+    """Pose, projection, shading and visibility of lanes at model-frame positions v with unit
+    normals n (B * S lanes; lane l of image b[l] at vertex vid[l]), albedos from R_alb (B
+    rows of row_r values, 0 shares one row) and the flat codes x.
+
+    `occlusion` (camera_visible, correction, stride) are `transfer.Occlusion.device_arrays()`
+    of the B images' vertices (stride N; 0 shares one image's among all B): the lanes the
+    camera cannot see are not visible, and channel c's shading gains
+    sum_b gamma_cb correction_cb (the face's own shadows and light it reflects onto itself),
+    both held constant (detached)."""
+    s = layout.slices()
+    lane = dr.arange(mi.UInt32, B * S)
     flat, size = x, layout.size
     p, n_view = camera_frame(v, x, layout, B, b, n)
     n_cam = mi.Normal3f(n_view.x, -n_view.y, -n_view.z)

@@ -13,6 +13,7 @@ same way, so the two can be compared texel by texel.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     if model.uv is None or model.uv_triangles is None:
         raise ConfigError(f"{model.name} has no texture coordinates")
     c = model.layout().split(x)
-    rows, cols, tri, bary = uv_texels(model.uv, model.uv_triangles, size)
+    rows, cols, tri, bary = _model_texels(model, size)
     corners = model.triangles[tri]  # (M, 3) vertex ids
     R, t = pose_to_camera(c.rotation, c.translation)
     P = vertices @ R.T + t
@@ -87,6 +88,16 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     covered = np.zeros((size, size), bool)
     covered[rows, cols] = True
     return PhotoTexture(photo, seen_map, albedo, covered)
+
+
+@lru_cache(maxsize=4)
+def _model_texels(model, size: int):
+    """`uv_texels` of a model's layout, computed once per model and size (a batch of fits
+    writes one texture per image; FaceModel hashes by identity)."""
+    out = uv_texels(model.uv, model.uv_triangles, size)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -112,11 +123,17 @@ def write_textured_obj(path, model, vertices: np.ndarray, texture_png: str) -> N
 
     path = Path(path)
     mtl = path.with_suffix(".mtl")
-    lines = [f"mtllib {mtl.name}", "usemtl photo"]
-    lines += [f"v {a:.5f} {b:.5f} {c:.5f}" for a, b, c in vertices]
-    lines += [f"vt {u:.6f} {v:.6f}" for u, v in model.uv]
-    lines += [f"f {a + 1}/{ta + 1} {b + 1}/{tb + 1} {c + 1}/{tc + 1}"
-              for (a, b, c), (ta, tb, tc) in zip(model.triangles, model.uv_triangles,
-                                                 strict=True)]
+    V = np.asarray(vertices, dtype=np.float64)
+    head = f"mtllib {mtl.name}\nusemtl photo\n"
     atomic_write_text(mtl, f"newmtl photo\nKd 1 1 1\nmap_Kd {texture_png}\n")
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    atomic_write_text(path, head + ("v %.5f %.5f %.5f\n" * len(V)) % tuple(V.ravel())
+                      + _uv_and_face_lines(model))
+
+
+@lru_cache(maxsize=4)
+def _uv_and_face_lines(model) -> str:
+    """The OBJ's texture coordinates and faces: the same for every fit of a model."""
+    n = len(model.triangles)
+    faces = np.stack([model.triangles + 1, model.uv_triangles + 1], -1).reshape(n, 6)
+    return ("vt %.6f %.6f\n" * len(model.uv)) % tuple(np.asarray(model.uv, float).ravel()) \
+        + ("f %d/%d %d/%d %d/%d\n" * n) % tuple(faces.ravel().tolist())

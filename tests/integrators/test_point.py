@@ -270,32 +270,32 @@ def test_repeated_backward_passes_on_all_threads_agree_with_one_thread():
 
 
 def test_directions_move_each_image_along_its_basis_row(small):
-    """shade_points(directions=(E, mode, t)) renders V + t_b E[mode_b], sparse and dense lanes."""
-    from mi_face.integrators.point import shade_points
+    """vertex_geometry(directions=(E, mode, t)) gives the positions and one-ring normals of
+    V + t_b E[mode_b], sparse and dense lanes, V shared or one row per image."""
+    from mi_face.integrators.point import vertex_geometry
 
     dm = DeviceModel(small)
     lay = small.layout()
-    x = random_codes(small, 1, seed=4)[0]
-    c = lay.split(x)
+    c = lay.split(random_codes(small, 1, seed=4)[0])
     V0 = small.shape(c.alpha, c.delta)
-    R = small.albedo(c.beta)
     E = np.asarray(dm.shape_basis.numpy()).reshape(-1, 3 * small.n_vertices)
     mode, t = np.array([0, 3, 5]), np.array([0.5, -1.0, 2.0])
     cases = [(ids, rows) for ids in (np.arange(0, small.n_vertices, 7),
                                     np.arange(small.n_vertices)) for rows in (1, 3)]
-    for ids, rows in cases:  # V shared by the images (stride 0) or one row per image
+    for ids, rows in cases:
         S = len(ids)
-        out = shade_points(mi.Float(np.tile(V0.ravel(), rows)), mi.Float(R.ravel()),
-                           mi.Float(np.tile(x, 3)), mi.UInt32(np.tile(ids, 3).astype(np.uint32)),
-                           dm.incidence, dm.corners, dm.triangles, CAM, lay, 3, S,
-                           dm.max_valence, 0 if rows == 1 else V0.size, 0,
-                           (dm.shape_basis.array, mi.UInt32(mode.astype(np.uint32)),
-                            mi.Float(t)))
-        for b in range(3):
-            Vb = (V0.ravel() + t[b] * E[mode[b]]).astype(np.float32)
-            ref = shade_points(mi.Float(Vb), mi.Float(R.ravel()), mi.Float(x),
-                               mi.UInt32(ids.astype(np.uint32)), dm.incidence, dm.corners,
-                               dm.triangles, CAM, lay, 1, S, dm.max_valence, 0, 0)
-            for key in ("uv", "color"):
-                got = np.array(out[key]).T.reshape(3, S, -1)[b]
-                assert np.allclose(got, np.array(ref[key]).T, atol=2e-4), key
+        b = dr.arange(mi.UInt32, 3 * S) // S
+        v, m = vertex_geometry(mi.Float(np.tile(V0.ravel(), rows)),
+                               mi.UInt32(np.tile(ids, 3).astype(np.uint32)), b, dm.incidence,
+                               dm.corners, dm.triangles, 3, S, dm.max_valence,
+                               0 if rows == 1 else V0.size,
+                               (dm.shape_basis.array, mi.UInt32(mode.astype(np.uint32)),
+                                mi.Float(t)))
+        for k in range(3):
+            Vb = (V0.ravel() + t[k] * E[mode[k]]).reshape(-1, 3)
+            n_ref = small.vertex_normals(Vb)[ids]
+            got_v = np.array(v).T.reshape(3, S, 3)[k]
+            got_n = np.array(m).T.reshape(3, S, 3)[k]
+            got_n /= np.linalg.norm(got_n, axis=1, keepdims=True)
+            assert np.allclose(got_v, Vb[ids], atol=2e-4)
+            assert np.allclose(got_n, n_ref, atol=2e-4)
