@@ -209,19 +209,24 @@ class GaussNewton:
         v, m = vertex_geometry(V0, vid, zero, dm.incidence, dm.corners, dm.triangles, 1, S,
                                dm.max_valence, 0)
         dr.eval(v, m)
+        # The copies' inputs are made on the device from S-sized arrays: a large array
+        # uploaded from numpy per call had a varying alignment, and each alignment compiled
+        # the kernel anew (0.6 s).
         lane = dr.arange(mi.UInt32, C * S)
+        copy = lane // S
         v_c, m_c = (mi.Vector3f(*(dr.gather(mi.Float, dr.detach(a[k]), lane % S)
                                   for k in range(3))) for a in (v, m))
-        tx = np.zeros((C, lay.size), np.float32)
-        tx[n_local + np.arange(len(pose_cols)), pose_cols] = 1.0
-        X = mi.Float(np.tile(x.astype(np.float32), C))
+        code = dr.arange(mi.UInt32, C * lay.size)
+        X = dr.gather(mi.Float, mi.Float(x.astype(np.float32)), code % lay.size)
+        tx = np.full(C, -1)  # the code entry each pose copy carries a tangent on
+        tx[n_local:] = pose_cols
         dr.enable_grad(v_c, m_c, X)
         for k in range(n_local):
-            unit = mi.Float((np.arange(C) == k).repeat(S).astype(np.float32))
-            dr.set_grad((v_c if k < 3 else m_c)[k % 3], unit)
-        dr.set_grad(X, mi.Float(tx.ravel()))
+            dr.set_grad((v_c if k < 3 else m_c)[k % 3], dr.select(copy == k, 1.0, 0.0))
+        dr.set_grad(X, dr.select(mi.Int32(code % lay.size) == dr.gather(
+            mi.Int32, mi.Int32(tx.astype(np.int32)), code // lay.size), 1.0, 0.0))
         out = shade_vertices(v_c, dr.normalize(m_c), mi.Float(R0.contiguous()), X,
-                             mi.UInt32(np.tile(ids, C).astype(np.uint32)), lane // S,
+                             dr.gather(mi.UInt32, vid, lane % S), copy,
                              self.camera, lay, C, S, 0,
                              occlusion=None if occlusion is None else
                              (*occlusion.device_arrays(), 0))  # every copy is the one image
