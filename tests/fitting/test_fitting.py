@@ -86,7 +86,7 @@ def test_a_warm_start_in_the_wrong_basin_falls_back_to_the_cold_fit(small, case,
                         lambda *a, **k: searched.append(1) or real(*a, **k))
     cold = fit_landmarks(small, CAM, case.landmarks, case.confidence)
     bad = copy.deepcopy(case.code)
-    bad.rotation = np.array([0.0, np.pi, 0.0])  # the face turned away
+    bad.rotation = np.array([0.0, 0.0, np.pi])  # the face upside down
     f = fit_landmarks(small, CAM, case.landmarks, case.confidence, code=bad, warm=True)
     assert len(searched) == 2  # the cold fit, then the fallback of the warm one
     assert f.rms_px == pytest.approx(cold.rms_px, rel=1e-6)
