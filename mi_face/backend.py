@@ -30,6 +30,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from .errors import BackendError
 
 MIN_LLVM_MAJOR = 16
@@ -332,6 +334,35 @@ def _limit_numpy_blas(n: int) -> None:
         threadpool_limits(limits=n, user_api="blas")
     except ImportError:
         pass
+
+
+# Dr.Jit's LLVM backend maps a numpy array into a kernel without copying it and compiles each
+# kernel for its inputs' alignment: the same computation on arrays that numpy happened to place
+# at another multiple of 16 bytes compiled again (0.6 s a time, on most Gauss-Newton steps of
+# the built-in model before this). `device_array` hands Dr.Jit a copy at a 64-byte boundary.
+ALIGNMENT = 64
+
+
+def aligned_copy(values, dtype) -> np.ndarray:
+    """A C-contiguous copy of `values` as `dtype` whose data starts at an ALIGNMENT-byte
+    boundary."""
+    a = np.asarray(values, dtype=dtype)
+    buf = np.empty(a.nbytes + ALIGNMENT, np.uint8)
+    start = (-buf.ctypes.data) % ALIGNMENT
+    out = buf[start:start + a.nbytes].view(a.dtype).reshape(a.shape)
+    out[...] = a
+    return out
+
+
+def device_array(cls, values):
+    """`cls(values)` (a flat Dr.Jit type: mi.Float, mi.UInt32, mi.Int32, mi.Bool, or
+    mi.TensorXf, which keeps the shape) from an aligned copy of the numpy values (see
+    ALIGNMENT): the kernels that read it compile once, whatever numpy's allocation."""
+    name = cls.__name__  # Dr.Jit's names: Float, TensorXf, UInt (32 bit), Int, Bool
+    dtype = {"Float": np.float32, "TensorXf": np.float32, "UInt": np.uint32,
+             "Int": np.int32, "Bool": np.bool_}[name]
+    a = aligned_copy(values, dtype)
+    return cls(a if name == "TensorXf" else a.reshape(-1))
 
 
 def kernel_cache_dir() -> str:

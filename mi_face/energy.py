@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .backend import dr, mi, settings
+from .backend import device_array, dr, mi, settings
 from .camera import Camera
 from .integrators.device_model import DeviceModel
 from .integrators.point import PointRender, sample_vertices, shade_points
@@ -171,10 +171,10 @@ class Energy:
         occ = (mi.Bool(True), mi.Float(0.0)) if occlusion is None else \
             occlusion.device_arrays()
         lw = mi.Float(1.0) if lane_weights is None else \
-            mi.Float(np.ascontiguousarray(lane_weights, np.float32).ravel())
+            device_array(mi.Float, lane_weights)
         e, gV, gR, gx = self._core(
             mi.Float(V.reshape(-1).numpy()), mi.Float(R.reshape(-1).numpy()),
-            mi.Float(X.ravel()), img.array, mi.UInt32(ids.ravel().astype(np.uint32)),
+            device_array(mi.Float, X), img.array, device_array(mi.UInt32, ids),
             self.dm.incidence, self.dm.corners, self.dm.triangles, lm[0], lm[1], lm[2], *occ,
             lw, B, S, H, W, lm[3], int(occlusion is not None), int(lane_weights is not None),
             int(with_grad))

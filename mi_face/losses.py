@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .backend import dr, mi
+from .backend import device_array, dr, mi
 from .code import CodeLayout
 from .integrators.point import PointRender
 
@@ -69,9 +69,10 @@ class LandmarkTargets:
                     lanes: np.ndarray) -> LandmarkTargets:
         """From numpy uv (B, J, 2) px, confidence (B, J) and lanes (B, J)."""
         lanes = np.asarray(lanes)
-        return cls(mi.UInt32(lanes.ravel().astype(np.uint32)),
-                   mi.Point2f(np.asarray(uv, np.float32).reshape(-1, 2).T),
-                   mi.Float(np.asarray(confidence, np.float32).ravel()), lanes.shape[-1])
+        uv = np.asarray(uv, np.float32).reshape(-1, 2)
+        return cls(device_array(mi.UInt32, lanes), mi.Point2f(
+            device_array(mi.Float, uv[:, 0]), device_array(mi.Float, uv[:, 1])),
+            device_array(mi.Float, confidence), lanes.shape[-1])
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(uv (B, J, 2), confidence (B, J), lanes (B, J)) as numpy."""
@@ -98,7 +99,7 @@ def image_tensor(images: np.ndarray) -> mi.TensorXf:
         from .errors import ImageError
 
         raise ImageError(f"target images must be (B, H, W, 3), got {img.shape}")
-    return mi.TensorXf(np.ascontiguousarray(img))
+    return device_array(mi.TensorXf, img)
 
 
 def bilinear(image: mi.TensorXf, uv: mi.Point2f, b: mi.UInt32) -> mi.Color3f:

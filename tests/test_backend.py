@@ -88,3 +88,27 @@ def test_settings_are_read_once():
         assert backend.settings() is first
     finally:
         os.environ.pop("MI_FACE_FREEZE")
+
+
+def test_device_arrays_are_aligned_copies():
+    """device_array hands Dr.Jit a 64-byte aligned copy: the values, the shape of a tensor,
+    and no aliasing of the numpy source (Dr.Jit maps host memory, and compiles a kernel
+    again for another alignment of its inputs)."""
+    import numpy as np
+
+    from mi_face.backend import ALIGNMENT, aligned_copy, device_array, mi
+
+    base = np.arange(1001, dtype=np.float32)
+    for start in range(4):  # sources at every 4-byte offset
+        src = base[start:start + 997]
+        a = aligned_copy(src, np.float32)
+        assert a.ctypes.data % ALIGNMENT == 0 and np.array_equal(a, src)
+        f = device_array(mi.Float, src)
+        src_copy = src.copy()
+        base[start] = -1.0  # the device array must not follow its source
+        assert np.array_equal(np.array(f), src_copy)
+        base[start] = start
+    t = device_array(mi.TensorXf, np.ones((2, 3, 4)))
+    assert t.shape == (2, 3, 4)
+    assert np.array_equal(np.array(device_array(mi.UInt32, np.arange(5))), np.arange(5))
+    assert np.array(device_array(mi.Bool, [True, False])).tolist() == [True, False]

@@ -28,7 +28,7 @@ import time
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from ..backend import dr, mi
+from ..backend import device_array, dr, mi
 from ..camera import Camera
 from ..energy import Energy, Lanes, LaneSampler
 from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, vertex_geometry
@@ -204,7 +204,7 @@ class GaussNewton:
         pose_cols = geo[geo >= s["delta"].stop]
         n_local = 6 if len(shape_cols) else 0
         C = n_local + len(pose_cols)  # copies: tangents on v (3), m (3), then pose entries
-        vid = mi.UInt32(ids.astype(np.uint32))
+        vid = device_array(mi.UInt32, ids)
         zero = dr.zeros(mi.UInt32, S)
         v, m = vertex_geometry(V0, vid, zero, dm.incidence, dm.corners, dm.triangles, 1, S,
                                dm.max_valence, 0)
@@ -217,14 +217,14 @@ class GaussNewton:
         v_c, m_c = (mi.Vector3f(*(dr.gather(mi.Float, dr.detach(a[k]), lane % S)
                                   for k in range(3))) for a in (v, m))
         code = dr.arange(mi.UInt32, C * lay.size)
-        X = dr.gather(mi.Float, mi.Float(x.astype(np.float32)), code % lay.size)
+        X = dr.gather(mi.Float, device_array(mi.Float, x), code % lay.size)
         tx = np.full(C, -1)  # the code entry each pose copy carries a tangent on
         tx[n_local:] = pose_cols
         dr.enable_grad(v_c, m_c, X)
         for k in range(n_local):
             dr.set_grad((v_c if k < 3 else m_c)[k % 3], dr.select(copy == k, 1.0, 0.0))
         dr.set_grad(X, dr.select(mi.Int32(code % lay.size) == dr.gather(
-            mi.Int32, mi.Int32(tx.astype(np.int32)), code // lay.size), 1.0, 0.0))
+            mi.Int32, device_array(mi.Int32, tx), code // lay.size), 1.0, 0.0))
         out = shade_vertices(v_c, dr.normalize(m_c), mi.Float(R0.contiguous()), X,
                              dr.gather(mi.UInt32, vid, lane % S), copy,
                              self.camera, lay, C, S, 0,
@@ -258,7 +258,7 @@ class GaussNewton:
                         S: int) -> np.ndarray:
         """(6, P, S) d(v, m)/dk at the S lanes for the P shape columns (code indices)."""
         dm, P = self.integ.dm, len(shape_cols)
-        mode = mi.UInt32((shape_cols - self.layout.slices()["alpha"].start).astype(np.uint32))
+        mode = device_array(mi.UInt32, shape_cols - self.layout.slices()["alpha"].start)
         t = dr.zeros(mi.Float, P)
         dr.enable_grad(t)
         dr.set_grad(t, 1.0)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..backend import dr, mi
+from ..backend import device_array, dr, mi
 from ..camera import Camera
 from ..code import CodeLayout
 from ..lighting import sh_basis
@@ -69,7 +69,7 @@ def code_tensor(layout: CodeLayout, codes, requires_grad: bool = False) -> mi.Te
         from ..errors import CodeError
 
         raise CodeError(f"code vectors have {x.shape[-1]} values, the model needs {layout.size}")
-    t = mi.TensorXf(np.ascontiguousarray(x))
+    t = device_array(mi.TensorXf, x)
     if requires_grad:
         dr.enable_grad(t)
     return t
@@ -164,7 +164,7 @@ class PointIntegrator:
         row_v = (N * 3 if dr.width(vertices) > N * 3 else 0) if vertices is not None else \
             (N * 3 if n_id_exp else 0)
         row_r = N * 3 if self.dm.n_alb else 0
-        vid = mi.UInt32(np.ascontiguousarray(ids.ravel(), dtype=np.uint32))
+        vid = device_array(mi.UInt32, ids)
         V = V.array if isinstance(V, mi.TensorXf) else V
         R_alb = R_alb.array if isinstance(R_alb, mi.TensorXf) else R_alb
         V, row_v = _add_offset(V, row_v, vertex_offset, B, N, "vertex_offset")

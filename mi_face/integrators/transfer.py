@@ -38,7 +38,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..backend import dr, mi
+from ..backend import device_array, dr, mi
 from ..lighting import GAMMA_PER_RADIANCE, sh_basis
 
 
@@ -49,7 +49,8 @@ def camera_visible(scene: mi.Scene, points_view: np.ndarray) -> np.ndarray:
     P = np.asarray(points_view, dtype=np.float32)
     dist = np.linalg.norm(P, axis=1)
     d = P / np.maximum(dist, 1e-12)[:, None]
-    ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(np.ascontiguousarray(d.T)))
+    ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(*(device_array(mi.Float, d[:, k])
+                                                  for k in range(3))))
     pi = scene.ray_intersect_preliminary(ray, coherent=False)
     t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
     return (t > dist * (1 - 1e-3)) & (P[:, 2] < 0)
@@ -72,8 +73,8 @@ class Occlusion:
 
     @cached_property
     def _device(self) -> tuple[mi.Bool, mi.Float]:
-        return (mi.Bool(np.ascontiguousarray(self.camera_visible.ravel())),
-                mi.Float(np.ascontiguousarray(self.correction.ravel(), dtype=np.float32)))
+        return (device_array(mi.Bool, self.camera_visible),
+                device_array(mi.Float, self.correction))
 
     def device_arrays(self) -> tuple[mi.Bool, mi.Float]:
         """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,);
@@ -148,7 +149,7 @@ class OcclusionCaster:
         lane = dr.arange(mi.UInt32, N * K)
         v, k = lane // K, lane % K
         def gather(array: np.ndarray, index: mi.UInt32, dims: int) -> list:
-            flat = mi.Float(np.ascontiguousarray(array, dtype=np.float32).ravel())
+            flat = device_array(mi.Float, array)
             return [dr.gather(mi.Float, flat, index * dims + d) for d in range(dims)]
 
         normal = dr.normalize(mi.Vector3f(*gather(n, v, 3)))
@@ -186,7 +187,7 @@ class OcclusionCaster:
 
         def interpolate(values: np.ndarray) -> list:
             dims = values.shape[1]
-            flat = mi.Float(np.ascontiguousarray(values, dtype=np.float32).ravel())
+            flat = device_array(mi.Float, values)
             return [sum(b * dr.gather(mi.Float, flat, c * dims + d)
                         for b, c in zip(bary, corners, strict=True)) for d in range(dims)]
 
