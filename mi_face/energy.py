@@ -87,18 +87,16 @@ class Energy:
 
     def __init__(self, model, camera: Camera, weights: LossWeights | None = None,
                  device_model: DeviceModel | None = None, freeze: bool | None = None):
-        import torch
-
         self.model, self.camera, self.w = model, camera, weights or LossWeights()
         self.dm = device_model or DeviceModel(model)
         self.layout = self.dm.layout
         s = self.layout.slices()
         self.k0, self.b0 = s["alpha"].start, s["beta"].start
         self.k, self.kb = self.dm.n_id + self.dm.n_exp, self.dm.n_alb
-        self.E = torch.from_dlpack(self.dm.shape_basis)
-        self.A = torch.from_dlpack(self.dm.shape_mean)
-        self.Er = torch.from_dlpack(self.dm.albedo_basis)
-        self.Ar = torch.from_dlpack(self.dm.albedo_mean)
+        # numpy views of the bases (the codes come and the gradients go as numpy; its BLAS
+        # runs on one thread beside Dr.Jit, backend.py)
+        self.E, self.A, self.Er, self.Ar = (np.from_dlpack(a) for a in (
+            self.dm.shape_basis, self.dm.shape_mean, self.dm.albedo_basis, self.dm.albedo_mean))
         # dr.freeze replays the recorded kernels without re-tracing (3.6 instead of 4.6 ms for
         # a 9.4k-vertex fwd+bwd), but in drjit 1.5 a replay aborted the process now and then
         # (a C++ abort, no message) once other renders had run in the same process. It is
@@ -154,13 +152,10 @@ class Energy:
 
     def _evaluate(self, X, target, vertex_ids, landmark_targets, occlusion, lane_weights,
                   with_grad: bool):
-        import torch
-
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float32)
         B, N = X.shape[0], self.model.n_vertices
-        Xt = torch.from_numpy(X)
-        V = self.A.addmm(Xt[:, self.k0:self.k0 + self.k], self.E) if self.k else self.A
-        R = self.Ar.addmm(Xt[:, self.b0:self.b0 + self.kb], self.Er) if self.kb else self.Ar
+        V = self.A + X[:, self.k0:self.k0 + self.k] @ self.E if self.k else self.A
+        R = self.Ar + X[:, self.b0:self.b0 + self.kb] @ self.Er if self.kb else self.Ar
         ids = np.tile(np.arange(N), B) if vertex_ids is None else np.asarray(vertex_ids)
         S = ids.size // B
         img = target if isinstance(target, mi.TensorXf) else image_tensor(target)
@@ -173,17 +168,17 @@ class Energy:
         lw = mi.Float(1.0) if lane_weights is None else \
             device_array(mi.Float, lane_weights)
         e, gV, gR, gx = self._core(
-            mi.Float(V.reshape(-1).numpy()), mi.Float(R.reshape(-1).numpy()),
+            device_array(mi.Float, V), device_array(mi.Float, R),
             device_array(mi.Float, X), img.array, device_array(mi.UInt32, ids),
             self.dm.incidence, self.dm.corners, self.dm.triangles, lm[0], lm[1], lm[2], *occ,
             lw, B, S, H, W, lm[3], int(occlusion is not None), int(lane_weights is not None),
             int(with_grad))
         if not with_grad:
             return np.array(e, dtype=np.float64)
-        g = torch.from_dlpack(gx).reshape(B, -1).clone()
+        g = np.array(gx).reshape(B, -1)
         if self.k:
-            g[:, self.k0:self.k0 + self.k] += torch.from_dlpack(gV).reshape(B, -1) @ self.E.T
+            g[:, self.k0:self.k0 + self.k] += np.from_dlpack(gV).reshape(B, -1) @ self.E.T
         if self.kb:
-            g[:, self.b0:self.b0 + self.kb] += torch.from_dlpack(gR).reshape(B, -1) @ self.Er.T
-        return np.array(e, dtype=np.float64), g.numpy()
+            g[:, self.b0:self.b0 + self.kb] += np.from_dlpack(gR).reshape(B, -1) @ self.Er.T
+        return np.array(e, dtype=np.float64), g
 

@@ -7,8 +7,15 @@ a frontal face has the fixed rotation `MODEL_TO_OPENCV = diag(1, -1, -1)` on top
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:
+    import scipy.sparse
+
+# scipy.sparse is imported by the three functions that build sparse matrices: at module level
+# it cost every `mi-face` command 0.3 s of start-up (this module loads with any face model).
 
 MODEL_TO_OPENCV = np.diag([1.0, -1.0, -1.0])
 
@@ -83,24 +90,30 @@ def edges(F: np.ndarray) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
-def adjacency(F: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+def adjacency(F: np.ndarray, n_vertices: int) -> scipy.sparse.csr_matrix:
     """Symmetric 0/1 vertex adjacency matrix."""
+    import scipy.sparse as sp
+
     e = edges(F)
     ones = np.ones(len(e))
     A = sp.coo_matrix((ones, (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
     return (A + A.T).tocsr()
 
 
-def uniform_laplacian(F: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+def uniform_laplacian(F: np.ndarray, n_vertices: int) -> scipy.sparse.csr_matrix:
     """L = I - D^-1 A: (L x)_i is x_i minus the mean of its one-ring (thesis eq. 4.22)."""
+    import scipy.sparse as sp
+
     A = adjacency(F, n_vertices)
     deg = np.asarray(A.sum(axis=1)).ravel()
     inv = np.where(deg > 0, 1.0 / np.maximum(deg, 1), 0.0)
     return (sp.identity(n_vertices, format="csr") - sp.diags(inv) @ A).tocsr()
 
 
-def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> scipy.sparse.csr_matrix:
     """Symmetric cotangent Laplacian L (positive semi-definite): x^T L x is the Dirichlet energy."""
+    import scipy.sparse as sp
+
     V = np.asarray(V, dtype=np.float64)
     n = len(V)
     rows, cols, vals = [], [], []

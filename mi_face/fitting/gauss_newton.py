@@ -26,7 +26,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from ..backend import device_array, dr, mi
 from ..camera import Camera
@@ -185,20 +184,18 @@ class GaussNewton:
         alone, gives d(v, m)/dk along every basis row (copy p moves its vertices along row p,
         V + t E_p, unit tangent on t = 0). The shading is not re-run per mode: a shape
         column costs the one-ring gathers of one basis row, not the whole decoder."""
-        import torch
-
         lay, s = self.layout, self.layout.slices()
         dm = self.integ.dm
         k_shape = dm.n_id + dm.n_exp
-        xt = torch.from_numpy(x.astype(np.float32))
-        V0 = torch.from_dlpack(dm.shape_mean)[0]
+        xf = x.astype(np.float32)
+        V0 = np.from_dlpack(dm.shape_mean)[0]
         if k_shape:
-            V0 = V0 + xt[s["alpha"].start:s["alpha"].start + k_shape] @ \
-                torch.from_dlpack(dm.shape_basis)
-        V0 = mi.Float(V0.contiguous())
-        R0 = torch.from_dlpack(dm.albedo_mean)[0]
+            V0 = V0 + xf[s["alpha"].start:s["alpha"].start + k_shape] @ \
+                np.from_dlpack(dm.shape_basis)
+        V0 = device_array(mi.Float, V0)
+        R0 = np.from_dlpack(dm.albedo_mean)[0]
         if dm.n_alb:
-            R0 = R0 + xt[s["beta"]] @ torch.from_dlpack(dm.albedo_basis)
+            R0 = R0 + xf[s["beta"]] @ np.from_dlpack(dm.albedo_basis)
         geo = np.asarray(geo)
         shape_cols = geo[geo < s["delta"].stop]
         pose_cols = geo[geo >= s["delta"].stop]
@@ -225,7 +222,7 @@ class GaussNewton:
             dr.set_grad((v_c if k < 3 else m_c)[k % 3], dr.select(copy == k, 1.0, 0.0))
         dr.set_grad(X, dr.select(mi.Int32(code % lay.size) == dr.gather(
             mi.Int32, device_array(mi.Int32, tx), code // lay.size), 1.0, 0.0))
-        out = shade_vertices(v_c, dr.normalize(m_c), mi.Float(R0.contiguous()), X,
+        out = shade_vertices(v_c, dr.normalize(m_c), device_array(mi.Float, R0), X,
                              dr.gather(mi.UInt32, vid, lane % S), copy,
                              self.camera, lay, C, S, 0,
                              occlusion=None if occlusion is None else
@@ -342,7 +339,9 @@ class GaussNewton:
             accepted = False
             for _ in range(6):
                 try:
-                    step = cho_solve(cho_factor(JtJ + lam * np.diag(D)), -JtF)
+                    # Cholesky (numpy's: scipy.linalg's import cost a cold fit 0.3 s)
+                    L = np.linalg.cholesky(JtJ + lam * np.diag(D))
+                    step = np.linalg.solve(L.T, np.linalg.solve(L, -JtF))
                 except np.linalg.LinAlgError:
                     lam *= 10
                     continue

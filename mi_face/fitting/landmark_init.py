@@ -22,7 +22,6 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..camera import Camera, pose_to_camera
 from ..errors import LandmarkError
@@ -151,9 +150,10 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         r = ((uv - pts[used]) * w[used, None]).ravel()
         return np.concatenate([r, p[6:]])
 
-    def jacobian(p, ids):
-        """Analytic in translation and the shape coefficients, central differences in the
-        three angles."""
+    def jacobian(p, ids, pose_only=False):
+        """Analytic in translation and the shape coefficients; in the three angles the chain
+        rule through central differences of the rotation matrix alone. `pose_only`: the
+        landmark rows' six pose columns."""
         V, _, _ = shape_of(p, ids)
         R, t = pose_to_camera(p[:3], p[3:6])
         P = V @ R.T + t
@@ -163,16 +163,18 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         dudP[:, 0, 0], dudP[:, 0, 2] = camera.fx / z, -camera.fx * P[:, 0] / z ** 2
         dudP[:, 1, 1], dudP[:, 1, 2] = camera.fy / z, -camera.fy * P[:, 1] / z ** 2
         dudP *= w[used, None, None]
-        J = np.zeros((2 * n + len(p) - 6, len(p)))
+        J = np.zeros((2 * n, 6) if pose_only else (2 * n + len(p) - 6, len(p)))
         J[: 2 * n, 3:6] = dudP.reshape(2 * n, 3)
-        if k_id + k_exp:
+        if k_id + k_exp and not pose_only:
             Bk = np.concatenate(basis_rows(ids)[1:]) @ R.T  # (K, n, 3) rotated modes
             J[: 2 * n, 6:] = np.einsum("nij,knj->nik", dudP, Bk).reshape(2 * n, -1)
             J[2 * n:, 6:] = np.eye(len(p) - 6)
         for a in range(3):
-            h = np.zeros(len(p))
+            h = np.zeros(3)
             h[a] = 1e-6
-            J[: 2 * n, a] = (residuals(p + h, ids)[: 2 * n] - residuals(p - h, ids)[: 2 * n]) / 2e-6
+            dR = (pose_to_camera(p[:3] + h, p[3:6])[0] -
+                  pose_to_camera(p[:3] - h, p[3:6])[0]) / 2e-6
+            J[: 2 * n, a] = np.einsum("nij,nj->ni", dudP, V @ dR.T).ravel()
         return J
 
     def pose_residuals(q, rest, ids):
@@ -181,12 +183,16 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         uv = camera.project_posed(V, p[:3], p[3:6])
         return ((uv - pts[used]) * w[used, None]).ravel()
 
+    def pose_jacobian(q, rest, ids):
+        return jacobian(np.concatenate([q, rest]), ids, pose_only=True)
+
     ids = vertices[used]
     if warm:
         p = np.concatenate([code.rotation, code.translation, code.alpha[:k_id],
                             code.delta[:k_exp]]).astype(np.float64)
     else:
-        p = _pose_search(model, camera, pts, used, ids, pose_residuals, 6 + k_id + k_exp)
+        p = _pose_search(model, camera, pts, used, ids, pose_residuals, pose_jacobian,
+                         6 + k_id + k_exp)
     for _ in range(max(1, iterations)):
         Vall = model.shape(*coefficients(p))
         vertices = slide_contour(model, camera, Vall, p[:3], p[3:6], pts, vertices)
@@ -194,8 +200,8 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         if shape:
             p = least_squares_in_box(residuals, jacobian, p, lo, hi, args=(ids,))
         else:
-            sol = least_squares(pose_residuals, p[:6], args=(p[6:], ids), method="lm")
-            p[:6] = sol.x
+            p[:6] = least_squares_in_box(pose_residuals, pose_jacobian, p[:6], -np.inf,
+                                         np.inf, args=(p[6:], ids))
     _, alpha, delta = shape_of(p, ids)
     code.rotation, code.translation = p[:3].copy(), p[3:6].copy()
     code.alpha, code.delta = alpha, delta
@@ -321,21 +327,25 @@ def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.
     return f
 
 
-def _pose_search(model, camera: Camera, pts, used, ids, pose_residuals, size: int):
+def _pose_search(model, camera: Camera, pts, used, ids, pose_residuals, pose_jacobian,
+                 size: int):
     """Pose of the mean face from a few yaw starts (translation from the landmarks' spread);
     the parameter vector (size) with the best pose and zero shape."""
     V0 = model.mean_shape[ids].astype(np.float64)
     spread_3d = _spread(V0[:, :2])
     z = camera.fx * spread_3d / max(_spread(pts[used]), 1e-6)
     xy = (pts[used].mean(0) - [camera.cx, camera.cy]) * z / camera.fx
-    best = None
+    rest = np.zeros(size - 6)
+    best, best_cost = None, np.inf
     for yaw in np.radians([-50.0, 0.0, 50.0]):
-        sol = least_squares(pose_residuals, [0.0, yaw, 0.0, xy[0], xy[1], z],
-                            args=(np.zeros(size - 6), ids), method="lm")
-        if best is None or sol.cost < best.cost:
-            best = sol
+        q = least_squares_in_box(pose_residuals, pose_jacobian,
+                                 np.array([0.0, yaw, 0.0, xy[0], xy[1], z]), -np.inf, np.inf,
+                                 args=(rest, ids))
+        r = pose_residuals(q, rest, ids)
+        if r @ r < best_cost:
+            best, best_cost = q, float(r @ r)
     p = np.zeros(size)
-    p[:6] = best.x
+    p[:6] = best
     return p
 
 

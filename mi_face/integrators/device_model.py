@@ -15,9 +15,11 @@ positions per incident face.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
-from ..backend import dr, mi
+from ..backend import device_array, dr, mi
 
 
 def vertex_face_incidence(triangles: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -54,11 +56,25 @@ def vertex_face_corners(triangles: np.ndarray, incidence: np.ndarray) -> np.ndar
 NO_FACE = 0xFFFFFFFF  # padding of the device-side incidence and corner tables
 
 
-def _torch(a):
-    """Zero-copy torch view of an evaluated Dr.Jit CPU array or tensor."""
-    import torch
+def host_view(a):
+    """Zero-copy view of an evaluated Dr.Jit CPU array or tensor for the basis products: a
+    torch tensor when torch is loaded (model learning: its OpenMP BLAS uses every core on a
+    batch and its workers sleep between calls, OMP_WAIT_POLICY=PASSIVE, see nets/threads.py),
+    else a numpy array (a fit: backend.py limits numpy's BLAS to one thread, so no worker
+    spins against Dr.Jit's pool, and the fit does not pay torch's 3 s import)."""
+    if "torch" in sys.modules:
+        import torch
 
-    return torch.from_dlpack(a)
+        return torch.from_dlpack(a)
+    return np.from_dlpack(a)
+
+
+def device_tensor(y) -> mi.TensorXf:
+    """A product back in Dr.Jit: torch's buffers are shared (64-byte aligned), numpy's copied
+    to an aligned buffer (`backend.device_array`)."""
+    if isinstance(y, np.ndarray):
+        return device_array(mi.TensorXf, y)
+    return mi.TensorXf(y.contiguous())
 
 
 class _BasisProduct(dr.CustomOp):
@@ -66,9 +82,7 @@ class _BasisProduct(dr.CustomOp):
 
     Dr.Jit's tiled `dr.matmul` launched about 35 GEMM kernels per product for a (1, 144) x
     (144, 28k) matrix-vector product, 10x slower than one sgemv. On the LLVM backend the arrays
-    are shared zero-copy (DLPack), so the products run in torch's BLAS, whose OpenMP workers
-    sleep between calls (OMP_WAIT_POLICY=PASSIVE, see nets/threads.py); numpy's OpenBLAS
-    workers spin and stalled Dr.Jit's thread pool by milliseconds per hand-over.
+    are shared zero-copy (DLPack) with torch or numpy (`host_view`).
     x is taken whole and sliced here, and the gradient goes back to x as one dense block:
     Dr.Jit lost adjoints of gathers out of tensor slices on more than one thread.
     """
@@ -76,28 +90,27 @@ class _BasisProduct(dr.CustomOp):
     def eval(self, x, E, A, start, basis_grad):
         self.start, self.k, self.basis_grad = start, E.shape[0], basis_grad
         self.x, self.E = x, E
-        X = _torch(x)[:, start:start + self.k]
-        return mi.TensorXf(_torch(A).addmm(X, _torch(E)))
+        X = host_view(x)[:, start:start + self.k]
+        return device_tensor(host_view(A) + X @ host_view(E))
 
     def forward(self):
-        dX = _torch(self.grad_in("x"))[:, self.start:self.start + self.k]
-        out = dX @ _torch(self.E)
+        dX = host_view(self.grad_in("x"))[:, self.start:self.start + self.k]
+        out = dX @ host_view(self.E)
         if self.basis_grad:
-            X = _torch(self.x)[:, self.start:self.start + self.k]
-            out = out + _torch(self.grad_in("A")) + X @ _torch(self.grad_in("E"))
-        self.set_grad_out(mi.TensorXf(out.contiguous()))
+            X = host_view(self.x)[:, self.start:self.start + self.k]
+            out = out + host_view(self.grad_in("A")) + X @ host_view(self.grad_in("E"))
+        self.set_grad_out(device_tensor(out))
 
     def backward(self):
-        import torch
-
-        G = _torch(self.grad_out())
-        gx = torch.zeros(tuple(self.x.shape), dtype=torch.float32)
-        gx[:, self.start:self.start + self.k] = G @ _torch(self.E).T
-        self.set_grad_in("x", mi.TensorXf(gx))
+        G = host_view(self.grad_out())
+        x = host_view(self.x)
+        gx = x * 0  # zeros of x's shape and type, in x's library
+        gx[:, self.start:self.start + self.k] = G @ host_view(self.E).T
+        self.set_grad_in("x", device_tensor(gx))
         if self.basis_grad:
-            X = _torch(self.x)[:, self.start:self.start + self.k]
-            self.set_grad_in("E", mi.TensorXf((X.T @ G).contiguous()))
-            self.set_grad_in("A", mi.TensorXf(G.sum(0, keepdim=True)))
+            X = x[:, self.start:self.start + self.k]
+            self.set_grad_in("E", device_tensor(X.T @ G))
+            self.set_grad_in("A", device_tensor(G.sum(0)[None]))
 
     def name(self):
         return "BasisProduct"

@@ -292,12 +292,16 @@ class FaceModel:
 
     def export_mesh(self, path: str | os.PathLike, V=None, colors=None) -> None:
         """Write PLY or OBJ (by extension) with per-vertex colours, atomically."""
+        from ..data.color import linear_to_srgb8
+        from .mesh_files import write_obj, write_ply
+
         suffix = Path(path).suffix.lower()
         if suffix not in (".ply", ".obj"):
             raise ConfigError(f"{path}: mesh export writes .ply or .obj, not {suffix!r}")
-        mesh = self.to_trimesh(V, colors)
-        with atomic_path(path) as tmp:
-            mesh.export(tmp, file_type=suffix[1:])
+        V = self.mean_shape if V is None else V
+        colors = self.albedo_mean if colors is None else colors
+        write = write_ply if suffix == ".ply" else write_obj
+        write(path, V, self.triangles, linear_to_srgb8(colors))
 
     # -- own file format ---------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:

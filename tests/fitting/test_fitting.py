@@ -343,3 +343,36 @@ def test_albedo_detail_explains_colour_the_albedo_modes_cannot(small):
     assert residual[12] < residual[0]
     with pytest.raises(ConfigError, match="albedo detail"):
         FitSettings(albedo_detail=-1)
+
+
+def test_least_squares_in_box_reaches_the_constrained_minimum():
+    """The landmark stage's bounded Levenberg-Marquardt against scipy on a linear problem
+    with active bounds (lsq_linear) and on a nonlinear one without bounds."""
+    from scipy.optimize import least_squares, lsq_linear
+
+    from mi_face.fitting.landmark_init import least_squares_in_box
+
+    rng = np.random.default_rng(0)
+    A, b = rng.standard_normal((40, 12)), rng.standard_normal(40) * 3
+    lo, hi = np.full(12, -0.2), np.full(12, 0.3)
+    p = least_squares_in_box(lambda q: A @ q - b, lambda q: A, np.zeros(12), lo, hi,
+                             iterations=200)
+    ref = lsq_linear(A, b, bounds=(lo, hi)).x
+    assert ((ref <= lo + 1e-9) | (ref >= hi - 1e-9)).sum() >= 3  # the bounds are active
+    assert np.allclose(p, ref, atol=1e-5)
+    assert np.all(p >= lo) and np.all(p <= hi)
+
+    t = np.linspace(0, 3, 30)
+    y = 2.0 * np.exp(-1.3 * t) + 0.5
+
+    def fun(q):
+        return q[0] * np.exp(-q[1] * t) + q[2] - y
+
+    def jac(q):
+        e = np.exp(-q[1] * t)
+        return np.stack([e, -q[0] * t * e, np.ones_like(t)], 1)
+
+    inf = np.full(3, np.inf)
+    p = least_squares_in_box(fun, jac, np.array([1.0, 0.5, 0.0]), -inf, inf)
+    assert np.allclose(p, least_squares(fun, [1.0, 0.5, 0.0], jac=jac).x, atol=1e-6)
+    assert np.allclose(p, [2.0, 1.3, 0.5], atol=1e-6)

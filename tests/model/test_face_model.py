@@ -143,15 +143,23 @@ def test_sample_respects_expression_kind(builtin):
 
 
 def test_export_mesh_with_vertex_colours(tmp_path, builtin):
+    """PLY and OBJ read back by an independent reader (trimesh): the vertices, the faces and
+    the per-vertex sRGB colours of the albedo."""
     import trimesh
 
+    from mi_face.data.color import linear_to_srgb8
+
+    V = builtin.shape() + np.array([1.5, -2.0, 0.25])
+    albedo = np.clip(builtin.albedo_mean * np.linspace(0.5, 1.5, builtin.n_vertices)[:, None],
+                     0, 1)
     for ext in ("ply", "obj"):
         p = tmp_path / f"face.{ext}"
-        builtin.export_mesh(p)
+        builtin.export_mesh(p, V, albedo)
         mesh = trimesh.load(p, process=False)
-        assert len(mesh.vertices) == builtin.n_vertices
-        assert len(mesh.faces) == len(builtin.triangles)
-        colours = np.asarray(mesh.visual.vertex_colors)[:, :3]
+        assert np.allclose(mesh.vertices, V, atol=1e-4)
+        assert np.array_equal(mesh.faces, builtin.triangles)
+        colours = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(int)
+        assert np.abs(colours - linear_to_srgb8(albedo)).max() <= 1
         assert colours.std() > 0  # real per-vertex colours, not a constant
     with pytest.raises(ConfigError, match="ply"):
         builtin.export_mesh(tmp_path / "face.stl")
