@@ -93,9 +93,10 @@ class Energy:
         s = self.layout.slices()
         self.k0, self.b0 = s["alpha"].start, s["beta"].start
         self.k, self.kb = self.dm.n_id + self.dm.n_exp, self.dm.n_alb
-        # numpy views of the bases (the codes come and the gradients go as numpy; its BLAS
-        # runs on one thread beside Dr.Jit, backend.py)
-        self.E, self.A, self.Er, self.Ar = (np.from_dlpack(a) for a in (
+        # The bases in numpy (views on the CPU, host copies from a GPU): the codes come and
+        # the gradients go as numpy, and numpy's BLAS runs on one thread beside Dr.Jit's
+        # pool (backend.py), where torch would cost a fit its 3 s import.
+        self.E, self.A, self.Er, self.Ar = (a.numpy() for a in (
             self.dm.shape_basis, self.dm.shape_mean, self.dm.albedo_basis, self.dm.albedo_mean))
         # dr.freeze replays the recorded kernels without re-tracing (3.6 instead of 4.6 ms for
         # a 9.4k-vertex fwd+bwd), but in drjit 1.5 a replay aborted the process now and then
@@ -177,8 +178,8 @@ class Energy:
             return np.array(e, dtype=np.float64)
         g = np.array(gx).reshape(B, -1)
         if self.k:
-            g[:, self.k0:self.k0 + self.k] += np.from_dlpack(gV).reshape(B, -1) @ self.E.T
+            g[:, self.k0:self.k0 + self.k] += np.array(gV).reshape(B, -1) @ self.E.T
         if self.kb:
-            g[:, self.b0:self.b0 + self.kb] += np.from_dlpack(gR).reshape(B, -1) @ self.Er.T
+            g[:, self.b0:self.b0 + self.kb] += np.array(gR).reshape(B, -1) @ self.Er.T
         return np.array(e, dtype=np.float64), g
 

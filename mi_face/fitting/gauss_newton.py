@@ -146,7 +146,7 @@ class GaussNewton:
                     J[c * S:(c + 1) * S, col[k]] = -scale * albedo[:, c] * Y[:, c, b]
         beta_cols = [k for k in range(s["beta"].start, s["beta"].stop) if k in col]
         if beta_cols:
-            Er = np.from_dlpack(dm.albedo_basis).reshape(dm.n_alb, N, 3)
+            Er = dm.albedo_basis.numpy().reshape(dm.n_alb, N, 3)
             sub = Er[np.array(beta_cols) - s["beta"].start][:, ids]  # (Kb, S, 3)
             for c in range(3):
                 J[c * S:(c + 1) * S, [col[k] for k in beta_cols]] = \
@@ -188,14 +188,14 @@ class GaussNewton:
         dm = self.integ.dm
         k_shape = dm.n_id + dm.n_exp
         xf = x.astype(np.float32)
-        V0 = np.from_dlpack(dm.shape_mean)[0]
+        V0 = dm.shape_mean.numpy()[0]
         if k_shape:
             V0 = V0 + xf[s["alpha"].start:s["alpha"].start + k_shape] @ \
-                np.from_dlpack(dm.shape_basis)
+                dm.shape_basis.numpy()
         V0 = device_array(mi.Float, V0)
-        R0 = np.from_dlpack(dm.albedo_mean)[0]
+        R0 = dm.albedo_mean.numpy()[0]
         if dm.n_alb:
-            R0 = R0 + xf[s["beta"]] @ np.from_dlpack(dm.albedo_basis)
+            R0 = R0 + xf[s["beta"]] @ dm.albedo_basis.numpy()
         geo = np.asarray(geo)
         shape_cols = geo[geo < s["delta"].stop]
         pose_cols = geo[geo >= s["delta"].stop]
