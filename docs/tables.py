@@ -365,6 +365,8 @@ TABLES = {
     "detection_mediapipe": lambda: detection("detection_mediapipe.json"),
     "fit_builtin_mediapipe_envbg": lambda: fit_table("fit_builtin_mediapipe_envbg.json"),
     "fit_ict_mediapipe_envbg": lambda: fit_table("fit_ict_mediapipe_envbg.json"),
+    "fit_ict_mediapipe_envbg_path": lambda: fit_table(
+        "fit_ict_mediapipe_envbg_stages-landmarks+opt+path.json"),
     "photo_speed": photo_speed,
     "photo_speed_mediapipe": lambda: photo_speed("photo_speed_mediapipe.json"),
     "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib_vis-off_robust-off.json"),

@@ -183,7 +183,8 @@ class Fitter:
             np.atleast_2d(np.asarray(init, dtype=np.float64)).copy()
         log, snapshots = [], {}
         t_all = time.perf_counter()
-        obs_used = list(observations)
+        # Opt and the path stage weigh the 68 by the noise the landmark stage assumes
+        obs_used = [dataclasses.replace(o, sigma_px=settings.sigma_px) for o in observations]
         if "landmarks" in settings.stages:
             t0 = time.perf_counter()
             rms, dropped = [], []
@@ -201,7 +202,7 @@ class Fitter:
                 # Opt uses the landmarks the robust fit kept, with the contour it slid.
                 n = len(obs.landmarks)
                 obs_used[b] = dataclasses.replace(
-                    obs, landmark_vertices=f.vertices[:n],
+                    obs_used[b], landmark_vertices=f.vertices[:n],
                     confidence=np.where(f.dropped[:n], 0.0, obs.confidence),
                     dense=None if obs.dense is None else dataclasses.replace(
                         obs.dense, weight=np.where(f.dropped[n:], 0.0, obs.dense.weight)))
@@ -221,7 +222,7 @@ class Fitter:
         else:
             for b, obs in enumerate(observations):
                 if obs.has_landmarks and obs.landmark_vertices is None:
-                    obs_used[b] = dataclasses.replace(obs, landmark_vertices=(
+                    obs_used[b] = dataclasses.replace(obs_used[b], landmark_vertices=(
                         contour_landmark_vertices(model, camera, lay.split(X[b]),
                                                   obs.landmarks, obs.confidence)))
         for b in range(B):

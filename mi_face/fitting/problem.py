@@ -40,6 +40,12 @@ def opt_parts(names) -> tuple[str, ...]:
     return tuple(p for p in STAGES["all"] if p in parts)
 
 
+# The landmark noise Opt's landmark weight stands for (FitSettings.sigma_px's default): a point
+# of noise sigma (a dense point, or one of 68 given as that noisy) enters Opt with confidence
+# (OPT_SIGMA_PX / sigma)^2 x its own.
+OPT_SIGMA_PX = 2.0
+
+
 @dataclass(frozen=True)
 class DensePoints:
     """A dense detector's points on one face: `uv` (D, 2) px, the model vertex each sits on
@@ -62,13 +68,16 @@ class Observation:
     """One image to fit: linear RGB (H, W, 3), optional landmarks (68, 2) px + confidences,
     and the model vertex of each landmark (68,), -1 where unused (default: the model's, see
     `landmark_vertices_of`; the pipeline passes the ones with the jaw contour slid); optional
-    `dense` points of a dense detector, which both landmark terms use next to the 68."""
+    `dense` points of a dense detector, which both landmark terms use next to the 68.
+    `sigma_px`: the noise of the 68 (the pipeline passes `FitSettings.sigma_px`, the noise
+    the landmark stage assumed), which weighs them in Opt's landmark term."""
 
     image: np.ndarray
     landmarks: np.ndarray | None = None
     confidence: np.ndarray | None = None
     landmark_vertices: np.ndarray | None = None
     dense: DensePoints | None = None
+    sigma_px: float = OPT_SIGMA_PX
 
     @property
     def has_landmarks(self) -> bool:
@@ -80,18 +89,15 @@ def model_landmark_vertices(model, confidence: np.ndarray) -> np.ndarray:
     return np.where(np.asarray(confidence) > 0, model.landmarks, -1)
 
 
-# The landmark noise Opt's landmark weight stands for (FitSettings.sigma_px's default): a dense
-# point of noise sigma enters Opt with confidence (OPT_SIGMA_PX / sigma)^2 x its weight.
-OPT_SIGMA_PX = 2.0
-
-
 def landmark_lanes_args(model, obs: Observation, weights: LossWeights) -> tuple:
     """What `energy.LaneSampler.draw` takes after the batch size for this observation's
     landmark term: (vertices, uv (1, J, 2), confidence (1, J)), or () without one; J is the
-    68 followed by the dense points, if any."""
+    68 followed by the dense points, if any, each point's confidence scaled to its noise
+    (`OPT_SIGMA_PX`)."""
     if not (weights.land and obs.has_landmarks):
         return ()
-    vertices, uv, conf = landmark_vertices_of(model, obs), obs.landmarks, obs.confidence
+    vertices, uv = landmark_vertices_of(model, obs), obs.landmarks
+    conf = np.asarray(obs.confidence) * (OPT_SIGMA_PX / obs.sigma_px) ** 2
     if obs.dense is not None:
         vertices = np.concatenate([vertices, obs.dense.vertices])
         uv = np.concatenate([uv, obs.dense.uv])

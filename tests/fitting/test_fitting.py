@@ -376,3 +376,23 @@ def test_least_squares_in_box_reaches_the_constrained_minimum():
     p = least_squares_in_box(fun, jac, np.array([1.0, 0.5, 0.0]), -inf, inf)
     assert np.allclose(p, least_squares(fun, [1.0, 0.5, 0.0], jac=jac).x, atol=1e-6)
     assert np.allclose(p, [2.0, 1.3, 0.5], atol=1e-6)
+
+
+def test_opt_weighs_the_68_by_the_noise_the_landmark_stage_assumed(small, case, monkeypatch):
+    """A landmark of noise sigma enters Opt's landmark term with confidence (2 / sigma)^2,
+    and the pipeline hands Opt the noise of FitSettings.sigma_px (`--landmark-noise`)."""
+    from mi_face.fitting import gauss_newton
+    from mi_face.fitting.problem import OPT_WEIGHTS, landmark_lanes_args
+
+    obs = Observation(case.image, case.landmarks, case.confidence)
+    _, _, c2 = landmark_lanes_args(small, obs, OPT_WEIGHTS)
+    _, _, c4 = landmark_lanes_args(small, dataclasses.replace(obs, sigma_px=4.0), OPT_WEIGHTS)
+    assert np.allclose(c4, c2 / 4) and c2.max() > 0
+    seen = []
+    real = gauss_newton.landmark_lanes_args
+    monkeypatch.setattr(gauss_newton, "landmark_lanes_args",
+                        lambda m, o, w: seen.append(o.sigma_px) or real(m, o, w))
+    fit(small, CAM, [obs], FitSettings(sigma_px=3.0, pose_iterations=1, opt_iterations=1,
+                                       samples=300), progress=lambda m: None)
+    assert seen and set(seen) == {3.0}
+    assert obs.sigma_px == 2.0  # the caller's observation is left as it was
