@@ -230,9 +230,10 @@ def least_squares_in_box(fun, jac, p0: np.ndarray, lo: np.ndarray, hi: np.ndarra
     and taken only if it lowers the cost. Stops when an accepted step lowers the cost by
     less than `ftol` of it, or when no step does.
 
-    It replaces scipy's trust-region reflective solver, which reached the same minima with
-    30-50 times the Python calls per iteration on these small dense problems (about 300 x
-    160): 0.77 s instead of 0.21 s for an ICT landmark fit.
+    It replaces scipy's trust-region reflective solver (and MINPACK's LM in the pose search),
+    which reached the same minima on these small dense problems (about 300 x 160) through
+    many more Python-level calls: the astronaut's ICT landmark fit took 0.77 s with them and
+    takes 0.16 s with this.
     """
     p = np.clip(np.asarray(p0, dtype=np.float64), lo, hi)
     r = fun(p, *args)
@@ -241,6 +242,8 @@ def least_squares_in_box(fun, jac, p0: np.ndarray, lo: np.ndarray, hi: np.ndarra
         J = jac(p, *args)
         g, H = J.T @ r, J.T @ J
         free = ~(((p <= lo) & (g > 0)) | ((p >= hi) & (g < 0)))
+        if not free.any():
+            break  # every variable pressed against its bound: a minimum in the box
         Hf, gf = H[np.ix_(free, free)], g[free]
         d = np.maximum(np.diag(Hf), 1e-12 * max(float(np.diag(Hf).max(initial=0.0)), 1.0))
         while lam < 1e12:
