@@ -361,6 +361,9 @@ def test_least_squares_in_box_reaches_the_constrained_minimum():
     assert ((ref <= lo + 1e-9) | (ref >= hi - 1e-9)).sum() >= 3  # the bounds are active
     assert np.allclose(p, ref, atol=1e-5)
     assert np.all(p >= lo) and np.all(p <= hi)
+    # every variable pressed against its bound
+    p = least_squares_in_box(lambda q: q - 10.0, lambda q: np.eye(12), np.zeros(12), lo, hi)
+    assert np.allclose(p, hi)
 
     t = np.linspace(0, 3, 30)
     y = 2.0 * np.exp(-1.3 * t) + 0.5
