@@ -60,9 +60,10 @@ def register(sub) -> None:
                    help="direct_projective (direct light and shadows) or prb_projective (+ "
                    "interreflection; it fitted worse on the benchmark: docs/fitting.md)")
     f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
-                   help="the landmarks' detection noise that the landmark stage assumes, which "
-                   "balances them against the model's prior: 2 for exact or sub-pixel "
-                   "landmarks, 4 for detections 2-4 px off (benchmarks/landmark_precision.py)")
+                   help="the landmarks' detection noise, which weighs them against the "
+                   "model's prior in the landmark stage and against the photo in Opt and the "
+                   "path stage: 2 for exact or sub-pixel landmarks, 4 for detections 2-4 px "
+                   "off (benchmarks/landmark_precision.py)")
     f.add_argument("--fov", type=float, help="vertical field of view (degrees; default: the "
                    "photo's EXIF 35 mm equivalent focal length, else 25)")
     f.add_argument("--max-size", type=int, metavar="PX", help="fit larger photos with their "

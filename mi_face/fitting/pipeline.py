@@ -49,7 +49,9 @@ class FitSettings:
     weights: LossWeights = OPT_WEIGHTS
     refine: RefineSettings = RefineSettings()
     path: PathSettings = PathSettings()  # the path-traced stage (fitting/path_stage.py)
-    sigma_px: float = 2.0  # landmark detection noise assumed by the landmark stage
+    # the 68 landmarks' detection noise: the landmark stage's MAP weights, and Opt's and the
+    # path stage's landmark confidences (problem.OPT_SIGMA_PX)
+    sigma_px: float = 2.0
     opt_parts: tuple = STAGES["all"]  # the code parts Opt's full steps change
     # What Opt's decoder knows of occlusion (integrators/transfer.py): "off" (backface
     # culling), "camera" (+ a ray-cast camera visibility), "shadows" (+ the face's own
