@@ -375,6 +375,7 @@ TABLES = {
         "fit_builtin_envbg_stages-landmarks+opt+path.json"),
     "fit_ict_envbg_path": lambda: fit_table("fit_ict_envbg_stages-landmarks+opt+path.json"),
     "fit_ict_path": lambda: fit_table("fit_ict_stages-landmarks+opt+path.json"),
+    "fit_builtin_path": lambda: fit_table("fit_builtin_stages-landmarks+opt+path.json"),
     "path_stage": lambda: benchmark("path_stage").table(load("path_stage_ict.json")["rows"]),
     "fit_ict_envbg": lambda: fit_table("fit_ict_envbg.json"),
     "fit_builtin_opt_parts": lambda: fit_table(
