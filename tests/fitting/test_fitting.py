@@ -399,3 +399,37 @@ def test_opt_weighs_the_68_by_the_noise_the_landmark_stage_assumed(small, case, 
                                        samples=300), progress=lambda m: None)
     assert seen and set(seen) == {3.0}
     assert obs.sigma_px == 2.0  # the caller's observation is left as it was
+
+
+_IMPORTS_OF_A_FIT = """
+import sys
+import numpy as np
+from mi_face.camera import Camera
+from mi_face.data.synthetic import make_case
+from mi_face.fitting import FitSettings, Observation, fit
+from mi_face.model.importers import load_model
+small = load_model("builtin").truncated(8, 6, 4)
+cam = Camera.from_fov(64, 64, 25)
+case = make_case(small, cam, np.random.default_rng(0), kind="raster")
+fit(small, cam, [Observation(case.image, case.landmarks, case.confidence)],
+    FitSettings(pose_iterations=1, opt_iterations=1, samples=200), progress=lambda m: None)
+print("IMPORTED:" + ",".join(m for m in ("torch", "trimesh", "scipy.optimize", "scipy.linalg")
+                             if m in sys.modules))
+"""
+
+
+def test_a_fit_imports_only_what_it_needs():
+    """The landmark stage and Opt run without torch, trimesh or scipy's optimiser and dense
+    linear algebra: their imports cost a cold `mi-face fit` about 5 s (docs/fitting.md)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    r = subprocess.run([sys.executable, "-c", _IMPORTS_OF_A_FIT], capture_output=True,
+                       text=True, cwd=root, timeout=300,
+                       env={**os.environ, "PYTHONPATH": str(root)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    imported = [line for line in r.stdout.splitlines() if line.startswith("IMPORTED:")]
+    assert imported == ["IMPORTED:"], r.stdout
