@@ -12,10 +12,8 @@ shape worse than the landmark stage. Writes results/albedo_detail_effects_<model
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 
@@ -25,20 +23,16 @@ def main() -> int:
 
     variants = {"none (the model's albedo)": None, **{k: (k,) for k in DETAIL_KINDS},
                 "all": DETAIL_KINDS}
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default="ict")
-    ap.add_argument("--cases", type=int, default=6)
-    ap.add_argument("--spp", type=int, default=128)
+    from _opt_study import setup, study_parser
+
+    ap = study_parser(__doc__.splitlines()[0], cases=6, spp=128)
     ap.add_argument("--visibility", default=None, help="Opt's visibility (default: today's)")
     ap.add_argument("--robust", choices=["on", "off"], default=None)
     ap.add_argument("--albedo-detail", type=int, default=None,
                     help="Opt's albedo detail harmonics (default: today's)")
     ap.add_argument("--tag", default="", help="suffix of the JSON's name")
     ap.add_argument("--variants", nargs="*", default=list(variants))
-    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
-
-    from _opt_study import setup
 
     from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text

@@ -16,10 +16,8 @@ Writes results/opt_effects_<model>.json and prints the table.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 
@@ -43,16 +41,12 @@ VARIANTS = {
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default="ict")
-    ap.add_argument("--cases", type=int, default=8)
-    ap.add_argument("--spp", type=int, default=256)
+    from _opt_study import setup, study_parser
+
+    ap = study_parser(__doc__.splitlines()[0], cases=8, spp=256)
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS),
                     help="which rows to run (names as in the table)")
-    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
-
-    from _opt_study import setup
 
     from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text

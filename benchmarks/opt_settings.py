@@ -12,7 +12,6 @@ and prints a table.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 from pathlib import Path
@@ -26,14 +25,10 @@ SETTINGS = {"defaults": {}, "w_land 10": {"land": 10.0}, "w_land 30": {"land": 3
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default="ict")
-    ap.add_argument("--cases", type=int, default=6)
-    ap.add_argument("--spp", type=int, default=64)
-    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
-    args = ap.parse_args()
+    from _opt_study import setup, study_parser
 
-    from _opt_study import setup
+    ap = study_parser(__doc__.splitlines()[0], cases=6, spp=64)
+    args = ap.parse_args()
 
     from mi_face.data.synthetic import make_case
     from mi_face.fileio import atomic_write_text
