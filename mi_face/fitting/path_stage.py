@@ -38,14 +38,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..backend import dr, mi
+from ..backend import device_array, dr, mi
 from ..camera import VIEW_FROM_OPENCV, Camera
 from ..errors import ConfigError
 from ..integrators import path
 from ..integrators.device_model import basis_product
 from ..integrators.point import PointIntegrator, camera_frame
 from ..lighting import GAMMA_PER_RADIANCE, envmap_directions, sh_basis_np
-from ..losses import LandmarkTargets, LossWeights, image_energy, photometric_image
+from ..losses import LandmarkTargets, LossWeights, image_energy, image_tensor, photometric_image
 from .adam import LEARNING_RATES
 from .problem import OPT_WEIGHTS, Observation, landmark_lanes_args
 from .robust import robust_lane_weights
@@ -191,7 +191,7 @@ class PathEnergy:
         base = [model.albedo(lay.split(x).beta) for x in X]
         # Opt's skin-colour detail beyond the code's albedo modes, kept as it is
         self.detail = [(a - r).astype(np.float32) for a, r in zip(albedo, base, strict=True)]
-        self._detail = [mi.Float(d.ravel()) for d in self.detail]
+        self._detail = [device_array(mi.Float, d) for d in self.detail]
         self.light = _EnvironmentOfSH(settings.light_size)
         # No guiding of the boundary samples: the default octree guiding rebuilt its grid
         # every iteration, 14 s of a 120 px iteration on 2 cores. One boundary sample per
@@ -220,8 +220,8 @@ class PathEnergy:
                                   f"{cam.width}x{cam.height} render; the path stage has "
                                   "nothing to fit")
             self.masks.append(mask.ravel())
-            self.targets_img.append(mi.TensorXf(np.ascontiguousarray(self.images[b])))
-        self.pixel_weights = [mi.Float(m.astype(np.float32)) for m in self.masks]
+            self.targets_img.append(image_tensor(self.images[b]))
+        self.pixel_weights = [device_array(mi.Float, m) for m in self.masks]
 
     def __call__(self, x: mi.TensorXf, seed: int):
         """(energy, objective, images) at the codes x (B, size): `energy` (1,) its value,
@@ -265,7 +265,7 @@ class PathEnergy:
         for b, img in enumerate(images):
             r = np.array(img).reshape(-1, 3) - self.images[b].reshape(-1, 3)
             w = robust_lane_weights(r, self.masks[b])
-            self.pixel_weights[b] = mi.Float((w * self.masks[b]).astype(np.float32))
+            self.pixel_weights[b] = device_array(mi.Float, w * self.masks[b])
 
 
 def fit_path(model, camera: Camera, X: np.ndarray, observations: list[Observation],
