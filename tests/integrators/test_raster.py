@@ -103,7 +103,13 @@ def test_gradients_match_finite_differences_inside_triangles(small, raster, part
     x = code_tensor(layout, x0, requires_grad=True)
     dr.backward(f(raster.render(x, CAM)))
     ad = float(np.asarray(dr.grad(x)).ravel() @ d)
-    fp = float(f(raster.render(code_tensor(layout, x0 + h * d), CAM))[0])
-    fm = float(f(raster.render(code_tensor(layout, x0 - h * d), CAM))[0])
+    def f64(out):  # the same functional summed in float64: a float32 sum of the thousands
+        # of pixels rounds by a few units of 1e-4, as large as a small gradient times 2 h
+        return float((wave * inner[..., None] * np.array(out.image)[0]).sum()
+                     + 1e-3 * (wave[..., 0] * inner * np.array(out.depth)[0]).sum())
+
+    fp = f64(raster.render(code_tensor(layout, x0 + h * d), CAM))
+    fm = f64(raster.render(code_tensor(layout, x0 - h * d), CAM))
     fd = (fp - fm) / (2 * h)
     assert ad == pytest.approx(fd, rel=3e-2, abs=1e-3 * max(1.0, abs(fd))), (ad, fd)
+
