@@ -66,6 +66,6 @@ def cmd_detect(args) -> int:
 
 
 def _linear(srgb8):
-    from ..data.color import srgb_to_linear
+    from ..data.color import encoded_to_linear
 
-    return srgb_to_linear(srgb8 / 255.0)
+    return encoded_to_linear(srgb8)

@@ -16,11 +16,14 @@ import numpy as np
 
 from ..errors import ImageError
 from ..fileio import atomic_path
-from .color import linear_to_srgb8, srgb_to_linear
+from .color import encoded_to_linear, linear_to_srgb8, srgb_to_linear
 
 LINEAR_SUFFIXES = {".exr", ".hdr", ".pfm", ".rgbe"}
 ENCODED_SUFFIXES = {".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp"}
 IMAGE_SUFFIXES = LINEAR_SUFFIXES | ENCODED_SUFFIXES
+# zlib level of written PNGs: 1 writes a 512 px photo in a third of the time of the default
+# (5) for files about 10 % larger (measured: 42 against 124 ms, 464 against 425 kB).
+PNG_COMPRESSION = 1
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -64,15 +67,13 @@ def read_image_bounded(path: str | os.PathLike,
     channels = raw.shape[2]
     if channels not in (1, 2, 3, 4):
         raise ImageError(f"{path}: {channels} channels; expected grey, RGB or RGBA")
-    if raw.dtype == np.uint8:
-        img = raw.astype(np.float64) / 255.0
-    elif raw.dtype == np.uint16:
-        img = raw.astype(np.float64) / 65535.0
+    raw = raw[..., :3] if channels >= 3 else np.repeat(raw[..., :1], 3, axis=2)
+    if raw.dtype in (np.uint8, np.uint16):  # integer codes are sRGB-encoded
+        img = encoded_to_linear(raw)
     else:
         img = raw.astype(np.float64)
-    img = img[..., :3] if channels >= 3 else np.repeat(img[..., :1], 3, axis=2)
-    if suffix in ENCODED_SUFFIXES or raw.dtype in (np.uint8, np.uint16):
-        img = srgb_to_linear(img)
+        if suffix in ENCODED_SUFFIXES:
+            img = srgb_to_linear(img)
     if not np.all(np.isfinite(img)):
         raise ImageError(f"{path}: image holds NaN or inf values")
     img = img.astype(np.float32)
@@ -157,7 +158,8 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
     img = _check(image)
     data = linear_to_srgb8(img[..., :3] if img.shape[2] >= 3 else np.repeat(img, 3, axis=2))
     with atomic_path(path) as tmp:
-        mi.Bitmap(np.ascontiguousarray(data), mi.Bitmap.PixelFormat.RGB).write(str(tmp))
+        mi.Bitmap(np.ascontiguousarray(data), mi.Bitmap.PixelFormat.RGB).write(
+            str(tmp), quality=PNG_COMPRESSION)
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray) -> None:

@@ -149,10 +149,10 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
 def _landmarks_visible(model, camera, code, V, defined) -> np.ndarray:
     """z-buffer visibility of the landmark vertices (jaw points behind the cheek drop out)."""
     from ..camera import pose_to_camera
-    from ..integrators.raster import RasterIntegrator
+    from ..integrators.render import decoders
 
     R, t = pose_to_camera(code.rotation, code.translation)
-    vis = RasterIntegrator(model).vertex_visibility(V @ R.T + t)
+    vis = decoders(model)[1].vertex_visibility(V @ R.T + t)
     out = np.zeros(68, bool)
     out[defined] = vis[model.landmarks[defined]]
     return out

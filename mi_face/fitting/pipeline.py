@@ -380,7 +380,7 @@ def _overlay(model, camera: Camera, result: FitResult, b: int, obs: Observation,
     landmarks (green) and where the fit's landmark vertices project (red)."""
     from PIL import Image, ImageDraw
 
-    from ..data.color import linear_to_srgb8, srgb_to_linear
+    from ..data.color import encoded_to_linear, linear_to_srgb8
 
     mask = render.sum(-1, keepdims=True) > 0
     mixed = np.where(mask, OVERLAY_BLEND * render + (1 - OVERLAY_BLEND) * obs.image, obs.image)
@@ -402,7 +402,7 @@ def _overlay(model, camera: Camera, result: FitResult, b: int, obs: Observation,
     for (x, y), colour in [*((p, (60, 230, 60)) for p in given),
                            *((p, (240, 50, 50)) for p in fitted)]:
         draw.ellipse((x - r, y - r, x + r, y + r), fill=colour)
-    return srgb_to_linear(np.asarray(im) / 255.0).astype(np.float32)
+    return encoded_to_linear(np.asarray(im))
 
 
 def _write_textures(out: Path, name: str, model, x, V, camera: Camera, image,

@@ -107,16 +107,20 @@ class RasterIntegrator:
         self._params["face.vertex_positions"] = mi.Float(P.ravel())
         self._params.update()
         Q = P if points_cv is None else np.asarray(points_cv, dtype=np.float32) * flip
-        return camera_visible(self._scene, Q)
+        return camera_visible(self._scene, Q) & (Q[:, 2] < 0)  # and in front of the camera
 
-    def render(self, x: mi.TensorXf, camera: Camera, occlusion=None) -> RasterRender:
+    def render(self, x: mi.TensorXf, camera: Camera, occlusion=None,
+               vertices: mi.Float | None = None,
+               albedo_offset: mi.Float | None = None) -> RasterRender:
         """Render the batch of codes x (B, size) at the camera's resolution; `occlusion` (a
         `transfer.Occlusion` of the B images) adds the transfer's correction (the face's own
-        shadows, interpolated over each triangle) to the shading."""
+        shadows, interpolated over each triangle) to the shading. `vertices` and
+        `albedo_offset`: as in `PointIntegrator.render`."""
         B, N = x.shape[0], self.model.n_vertices
         H, W = camera.height, camera.width
         HW = H * W
-        pts = self.point.render(x, camera)  # every vertex of every image, lane = b * N + v
+        # every vertex of every image, lane = b * N + v
+        pts = self.point.render(x, camera, vertices=vertices, albedo_offset=albedo_offset)
         d_cv, d_view = pixel_rays(camera)
 
         # Visibility, one image at a time (one BVH per geometry), detached.

@@ -12,6 +12,7 @@ Without one, all three use the code's SH light (`path` via a clamped SH environm
 from __future__ import annotations
 
 import dataclasses
+from functools import lru_cache
 
 import numpy as np
 
@@ -57,8 +58,6 @@ def code_under(code, environment):
 def render_image(model, code, camera: Camera, integrator: str = "path", environment=None,
                  spp: int = 64, max_depth: int = 8, seed: int = 0) -> np.ndarray:
     """(H, W, 3) float32 linear radiance, background 0."""
-    from ..backend import dr
-
     if integrator not in INTEGRATORS:
         raise ConfigError(f"unknown integrator {integrator!r}; choose one of "
                           f"{', '.join(INTEGRATORS)}")
@@ -67,22 +66,7 @@ def render_image(model, code, camera: Camera, integrator: str = "path", environm
 
         return path.render(path.face_scene(model, code, camera, environment, spp=spp,
                                            max_depth=max_depth), seed=seed)
-    from .point import PointIntegrator, code_tensor, splat
-
-    x = code_tensor(model.layout(), code_under(code, environment))
-    if integrator == "point":
-        # Points wide enough to close the gaps between projected neighbours, no wider.
-        V = model.mean_shape
-        edge = np.median(np.linalg.norm(V[model.triangles[:, 0]] - V[model.triangles[:, 1]],
-                                        axis=1))
-        spacing = camera.fx * edge / max(float(code.translation[2]), 1e-3)
-        radius = int(np.clip(np.round(spacing / 2), 0, 8))
-        return splat(PointIntegrator(model).render(x, camera), camera, radius=radius)[0]
-    from .raster import RasterIntegrator
-
-    out = RasterIntegrator(model).render(x, camera)
-    dr.eval(out.image)
-    return np.array(out.image, dtype=np.float32)[0]
+    return _decoded_image(model, code_under(code, environment), camera, integrator)
 
 
 def render_fitted(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
@@ -90,11 +74,44 @@ def render_fitted(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     """(H, W, 3) image of a fitted face: the code x's pose and light on `vertices` (N, 3),
     e.g. Refine's displaced vertices, which no code of the model reaches, with `albedo`
     (N, 3; default the code's, e.g. a fit's with Opt's skin-colour detail)."""
-    from ..model.face_model import FaceModel
-
     c = model.layout().split(x)
-    rho = model.albedo(c.beta) if albedo is None else albedo
-    rigid = FaceModel.rigid(model.name, vertices, model.triangles, rho)
-    rc = rigid.layout().default()
-    rc.rotation, rc.translation, rc.gamma = c.rotation, c.translation, c.gamma
-    return render_image(rigid, rc, camera, integrator)
+    offset = None if albedo is None else np.asarray(albedo) - model.albedo(c.beta)
+    return _decoded_image(model, c, camera, integrator, vertices, offset)
+
+
+def _decoded_image(model, code, camera: Camera, integrator: str, vertices=None,
+                   albedo_offset=None) -> np.ndarray:
+    """The point or raster image of a code; `vertices` (N, 3) replace its shape and
+    `albedo_offset` (N, 3) is added to its albedo."""
+    from ..backend import device_array, dr, mi
+    from .point import code_tensor, splat
+
+    point, raster = decoders(model)
+    x = code_tensor(model.layout(), code)
+    extra = {"vertices": None if vertices is None else
+             device_array(mi.Float, np.asarray(vertices, np.float32).ravel()),
+             "albedo_offset": None if albedo_offset is None else
+             device_array(mi.Float, np.asarray(albedo_offset, np.float32).ravel())}
+    if integrator == "point":
+        # Points wide enough to close the gaps between projected neighbours, no wider.
+        V = model.mean_shape if vertices is None else vertices
+        edge = np.median(np.linalg.norm(V[model.triangles[:, 0]] - V[model.triangles[:, 1]],
+                                        axis=1))
+        spacing = camera.fx * edge / max(float(code.translation[2]), 1e-3)
+        radius = int(np.clip(np.round(spacing / 2), 0, 8))
+        return splat(point.render(x, camera, **extra), camera, radius=radius)[0]
+    out = raster.render(x, camera, **extra)
+    dr.eval(out.image)
+    return np.array(out.image, dtype=np.float32)[0]
+
+
+@lru_cache(maxsize=2)
+def decoders(model):
+    """(PointIntegrator, RasterIntegrator) of a model, made once per model (FaceModel hashes
+    by identity): each holds the model on the device and the raster one a Mitsuba scene, about
+    0.1 s to build, which a batch of fits would otherwise pay for every image it writes."""
+    from .point import PointIntegrator
+    from .raster import RasterIntegrator
+
+    point = PointIntegrator(model)
+    return point, RasterIntegrator(model, point)

@@ -61,7 +61,7 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     """See the module docstring; `model` must have texture coordinates; `albedo` (N, 3)
     replaces the code's (a fit's, with Opt's skin-colour detail)."""
     from ..errors import ConfigError
-    from .raster import RasterIntegrator
+    from .render import decoders
 
     if model.uv is None or model.uv_triangles is None:
         raise ConfigError(f"{model.name} has no texture coordinates")
@@ -77,7 +77,7 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     seen = (np.einsum("md,md->m", n, X) < 0) & (X[:, 2] > 0) & (uvp[:, 0] >= 0) & \
         (uvp[:, 0] < W) & (uvp[:, 1] >= 0) & (uvp[:, 1] < H)
     if seen.any():
-        seen[seen] = RasterIntegrator(model).vertex_visibility(P, X[seen])
+        seen[seen] = decoders(model)[1].vertex_visibility(P, X[seen])
     photo = np.zeros((size, size, 3), np.float32)
     photo[rows[seen], cols[seen]] = _bilinear(image, uvp[seen])
     seen_map = np.zeros((size, size), bool)

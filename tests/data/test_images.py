@@ -6,6 +6,31 @@ from mi_face.data.images import read_image, write_exr, write_image, write_png
 from mi_face.errors import ImageError
 
 
+def test_the_encoding_tables_give_the_formula():
+    """linear_to_srgb8 (a table with exact encoding in the bins a code boundary cuts) equals
+    rounding the formula everywhere, the boundaries included; encoded_to_linear equals
+    srgb_to_linear of every 8- and 16-bit code."""
+    from mi_face.data.color import encoded_to_linear, linear_to_srgb8
+
+    def rounded(c):
+        return np.round(np.clip(linear_to_srgb(c), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+    boundaries = srgb_to_linear((np.arange(255) + 0.5) / 255.0)
+    near = np.concatenate([np.nextafter(boundaries, k) for k in (-1.0, 1.0)] + [boundaries])
+    rng = np.random.default_rng(0)
+    for c in (np.linspace(-0.1, 1.1, 2_000_001), rng.random(10 ** 6) ** 4, near,
+              near.astype(np.float32), rng.random((64, 64, 3)).astype(np.float32)):
+        assert np.array_equal(linear_to_srgb8(c), rounded(c))
+    assert linear_to_srgb8(np.array([np.nan, -np.inf, np.inf])).tolist() == [0, 0, 255]
+    for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
+        codes = np.arange(top + 1).astype(dtype)
+        got = encoded_to_linear(codes)
+        assert got.dtype == np.float32
+        assert np.allclose(got, srgb_to_linear(codes / top), rtol=1e-6, atol=1e-9)
+    with pytest.raises(TypeError, match="uint8 or uint16"):
+        encoded_to_linear(np.zeros(3, np.float32))
+
+
 def test_srgb_round_trip():
     x = np.linspace(0, 1, 101)
     assert np.allclose(srgb_to_linear(linear_to_srgb(x)), x, atol=1e-12)

@@ -113,3 +113,25 @@ def test_gradients_match_finite_differences_inside_triangles(small, raster, part
     fd = (fp - fm) / (2 * h)
     assert ad == pytest.approx(fd, rel=3e-2, abs=1e-3 * max(1.0, abs(fd))), (ad, fd)
 
+
+@pytest.mark.parametrize("kind", ["point", "raster"])
+def test_a_fitted_face_renders_its_own_vertices_and_albedo(small, kind):
+    """render_fitted (the model's cached decoders with the vertices and albedo swapped in)
+    gives the image of a rigid model made of those vertices and that albedo."""
+    from mi_face.integrators.render import decoders, render_fitted, render_image
+    from mi_face.model.face_model import FaceModel
+
+    x = random_codes(small, 1, seed=6)[0]
+    c = small.layout().split(x)
+    V = small.shape(c.alpha, c.delta)
+    V = V + 2.0 * small.vertex_normals(V) * np.sin(V[:, :1] / 7.0)  # no code reaches it
+    albedo = np.clip(small.albedo(c.beta) * [1.2, 0.8, 1.0], 0, 1)
+    rigid = FaceModel.rigid(small.name, V, small.triangles, albedo)
+    rc = rigid.layout().default()
+    rc.rotation, rc.translation, rc.gamma = c.rotation, c.translation, c.gamma
+    want = render_image(rigid, rc, CAM, kind)
+    got = render_fitted(small, x, V, CAM, kind, albedo)
+    assert np.abs(got - want).max() < 1e-4 * want.max()
+    assert np.abs(render_fitted(small, x, small.shape(c.alpha, c.delta), CAM, kind)
+                  - got).max() > 0.05 * want.max()
+    assert decoders(small) is decoders(small)  # built once per model
