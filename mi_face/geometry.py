@@ -83,6 +83,28 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return n
 
 
+def one_ring_slots(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each vertex's one ring as a list: (ring (N, U) vertex ids, slot 0 the vertex itself,
+    then its neighbours ascending, padded with the vertex; size (N,) entries used; slot
+    (N, D, 2) the ring entry of each corner of the corner table `corners` (N, D, 2), -1
+    where it is padded)."""
+    N, D, _ = corners.shape
+    flat = corners.reshape(N, 2 * D).astype(np.int64)
+    valid = flat >= 0
+    owner = np.broadcast_to(np.arange(N)[:, None], flat.shape)
+    key = owner[valid] * N + flat[valid]  # (vertex, neighbour), sorted by vertex first
+    uniq = np.unique(key)
+    row = uniq // N
+    count = np.bincount(row, minlength=N)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    size = 1 + count
+    ring = np.repeat(np.arange(N)[:, None], size.max(), 1)
+    ring[row, 1 + np.arange(len(uniq)) - start[row]] = uniq % N
+    slot = np.full(flat.shape, -1, np.int64)
+    slot[valid] = 1 + np.searchsorted(uniq, key) - start[owner[valid]]
+    return ring, size, slot.reshape(N, D, 2)
+
+
 def edges(F: np.ndarray) -> np.ndarray:
     """Unique undirected edges (E, 2), smaller index first."""
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])

@@ -102,3 +102,25 @@ def test_orient_outward_flips_inward_mesh():
     assert np.array_equal(geometry.orient_outward(V, F), F)
     flipped = F[:, ::-1]
     assert np.array_equal(geometry.orient_outward(V, flipped), F)
+
+
+def test_one_ring_slots_list_each_ring_and_where_each_corner_sits():
+    """On an open grid (boundary, corner and interior vertices): the ring is the vertex and
+    its edge neighbours, and each corner of the corner table points at its own entry."""
+    from mi_face.integrators.device_model import vertex_face_corners, vertex_face_incidence
+
+    n = 4
+    idx = np.arange(n * n).reshape(n, n)
+    F = np.concatenate([np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:]], -1).reshape(-1, 3),
+                        np.stack([idx[:-1, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 3)])
+    corners = vertex_face_corners(F, vertex_face_incidence(F, n * n))
+    ring, size, slot = geometry.one_ring_slots(corners)
+    E = geometry.edges(F)
+    for v in range(n * n):
+        neighbours = sorted(set(E[E[:, 0] == v, 1]) | set(E[E[:, 1] == v, 0]))
+        assert ring[v, 0] == v and list(ring[v, 1:size[v]]) == neighbours
+        assert np.all(ring[v, size[v]:] == v)
+        used = corners[v, :, 0] >= 0
+        assert np.array_equal(ring[v][slot[v][used]], corners[v][used])
+        assert np.all(slot[v][~used] == -1)
+    assert sorted(set(size)) == [3, 4, 5, 7]  # corner, corner on the diagonal, edge, interior

@@ -28,8 +28,9 @@ import time
 import numpy as np
 
 from ..backend import device_array, dr, mi
-from ..camera import Camera
+from ..camera import Camera, pose_to_camera
 from ..energy import Energy, Lanes, LaneSampler
+from ..geometry import MODEL_TO_OPENCV, one_ring_slots
 from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, vertex_geometry
 from ..integrators.transfer import Occlusion, OcclusionCaster
 from ..losses import LossWeights, bilinear, image_tensor
@@ -59,17 +60,31 @@ class GaussNewton:
         self.visibility = visibility
         self.caster = None if visibility == "off" else \
             OcclusionCaster(model.triangles, model.n_vertices)
+        # The shape columns' tables (`_shape_columns`): one rings and the basis per vertex.
+        dm = self.integ.dm
+        self._rings = one_ring_slots(dm.corners_np)
+        self._basis_by_vertex = np.ascontiguousarray(
+            dm.shape_basis.numpy().reshape(-1, model.n_vertices, 3).transpose(1, 2, 0))
 
     def occlusion(self, x: np.ndarray, lanes: Lanes) -> Occlusion | None:
         """The occlusion of the face at code x at the vertices of `lanes` (None without
         visibility)."""
         if self.caster is None:
             return None
-        r = self.integ.render(code_tensor(self.layout, x), self.camera)
+        # Rays are cast against the mesh at zero pose (the model frame with the camera's
+        # axes, M v exactly: M = MODEL_TO_OPENCV flips signs), posed by to_camera: a step
+        # that changes the pose alone (Opt's first stage) keeps the occluder's BVH.
+        s = self.layout.slices()
+        unposed = x.copy()
+        unposed[s["rotation"]], unposed[s["translation"]] = 0.0, 0.0
+        r = self.integ.render(code_tensor(self.layout, unposed), self.camera)
+        c = self.layout.split(x)
+        R, t = pose_to_camera(c.rotation, c.translation)
         return self.caster.occlusion(
             np.array(r.position).T, np.array(r.normal).T,
             shadows=self.visibility != "camera", vertex_ids=lanes.vertex_ids,
-            albedo=np.array(r.albedo).T if self.visibility == "bounce" else None)
+            albedo=np.array(r.albedo).T if self.visibility == "bounce" else None,
+            to_camera=(R @ MODEL_TO_OPENCV.T, t))
 
     # -- pieces ----------------------------------------------------------------------------
     def lanes(self, obs: Observation) -> Lanes:
@@ -180,9 +195,8 @@ class GaussNewton:
             dF/dk = dF/d(v, m) d(v, m)/dk  (a shape column),   dF/dk directly (a pose column).
 
         One forward-mode pass of the shading over 6 + n_pose copies of the S lanes gives the
-        local derivatives dF/d(v, m) and the pose columns; a second pass, over the geometry
-        alone, gives d(v, m)/dk along every basis row (copy p moves its vertices along row p,
-        V + t E_p, unit tangent on t = 0). The shading is not re-run per mode: a shape
+        local derivatives dF/d(v, m) and the pose columns; d(v, m)/dk along every basis row
+        is written out (`_shape_columns`). The shading is not re-run per mode: a shape
         column costs the one-ring gathers of one basis row, not the whole decoder."""
         lay, s = self.layout, self.layout.slices()
         dm = self.integ.dm
@@ -192,7 +206,7 @@ class GaussNewton:
         if k_shape:
             V0 = V0 + xf[s["alpha"].start:s["alpha"].start + k_shape] @ \
                 dm.shape_basis.numpy()
-        V0 = device_array(mi.Float, V0)
+        V0_dev = device_array(mi.Float, V0)
         R0 = dm.albedo_mean.numpy()[0]
         if dm.n_alb:
             R0 = R0 + xf[s["beta"]] @ dm.albedo_basis.numpy()
@@ -203,7 +217,7 @@ class GaussNewton:
         C = n_local + len(pose_cols)  # copies: tangents on v (3), m (3), then pose entries
         vid = device_array(mi.UInt32, ids)
         zero = dr.zeros(mi.UInt32, S)
-        v, m = vertex_geometry(V0, vid, zero, dm.incidence, dm.corners, dm.triangles, 1, S,
+        v, m = vertex_geometry(V0_dev, vid, zero, dm.incidence, dm.corners, dm.triangles, 1, S,
                                dm.max_valence, 0)
         dr.eval(v, m)
         # The copies' inputs are made on the device from S-sized arrays: a large array
@@ -234,40 +248,62 @@ class GaussNewton:
         # forward pass (measured: three 19 ms kernels instead of one).
         grads = [dr.grad(r) for r in res]
         dr.eval(*grads)
-        G = np.stack([np.array(g).reshape(C, S) for g in grads])  # (5 outputs, C, S)
-        D = np.empty((5, len(geo), S))  # d output / d column, columns in the order of geo
-        D[:, len(shape_cols):] = G[:, n_local:]
+        G = np.stack([np.array(g).reshape(C, S) for g in grads]).transpose(2, 0, 1)  # S, 5, C
+        D = np.empty((S, 5, len(geo)))  # d output / d column, columns in the order of geo
+        D[:, :, len(shape_cols):] = G[:, :, n_local:]
         if len(shape_cols):
-            D[:, :len(shape_cols)] = np.einsum("oks,kps->ops", G[:, :6],
-                                               self._shape_tangents(V0, vid, shape_cols, S))
+            D[:, :, :len(shape_cols)] = self._shape_columns(
+                V0.reshape(-1, 3), ids, shape_cols - s["alpha"].start, G[:, :, :6])
         cols = [col[int(k)] for k in (*shape_cols, *pose_cols)]
         for c in range(3):
-            J[c * S:(c + 1) * S, cols] = scale[:, None] * D[c].T
+            J[c * S:(c + 1) * S, cols] = scale[:, None] * D[:, c]
         if lm is not None:
             lanes = lm[2][0]
             J_lm = len(lanes)
             wl = np.sqrt(self.w.land * lm[1][0]) / self.camera.width
             for c in range(2):
                 J[3 * S + c * J_lm:3 * S + (c + 1) * J_lm, cols] = \
-                    wl[:, None] * D[3 + c][:, lanes].T
+                    wl[:, None] * D[lanes, 3 + c]
 
-    def _shape_tangents(self, V0: mi.Float, vid: mi.UInt32, shape_cols: np.ndarray,
-                        S: int) -> np.ndarray:
-        """(6, P, S) d(v, m)/dk at the S lanes for the P shape columns (code indices)."""
-        dm, P = self.integ.dm, len(shape_cols)
-        mode = device_array(mi.UInt32, shape_cols - self.layout.slices()["alpha"].start)
-        t = dr.zeros(mi.Float, P)
-        dr.enable_grad(t)
-        dr.set_grad(t, 1.0)
-        lane = dr.arange(mi.UInt32, P * S)
-        v, m = vertex_geometry(V0, dr.gather(mi.UInt32, vid, lane % S), lane // S,
-                               dm.incidence, dm.corners, dm.triangles, P, S, dm.max_valence,
-                               0, (dm.shape_basis.array, mode, t))
-        out = [*v, *m]
-        dr.forward_to(*out, flags=KEEP_INTERIOR)
-        grads = [dr.grad(o) for o in out]
-        dr.eval(*grads)
-        return np.stack([np.array(g).reshape(P, S) for g in grads])
+    def _shape_columns(self, V0: np.ndarray, ids: np.ndarray, modes: np.ndarray,
+                       local: np.ndarray) -> np.ndarray:
+        """(S, 5, P): the five outputs' derivatives along the P basis rows `modes` at the
+        S lanes on vertices `ids`, from `local` (S, 5, 6), their derivatives w.r.t. the
+        lane's position v and unnormalised one-ring normal m, at the positions V0 (N, 3).
+
+        With m = sum over the incident faces (v, a, c) of (p_a - v) x (p_c - v), moving the
+        vertices by dp changes it by sum_u w_u x dp_u over the ring (v itself and its
+        neighbours u), with w_a -= p_c - v, w_c += p_a - v and w_v += (p_c - v) - (p_a - v)
+        per face (w_v is 0 inside a closed ring). So, with a . (w x e) = e . (a x w),
+
+            dF_o/dk = E_k[v] . dF_o/dv + sum_u E_k[u] . (dF_o/dm x w_u),
+
+        a (5 x 3U) by (3U x P) product per lane with the basis rows of its ring's vertices;
+        lanes are grouped by ring size U, so no padding is multiplied."""
+        ring, size, slot = self._rings
+        S, U = len(ids), ring.shape[1]
+        v = V0[ids]
+        corner = self.integ.dm.corners_np[ids]  # (S, D, 2) the faces (v, a, c)
+        used = corner[..., 0] >= 0
+        e = np.where(used[..., None, None], V0[np.maximum(corner, 0)] - v[:, None, None], 0.0)
+        ea, ec = e[:, :, 0], e[:, :, 1]
+        # w_u: each face adds -(p_c - v) at its corner a's ring entry, p_a - v at c's
+        entry = (np.arange(S)[:, None, None] * U + slot[ids])[used]  # (faces used, 2)
+        w = np.stack([np.bincount(entry.ravel(), np.stack([-ec[used][:, k], ea[used][:, k]],
+                                                          1).ravel(), S * U)
+                      for k in range(3)], -1).reshape(S, U, 3)
+        w[:, 0] = (ec - ea).sum(1)
+        q = np.cross(local[:, :, None, 3:], w[:, None])  # (S, 5, U, 3): dF/dm x w_u
+        q[:, :, 0] += local[:, :, :3]
+        q = q.astype(np.float32)
+        basis = self._basis_by_vertex  # (N, 3, K)
+        out = np.empty((S, 5, basis.shape[2]), np.float32)
+        for u in np.unique(size[ids]):
+            at = np.flatnonzero(size[ids] == u)
+            E = np.take(basis, ring[ids[at], :u], axis=0).reshape(len(at), 3 * u, -1)
+            out[at] = np.matmul(q[at, :, :u].reshape(len(at), 5, 3 * u), E)
+        return out if len(modes) == out.shape[2] and (modes == np.arange(len(modes))).all() \
+            else out[:, :, modes]
 
     def _project(self, x: np.ndarray) -> np.ndarray:
         if self.model.expression_kind == "blendshape":

@@ -145,9 +145,9 @@ class DeviceModel:
         self.incidence = mi.UInt32(np.where(self.incidence_np < 0, NO_FACE,
                                             self.incidence_np).astype(np.uint32).ravel())
         self.triangles = mi.UInt32(self.triangles_np.astype(np.uint32).ravel())
-        corners = vertex_face_corners(self.triangles_np, self.incidence_np)
-        self.corners = mi.UInt32(np.where(corners < 0, NO_FACE, corners).astype(np.uint32)
-                                 .ravel())
+        self.corners_np = vertex_face_corners(self.triangles_np, self.incidence_np)
+        self.corners = mi.UInt32(np.where(self.corners_np < 0, NO_FACE, self.corners_np)
+                                 .astype(np.uint32).ravel())
         if requires_grad:
             dr.enable_grad(self.shape_basis, self.shape_mean, self.albedo_basis,
                            self.albedo_mean)

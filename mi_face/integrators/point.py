@@ -227,28 +227,17 @@ def shade_points(V: mi.Float, R_alb: mi.Float, x: mi.Float, vid: mi.UInt32,
 
 def vertex_geometry(V: mi.Float, vid: mi.UInt32, b: mi.UInt32, incidence: mi.UInt32,
                     corners: mi.UInt32, triangles: mi.UInt32, B: int, S: int, D: int,
-                    row_v: int, directions: tuple | None = None):
+                    row_v: int):
     """(v, m) per lane (B * S of them, lane l of image b[l] at vertex vid[l]): the position
     and the area-weighted one-ring normal, unnormalised (the sum of the incident faces'
-    cross products), from the flat positions V (B rows of row_v values, 0 shares one row).
-
-    `directions` (E, mode, t) moves image b's vertices along one row of E (K rows of one
-    image's flat positions): V_b = V_b + t[b] E[mode[b]]. With t = 0 and unit tangents on t,
-    a forward-mode pass gives the derivative of (v, m) along each basis row (the
-    Gauss-Newton Jacobian) without a tangent array of B x row_v values."""
+    cross products), from the flat positions V (B rows of row_v values, 0 shares one row)."""
     # Positions come straight out of V: the lane's vertex, and the corners of its incident
     # faces (padded incidence and corner tables, NO_FACE marks unused slots). V is a leaf or a
     # custom-op output (not a Dr.Jit GEMM), so its many gather edges accumulate into one
     # adjoint; an intermediate (lanes x slots) buffer cost a 17 MB memset and scatter per step.
     def position(vertex: mi.UInt32, img: mi.UInt32, active=True) -> mi.Vector3f:
         i = img * row_v + 3 * vertex
-        p = mi.Vector3f(*(dr.gather(mi.Float, V, i + k, active) for k in range(3)))
-        if directions is not None:
-            E, mode, t = directions
-            j = dr.gather(mi.UInt32, mode, img) * (row_v or dr.width(V)) + 3 * vertex
-            p += dr.gather(mi.Float, t, img) * mi.Vector3f(
-                *(dr.gather(mi.Float, E, j + k, active) for k in range(3)))
-        return p
+        return mi.Vector3f(*(dr.gather(mi.Float, V, i + k, active) for k in range(3)))
 
     def face_normal(face: mi.UInt32, img: mi.UInt32, active=True) -> mi.Vector3f:
         c0, c1, c2 = (position(dr.gather(mi.UInt32, triangles, face * 3 + k, active), img)

@@ -42,18 +42,20 @@ from ..backend import device_array, dr, mi
 from ..lighting import GAMMA_PER_RADIANCE, sh_basis
 
 
-def camera_visible(scene: mi.Scene, points_view: np.ndarray) -> np.ndarray:
-    """(M,) True where the ray from the camera centre (the view frame's origin) reaches the
-    point (M, 3) on the scene's surface: a hit nearer than 0.1 % of its distance is another
-    surface in front of it. Points behind the camera are not visible."""
-    P = np.asarray(points_view, dtype=np.float32)
+def camera_visible(scene: mi.Scene, points: np.ndarray,
+                   centre: np.ndarray | None = None) -> np.ndarray:
+    """(M,) True where the ray from the camera centre (default the origin: the view frame's)
+    reaches the point (M, 3) on the scene's surface: a hit nearer than 0.1 % of its distance
+    is another surface in front of it. Points behind the camera are the caller's to drop."""
+    c = np.zeros(3, np.float32) if centre is None else np.asarray(centre, np.float32)
+    P = np.asarray(points, dtype=np.float32) - c
     dist = np.linalg.norm(P, axis=1)
     d = P / np.maximum(dist, 1e-12)[:, None]
-    ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(*(device_array(mi.Float, d[:, k])
-                                                  for k in range(3))))
+    ray = mi.Ray3f(mi.Point3f(*(float(a) for a in c)),
+                   mi.Vector3f(*(device_array(mi.Float, d[:, k]) for k in range(3))))
     pi = scene.ray_intersect_preliminary(ray, coherent=False)
     t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
-    return (t > dist * (1 - 1e-3)) & (P[:, 2] < 0)
+    return t > dist * (1 - 1e-3)
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,7 @@ class OcclusionCaster:
         scene = mi.load_dict({"type": "scene",
                               "face": path.mesh(zeros, triangles, zeros + 0.5, name="occluder")})
         self._scene, self._params = scene, mi.traverse(scene)
+        self._positions = None  # what the BVH holds
         self._triangles = mi.UInt32(np.ascontiguousarray(triangles, np.uint32).ravel())
         # Stratified samples of the unit square, jittered once: the same pattern every call.
         rng = np.random.default_rng(seed)
@@ -108,43 +111,58 @@ class OcclusionCaster:
         self._square = np.stack([(i + jitter[0]) / side, (j + jitter[1]) / side], -1) \
             .reshape(-1, 2).astype(np.float32)
 
-    def _set_positions(self, P_view: np.ndarray) -> None:
-        self._params["face.vertex_positions"] = mi.Float(
-            np.ascontiguousarray(P_view, dtype=np.float32).ravel())
+    def _set_positions(self, P: np.ndarray) -> None:
+        """The occluder's vertices; Mitsuba rebuilds its BVH (35-45 ms on 26k triangles) only
+        when they changed."""
+        P = np.ascontiguousarray(P, dtype=np.float32)
+        if self._positions is not None and np.array_equal(P, self._positions):
+            return
+        self._params["face.vertex_positions"] = mi.Float(P.ravel())
         self._params.update()
+        self._positions = P
 
-    def occlusion(self, positions_cv: np.ndarray, normals_cv: np.ndarray,
+    def occlusion(self, positions: np.ndarray, normals: np.ndarray,
                   shadows: bool = True, vertex_ids: np.ndarray | None = None,
-                  albedo: np.ndarray | None = None) -> Occlusion:
-        """Occlusion of the mesh at these OpenCV camera-frame positions (N, 3) with unit
-        normals (N, 3); `shadows=False` leaves the correction at zero (visibility only);
-        per-vertex `albedo` (N, 3) adds one bounce of interreflection.
-        `vertex_ids` casts rays from those vertices only (the others keep visible and
-        uncorrected): what a solver's sampled lanes read."""
-        flip = np.array([1, -1, -1], np.float32)  # OpenCV -> view frame
-        P = np.asarray(positions_cv, np.float32) * flip
-        n = np.asarray(normals_cv, np.float32) * flip
+                  albedo: np.ndarray | None = None,
+                  to_camera: tuple[np.ndarray, np.ndarray] | None = None) -> Occlusion:
+        """Occlusion of the mesh at these positions (N, 3) with unit normals (N, 3), given in
+        the OpenCV camera frame or, with `to_camera` = (R, t), in a frame that p = R v + t maps
+        into it (e.g. the model's, so that a change of pose alone keeps the BVH);
+        `shadows=False` leaves the correction at zero (visibility only); per-vertex `albedo`
+        (N, 3) adds one bounce of interreflection. `vertex_ids` casts rays from those
+        vertices only (the others keep visible and uncorrected): what a solver's sampled
+        lanes read.
+
+        The rays are cast in the mesh's own frame; the SH basis is evaluated at their
+        directions in the view frame, where the code's light lives."""
+        R, t = (np.eye(3), np.zeros(3)) if to_camera is None else to_camera
+        to_view = (np.diag([1.0, -1.0, -1.0]) @ R).astype(np.float32)  # OpenCV -> view frame
+        P = np.asarray(positions, np.float32)
+        n = np.asarray(normals, np.float32)
         self._set_positions(P)
         ids = np.arange(len(P)) if vertex_ids is None else np.unique(vertex_ids)
         visible = np.ones(len(P), bool)
-        visible[ids] = camera_visible(self._scene, P[ids])
+        centre = -R.T @ t  # the camera's centre in the mesh's frame
+        in_front = (P[ids] @ R.T + t)[:, 2] > 0
+        visible[ids] = camera_visible(self._scene, P[ids], centre) & in_front
         correction = np.zeros((len(P), 3, 9), np.float32)
         if shadows:
             offset = 1e-4 * float(np.ptp(P, axis=0).max())
             if albedo is None:
-                correction[ids] = self._correction(P[ids], n[ids], offset)
+                correction[ids] = self._correction(P[ids], n[ids], offset, to_view)
             else:  # the bounce reads every vertex's own shadows at its hit points
-                correction[:] = self._correction(P, n, offset)
-                correction[ids] += self._correction(P[ids], n[ids], offset, n, albedo,
-                                                    correction[:, 0])
+                correction[:] = self._correction(P, n, offset, to_view)
+                correction[ids] += self._correction(P[ids], n[ids], offset, to_view, n,
+                                                    albedo, correction[:, 0])
         return Occlusion(visible[None], correction[None])
 
-    def _correction(self, P: np.ndarray, n: np.ndarray, offset: float,
+    def _correction(self, P: np.ndarray, n: np.ndarray, offset: float, to_view: np.ndarray,
                     normals: np.ndarray | None = None, albedo: np.ndarray | None = None,
                     shadows: np.ndarray | None = None) -> np.ndarray:
-        """(M, 3, 9) at the M points P with normals n: the shadows, or with `albedo`
-        (N, 3) only the bounce, whose hit points shade with the mesh's vertex `normals`
-        (N, 3) and `shadows` (N, 9)."""
+        """(M, 3, 9) at the M points P with normals n (the mesh's frame, `to_view` (3, 3)
+        rotates it into the view frame): the shadows, or with `albedo` (N, 3) only the
+        bounce, whose hit points shade with the mesh's vertex `normals` (N, 3) and `shadows`
+        (N, 9)."""
         N, K = len(P), self.rays
         lane = dr.arange(mi.UInt32, N * K)
         v, k = lane // K, lane % K
@@ -166,17 +184,19 @@ class OcclusionCaster:
         # T~ - Y(n) = -(pi / A_l) mean_k (1 - V_k) Y(w_k) + (the estimate of (pi / A_l)
         # mean_k Y(w_k) minus its exact value Y(n)): the second part is quadrature noise of
         # the open sky, dropped, so that an unoccluded vertex has exactly zero shadowing.
-        Y = sh_basis(w.x, w.y, w.z)
+        wv = _rotate(to_view, w)
+        Y = sh_basis(wv.x, wv.y, wv.z)
         sums = [dr.block_sum(blocked * Yb, K) for Yb in Y]
         dr.eval(*sums)
         if albedo is not None:
-            return self._bounce(hit, w, K, normals, albedo, shadows).astype(np.float32)
+            return self._bounce(hit, w, K, to_view, normals, albedo,
+                                shadows).astype(np.float32)
         lost = np.stack([np.array(b) for b in sums], -1) / K
         shadow = -lost / GAMMA_PER_RADIANCE  # (M, 9)
         return np.repeat(shadow[:, None, :], 3, axis=1).astype(np.float32)
 
-    def _bounce(self, hit, w: mi.Vector3f, K: int, normals: np.ndarray, albedo: np.ndarray,
-                shadows: np.ndarray) -> np.ndarray:
+    def _bounce(self, hit, w: mi.Vector3f, K: int, to_view: np.ndarray, normals: np.ndarray,
+                albedo: np.ndarray, shadows: np.ndarray) -> np.ndarray:
         """(M, 3, 9) mean_k [front-facing hit] rho_c(h_k) (Y_b(n(h_k)) + shadows_b(h_k)): the
         light of one bounce off the face (the hit point shadowed), per unit of gamma."""
         valid = hit.is_valid()
@@ -194,9 +214,17 @@ class OcclusionCaster:
         nh = dr.normalize(mi.Vector3f(*interpolate(normals)))
         front = valid & (dr.dot(nh, w) < 0)  # the hit's front side faces the vertex
         rho = interpolate(albedo)
-        Yh = [Yb + Sb for Yb, Sb in zip(sh_basis(nh.x, nh.y, nh.z), interpolate(shadows),
+        nv = _rotate(to_view, nh)
+        Yh = [Yb + Sb for Yb, Sb in zip(sh_basis(nv.x, nv.y, nv.z), interpolate(shadows),
                                          strict=True)]
         sums = [[dr.block_sum(dr.select(front, rho[c] * Yb, 0.0), K) for Yb in Yh]
                 for c in range(3)]
         dr.eval(*[x for row in sums for x in row])  # one kernel for the 27 sums
         return np.stack([np.stack([np.array(x) for x in row], -1) for row in sums], 1) / K
+
+
+def _rotate(M: np.ndarray, w: mi.Vector3f) -> mi.Vector3f:
+    """M w for a (3, 3) matrix whose entries enter the kernel as opaque values: a new pose
+    compiles no new kernel."""
+    m = [[dr.opaque(mi.Float, float(M[i, j])) for j in range(3)] for i in range(3)]
+    return mi.Vector3f(*(m[i][0] * w.x + m[i][1] * w.y + m[i][2] * w.z for i in range(3)))

@@ -269,33 +269,28 @@ def test_repeated_backward_passes_on_all_threads_agree_with_one_thread():
     assert "BAD 0" in r.stdout, r.stdout
 
 
-def test_directions_move_each_image_along_its_basis_row(small):
-    """vertex_geometry(directions=(E, mode, t)) gives the positions and one-ring normals of
-    V + t_b E[mode_b], sparse and dense lanes, V shared or one row per image."""
+def test_vertex_geometry_gives_positions_and_one_ring_normals(small):
+    """vertex_geometry's positions and (normalised) one-ring normals against numpy's, sparse
+    and dense lanes, V shared by the images or one row per image."""
     from mi_face.integrators.point import vertex_geometry
 
     dm = DeviceModel(small)
     lay = small.layout()
-    c = lay.split(random_codes(small, 1, seed=4)[0])
-    V0 = small.shape(c.alpha, c.delta)
-    E = np.asarray(dm.shape_basis.numpy()).reshape(-1, 3 * small.n_vertices)
-    mode, t = np.array([0, 3, 5]), np.array([0.5, -1.0, 2.0])
+    X = random_codes(small, 3, seed=4)
+    Vs = [small.shape(lay.split(x).alpha, lay.split(x).delta) for x in X]
     cases = [(ids, rows) for ids in (np.arange(0, small.n_vertices, 7),
                                     np.arange(small.n_vertices)) for rows in (1, 3)]
     for ids, rows in cases:
         S = len(ids)
         b = dr.arange(mi.UInt32, 3 * S) // S
-        v, m = vertex_geometry(mi.Float(np.tile(V0.ravel(), rows)),
-                               mi.UInt32(np.tile(ids, 3).astype(np.uint32)), b, dm.incidence,
-                               dm.corners, dm.triangles, 3, S, dm.max_valence,
-                               0 if rows == 1 else V0.size,
-                               (dm.shape_basis.array, mi.UInt32(mode.astype(np.uint32)),
-                                mi.Float(t)))
+        V = np.concatenate([Vs[k].ravel() for k in range(rows)])
+        v, m = vertex_geometry(mi.Float(V), mi.UInt32(np.tile(ids, 3).astype(np.uint32)), b,
+                               dm.incidence, dm.corners, dm.triangles, 3, S,
+                               dm.max_valence, 0 if rows == 1 else Vs[0].size)
         for k in range(3):
-            Vb = (V0.ravel() + t[k] * E[mode[k]]).reshape(-1, 3)
-            n_ref = small.vertex_normals(Vb)[ids]
+            Vb = Vs[k if rows == 3 else 0]
             got_v = np.array(v).T.reshape(3, S, 3)[k]
             got_n = np.array(m).T.reshape(3, S, 3)[k]
             got_n /= np.linalg.norm(got_n, axis=1, keepdims=True)
             assert np.allclose(got_v, Vb[ids], atol=2e-4)
-            assert np.allclose(got_n, n_ref, atol=2e-4)
+            assert np.allclose(got_n, small.vertex_normals(Vb)[ids], atol=2e-4)

@@ -103,3 +103,31 @@ def test_transfer_shading_matches_path_tracing(shape, bounce):
     assert rel < 0.03, rel
     if shape is bowl:  # the shadows matter there, and the transfer accounts for them
         assert rel_without > 3 * rel
+
+
+def test_a_posed_mesh_gives_the_occlusion_of_its_camera_frame_copy(monkeypatch):
+    """Positions in a mesh frame with to_camera = (R, t) give what the camera-frame mesh
+    gives (camera visibility exactly away from the silhouette, the transfer within the
+    quadrature noise of 256 rays), and a change of pose alone keeps the BVH."""
+    from mi_face.geometry import euler_to_matrix
+
+    V, F, n = bowl()
+    R = euler_to_matrix(np.array([0.3, -0.5, 0.2]))
+    t = np.array([20.0, -10.0, 40.0])
+    Vm, nm = (V - t) @ R, n @ R  # the mesh frame: V = R Vm + t
+    c = OcclusionCaster(F, len(V), rays=256)
+    want = c.occlusion(V, n)
+    builds = []
+    update = type(c._params).update
+    monkeypatch.setattr(type(c._params), "update", lambda self: (builds.append(1),
+                                                                 update(self))[1])
+    got = c.occlusion(Vm, nm, to_camera=(R, t))
+    facing = -np.einsum("ij,ij->i", n, V / np.linalg.norm(V, axis=1)[:, None])
+    clear = np.abs(facing) > 0.05
+    assert np.array_equal(got.camera_visible[0][clear], want.camera_visible[0][clear])
+    i = np.argmax(V[:, 2])  # the bottom of the bowl: its transfer is the analytic one
+    assert np.abs(got.correction[0, i] - want.correction[0, i]).max() < 0.03
+    assert np.abs(got.correction - want.correction).mean() < 0.01
+    R2 = euler_to_matrix(np.array([0.25, -0.45, 0.2]))
+    c.occlusion(Vm, nm, to_camera=(R2, t))
+    assert len(builds) == 1  # the first posed call rebuilt (new positions), the second not
