@@ -51,7 +51,8 @@ def camera_visible(scene: mi.Scene, points: np.ndarray,
     P = np.asarray(points, dtype=np.float32) - c
     dist = np.linalg.norm(P, axis=1)
     d = P / np.maximum(dist, 1e-12)[:, None]
-    ray = mi.Ray3f(mi.Point3f(*(float(a) for a in c)),
+    # The centre enters the kernel as opaque values: literals would compile it anew per pose.
+    ray = mi.Ray3f(mi.Point3f(*(dr.opaque(mi.Float, float(a)) for a in c)),
                    mi.Vector3f(*(device_array(mi.Float, d[:, k]) for k in range(3))))
     pi = scene.ray_intersect_preliminary(ray, coherent=False)
     t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
