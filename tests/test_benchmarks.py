@@ -30,6 +30,7 @@ def test_help(script):
     ("mofa_photometric.py", ["--data", "{missing}"]),
     ("mofa_opt.py", ["--checkpoint", "{missing}"]),
     ("landmark_precision.py", ["--val", "{missing}"]),
+    ("fml_identity_signal.py", ["--run", "{missing}"]),
 ])
 def test_missing_input_is_one_line(tmp_path, script, args):
     missing = tmp_path / "missing"
