@@ -107,7 +107,7 @@ class RasterIntegrator:
         self._params["face.vertex_positions"] = mi.Float(P.ravel())
         self._params.update()
         Q = P if points_cv is None else np.asarray(points_cv, dtype=np.float32) * flip
-        return camera_visible(self._scene, Q) & (Q[:, 2] < 0)  # and in front of the camera
+        return camera_visible(self._scene, Q)
 
     def render(self, x: mi.TensorXf, camera: Camera, occlusion=None,
                vertices: mi.Float | None = None,

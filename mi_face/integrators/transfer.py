@@ -42,12 +42,14 @@ from ..backend import device_array, dr, mi
 from ..lighting import GAMMA_PER_RADIANCE, sh_basis
 
 
-def camera_visible(scene: mi.Scene, points: np.ndarray,
-                   centre: np.ndarray | None = None) -> np.ndarray:
-    """(M,) True where the ray from the camera centre (default the origin: the view frame's)
-    reaches the point (M, 3) on the scene's surface: a hit nearer than 0.1 % of its distance
-    is another surface in front of it. Points behind the camera are the caller's to drop."""
+def camera_visible(scene: mi.Scene, points: np.ndarray, centre: np.ndarray | None = None,
+                   forward: np.ndarray | None = None) -> np.ndarray:
+    """(M,) True where the point (M, 3) lies in front of the camera and the ray from the
+    camera centre reaches it on the scene's surface: a hit nearer than 0.1 % of its distance
+    is another surface in front of it. `centre` and `forward` (the viewing direction) are the
+    camera's in the points' frame; by default the view frame's (origin, -z)."""
     c = np.zeros(3, np.float32) if centre is None else np.asarray(centre, np.float32)
+    f = np.array([0.0, 0.0, -1.0]) if forward is None else np.asarray(forward, np.float64)
     P = np.asarray(points, dtype=np.float32) - c
     dist = np.linalg.norm(P, axis=1)
     d = P / np.maximum(dist, 1e-12)[:, None]
@@ -56,7 +58,7 @@ def camera_visible(scene: mi.Scene, points: np.ndarray,
                    mi.Vector3f(*(device_array(mi.Float, d[:, k]) for k in range(3))))
     pi = scene.ray_intersect_preliminary(ray, coherent=False)
     t = np.where(np.array(pi.is_valid()), np.array(pi.t), np.inf)
-    return t > dist * (1 - 1e-3)
+    return (t > dist * (1 - 1e-3)) & (P @ f > 0)
 
 
 @dataclass(frozen=True)
@@ -143,9 +145,8 @@ class OcclusionCaster:
         self._set_positions(P)
         ids = np.arange(len(P)) if vertex_ids is None else np.unique(vertex_ids)
         visible = np.ones(len(P), bool)
-        centre = -R.T @ t  # the camera's centre in the mesh's frame
-        in_front = (P[ids] @ R.T + t)[:, 2] > 0
-        visible[ids] = camera_visible(self._scene, P[ids], centre) & in_front
+        # the camera's centre and viewing direction (OpenCV +z) in the mesh's frame
+        visible[ids] = camera_visible(self._scene, P[ids], -R.T @ t, R.T @ [0.0, 0.0, 1.0])
         correction = np.zeros((len(P), 3, 9), np.float32)
         if shadows:
             offset = 1e-4 * float(np.ptp(P, axis=0).max())
