@@ -108,7 +108,13 @@ def main() -> int:
 
     net, model, camera, cfg = load_encoder(args.run / "checkpoint.pt")
     truth, val = load_model("ict"), Corpus(args.val)
-    M = val.manifest["frames"]
+    M = val.manifest.get("frames", 1)
+    if M < 2 or args.people * M > len(val):
+        from mi_face.errors import ConfigError
+
+        raise ConfigError(f"{args.val}: {len(val)} images of {M} frames per person; "
+                          f"--people {args.people} needs a multi-frame corpus of "
+                          f"{args.people * M} or more")
     graph = deformation_graph(model, cfg.graph_nodes)
     weights = FMLWeights(**cfg.fml_weights)
     rows = []
