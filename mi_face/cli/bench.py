@@ -29,6 +29,9 @@ def register(sub) -> None:
                     "_robust-on|off")
     bf.add_argument("--albedo-detail", type=int, metavar="K", help="Opt's skin-colour detail "
                     "harmonics (as for mi-face fit); the JSON's name gains _albedo-detail-K")
+    bf.add_argument("--gradient-sigma", type=float, metavar="PX", help="the image gradient's "
+                    "scale in Opt's Jacobian (as for mi-face fit); the JSON's name gains "
+                    "_grad-sigma-PX")
     bf.add_argument("--stages", help="comma-separated stages (as for mi-face fit); the JSON's "
                     "name gains _stages-A+B")
     bf.add_argument("--path-seconds", type=float, help="the path stage's time budget per "
@@ -71,6 +74,8 @@ def cmd_bench_fit(args) -> int:
         parts["robust"] = args.robust == "on"
     if args.albedo_detail is not None:
         parts["albedo_detail"] = args.albedo_detail
+    if args.gradient_sigma is not None:
+        parts["gradient_sigma_px"] = args.gradient_sigma
     if args.stages:
         parts["stages"] = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     if args.path_seconds is not None:
@@ -97,6 +102,8 @@ def cmd_bench_fit(args) -> int:
             (f"_vis-{args.visibility}" if args.visibility else "") + \
             (f"_robust-{args.robust}" if args.robust else "") + \
             (f"_albedo-detail-{args.albedo_detail}" if args.albedo_detail is not None else "") + \
+            (f"_grad-sigma-{args.gradient_sigma:g}" if args.gradient_sigma is not None
+             else "") + \
             (f"_stages-{'+'.join(settings.stages)}" if args.stages else "") + \
             (f"_path-{args.path_seconds:g}s" if args.path_seconds is not None else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \

@@ -45,6 +45,9 @@ def register(sub) -> None:
                    "photometric residuals, so that what the model cannot explain (eyes, hair, "
                    "highlights, the background at the silhouette) does not pull the shape "
                    "(default on)")
+    f.add_argument("--gradient-sigma", type=float, metavar="PX", help="the scale of the image "
+                   "gradient in Opt's Jacobian: a Gaussian of PX pixels keeps the pixel noise "
+                   "out of the shape's steps (default 1; 0 = the exact Jacobian)")
     f.add_argument("--albedo-detail", type=int, metavar="K", help="smooth skin-colour detail "
                    "Opt may add to the albedo (K manifold harmonics as melanin and blood "
                    "changes), so that blotches and redness do not pull the shape; default 24, "
@@ -106,6 +109,8 @@ def cmd_fit(args) -> int:
                            **({"robust": args.robust == "on"} if args.robust else {}),
                            **({"albedo_detail": args.albedo_detail}
                               if args.albedo_detail is not None else {}),
+                           **({"gradient_sigma_px": args.gradient_sigma}
+                              if args.gradient_sigma is not None else {}),
                            opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first

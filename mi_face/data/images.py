@@ -92,6 +92,24 @@ def area_resize(img: np.ndarray, width: int, height: int) -> np.ndarray:
         (width, height), Image.Resampling.BOX), dtype=np.float32) for c in range(3)], -1)
 
 
+def gaussian_blur(img: np.ndarray, sigma_px: float) -> np.ndarray:
+    """(H, W, C) image convolved with a Gaussian of `sigma_px` pixels (separable, taps out to
+    3 sigma, edges extended); float32. Written out in numpy: scipy.ndimage's import alone
+    costs a cold fit more than half a second."""
+    img = np.asarray(img, dtype=np.float32)
+    if sigma_px <= 0:
+        return img
+    r = max(int(np.ceil(3 * sigma_px)), 1)
+    taps = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_px) ** 2)
+    taps = (taps / taps.sum()).astype(np.float32)
+    for axis in (0, 1):
+        p = np.moveaxis(np.pad(img, [(r, r) if a == axis else (0, 0) for a in range(img.ndim)],
+                               mode="edge"), axis, 0)
+        n = img.shape[axis]
+        img = np.moveaxis(sum(w * p[k:k + n] for k, w in enumerate(taps)), 0, axis)
+    return np.ascontiguousarray(img)
+
+
 FULL_FRAME_DIAGONAL_MM = float(np.hypot(36.0, 24.0))  # what "35 mm equivalent" refers to
 
 

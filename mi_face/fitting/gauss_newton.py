@@ -8,7 +8,16 @@ majoriser of the l2,1 norm that touches it with the same gradient at x_old (||r|
 prior; with 1 / C_i it would count twice. Per landmark sqrt(w_land c_j) (u_kj - s_j) / W, and
 the prior rows sqrt(w_reg) alpha, sqrt(w_reg w_beta) beta, sqrt(w_reg w_delta) delta.
 
-The Jacobian is exact. Lighting and albedo columns are closed-form (the colour is linear in
+The Jacobian is exact but for one deliberate change: where the geometric columns read the
+image's gradient dI/du (a vertex moving across the image sees another colour), it is taken
+from the image smoothed by a Gaussian of `gradient_sigma` px (default 1 px, `FitSettings`),
+a scale-space derivative as image alignment uses it. The bilinear interpolant's own gradient
+is a difference of two pixels: on a path-traced or photographed image its noise is as large
+as the shading's gradient, and as it enters J^T J squared it stiffens the shape directions and
+stalls Opt (measured in docs/fitting.md). The residuals and the step test keep the image as
+it is, so a step is still taken only if the true energy decreases.
+
+Lighting and albedo columns are closed-form (the colour is linear in
 both); the geometric columns (identity, expression, pose) come from forward-mode AD of the
 point integrator's per-vertex part, split at each lane's position v and unnormalised normal m:
 the shading's derivatives with respect to (v, m) and the pose entries from one pass over a
@@ -29,6 +38,7 @@ import numpy as np
 
 from ..backend import device_array, dr, mi
 from ..camera import Camera, pose_to_camera
+from ..data.images import gaussian_blur
 from ..energy import Energy, Lanes, LaneSampler
 from ..geometry import MODEL_TO_OPENCV, one_ring_slots
 from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, vertex_geometry
@@ -47,8 +57,9 @@ class GaussNewton:
 
     def __init__(self, model, camera: Camera, weights: LossWeights = OPT_WEIGHTS,
                  samples: int | None = 2000, seed: int = 0, visibility: str = "off",
-                 robust: bool = False):
+                 robust: bool = False, gradient_sigma: float = 0.0):
         self.robust = robust  # Cauchy lane weights on the photometric term (fitting/robust.py)
+        self.gradient_sigma = gradient_sigma  # px, the image gradient's scale in J (above)
         self.model, self.camera, self.w = model, camera, weights
         self.integ = PointIntegrator(model)
         self.energy = Energy(model, camera, weights, device_model=self.integ.dm)
@@ -113,8 +124,9 @@ class GaussNewton:
     def linearise(self, x: np.ndarray, target: mi.TensorXf, lanes: Lanes, free: np.ndarray,
                   prior_parts=("alpha", "delta", "beta"),
                   irls_scale: np.ndarray | None = None, occlusion: Occlusion | None = None,
-                  lane_weights: np.ndarray | None = None):
-        """(F (M,), J (M, P)) at x: residuals and their exact Jacobian over the free entries.
+                  lane_weights: np.ndarray | None = None, gradient_target=None):
+        """(F (M,), J (M, P)) at x: residuals and their Jacobian over the free entries, exact
+        but for the image gradient, read from `gradient_target` (default `target`: exact).
 
         Lighting and albedo enter the colour linearly, so their columns are closed-form
         (-r_c Y_b(n) and -s_c E_r[k]); the geometric columns (shape, expression, pose) by
@@ -171,7 +183,8 @@ class GaussNewton:
         geo = [k for k in free if s["alpha"].start <= k < s["delta"].stop
                or s["rotation"].start <= k < s["translation"].stop]
         if geo:
-            self._geometric_columns(x, target, ids, geo, scale, lm, J, col, S, occlusion)
+            self._geometric_columns(x, target if gradient_target is None else gradient_target,
+                                    ids, geo, scale, lm, J, col, S, occlusion)
         if lm is not None:
             uv_t, conf, lm_lanes = lm
             wl = np.sqrt(self.w.land * conf[0]) / self.camera.width
@@ -337,6 +350,8 @@ class GaussNewton:
         n_sh, n_ow = len(sh), len(ow)
         free = np.concatenate([sh, ow])  # per image, in the order of its Jacobian columns
         targets = [image_tensor(o.image) for o in obs]
+        gradient_targets = targets if self.gradient_sigma <= 0 else \
+            [image_tensor(gaussian_blur(o.image, self.gradient_sigma)) for o in obs]
         X = np.stack([self._project(x) for x in X])
         out = OptResult(x=X)
 
@@ -360,7 +375,8 @@ class GaussNewton:
             for b in range(B):
                 prior = [p for p in ("alpha", "delta", "beta") if p in own or b == 0]
                 F, J = self.linearise(X[b], targets[b], lanes[b], free, prior,
-                                      occlusion=occ[b], lane_weights=pw[b])
+                                      occlusion=occ[b], lane_weights=pw[b],
+                                      gradient_target=gradient_targets[b])
                 rows_F.append(F)
                 blocks.append(J)
             # Global unknowns: shared entries once, then each image's own entries.

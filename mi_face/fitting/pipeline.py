@@ -63,6 +63,9 @@ class FitSettings:
     # area as melanin and blood changes (model.albedo.detail_basis); 0 = the albedo modes only.
     # 24: the best balance measured between faces with skin detail and without (docs/fitting.md)
     albedo_detail: int = 24
+    # The scale (px) of the image gradient in Opt's Jacobian (fitting/gauss_newton.py): a
+    # Gaussian of 1 px keeps the pixel noise out of J^T J; 0 = the bilinear interpolant's own.
+    gradient_sigma_px: float = 1.0
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -82,6 +85,9 @@ class FitSettings:
                               f"{self.visibility!r}")
         if not 0 <= self.albedo_detail <= 200:
             raise ConfigError(f"the albedo detail modes must be 0..200, got {self.albedo_detail}")
+        if not (np.isfinite(self.gradient_sigma_px) and 0 <= self.gradient_sigma_px <= 10):
+            raise ConfigError(f"the image gradient's scale must be 0..10 px, got "
+                              f"{self.gradient_sigma_px}")
         if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
                               f"{self.sigma_px}")
@@ -158,16 +164,16 @@ class Fitter:
         return self._opt_models[albedo_detail]
 
     def solver(self, weights: LossWeights, samples: int | None, visibility: str = "off",
-               robust: bool = False, albedo_detail: int = 0):
+               robust: bool = False, albedo_detail: int = 0, gradient_sigma: float = 0.0):
         """The Gauss-Newton solver for these settings, reseeded: the same samples for the
         same input, every call."""
         from .gauss_newton import GaussNewton
 
-        key = (weights, samples, visibility, robust, albedo_detail)
+        key = (weights, samples, visibility, robust, albedo_detail, gradient_sigma)
         if key not in self._solvers:
             self._solvers[key] = GaussNewton(self.opt_model(albedo_detail), self.camera,
                                              weights, samples, visibility=visibility,
-                                             robust=robust)
+                                             robust=robust, gradient_sigma=gradient_sigma)
         gn = self._solvers[key]
         gn.sampler.reseed(0)
         return gn
@@ -235,7 +241,8 @@ class Fitter:
             t0 = time.perf_counter()
             if settings.optimizer == "gn":
                 gn = self.solver(settings.weights, settings.samples, settings.visibility,
-                                 settings.robust, settings.albedo_detail)
+                                 settings.robust, settings.albedo_detail,
+                                 settings.gradient_sigma_px)
                 obs = obs_used if B > 1 else obs_used[0]
                 X_opt = _with_albedo_size(lay, gn.model.layout(), X)
                 r1 = gn.run(X_opt if B > 1 else X_opt[0], obs, settings.pose_iterations,

@@ -148,6 +148,50 @@ def test_jacobian_matches_finite_differences(small, case, visibility):
         assert np.linalg.norm(fd) == pytest.approx(np.linalg.norm(J[:, j]), rel=0.05)
 
 
+def test_the_smoothed_gradient_changes_only_the_image_gradient_in_the_geometric_columns(
+        small, case):
+    """With `gradient_target` the residuals are the image's and the light and albedo
+    columns unchanged; the geometric columns equal the exact ones of the smoothed image
+    (same IRLS scaling), and differ from the plain image's."""
+    from mi_face.data.images import gaussian_blur
+
+    gn = GaussNewton(small, CAM, samples=300, seed=1)
+    lay, s = small.layout(), small.layout().slices()
+    x = lay.join(case.code)
+    target = image_tensor(case.image)
+    smooth = image_tensor(gaussian_blur(case.image, 1.0))
+    lanes = gn.lanes(Observation(case.image))
+    free = np.arange(lay.size)
+    F, J = gn.linearise(x, target, lanes, free)
+    scale = gn.last_scale
+    F_s, J_s = gn.linearise(x, target, lanes, free, gradient_target=smooth)
+    _, J_exact_smooth = gn.linearise(x, smooth, lanes, free, irls_scale=scale)
+    assert np.array_equal(F, F_s)
+    linear = np.r_[s["beta"], s["gamma"]]
+    assert np.array_equal(J[:, linear], J_s[:, linear])
+    geo = np.r_[s["alpha"], s["rotation"], s["translation"]]
+    assert np.allclose(J_s[:, geo], J_exact_smooth[:, geo], rtol=1e-5, atol=1e-7)
+    assert not np.allclose(J_s[:, geo], J[:, geo], rtol=1e-2)
+
+
+def test_the_image_blur_is_a_normalised_gaussian():
+    from mi_face.data.images import gaussian_blur
+
+    img = np.zeros((21, 21, 3), np.float32)
+    img[10, 10] = 1.0
+    b = gaussian_blur(img, 1.5)
+    assert b.sum() == pytest.approx(3.0, rel=1e-5)  # the weights sum to one
+    assert np.allclose(b[..., 0], b[..., 0].T) and b[10, 10, 0] == b.max()
+    r = np.arange(21) - 10
+    var = (b[..., 0].sum(0) * r ** 2).sum()
+    assert var == pytest.approx(1.5 ** 2, rel=0.02)
+    flat = np.full((8, 9, 3), 0.25, np.float32)  # the edges are extended, not darkened
+    assert np.allclose(gaussian_blur(flat, 2.0), 0.25)
+    assert np.array_equal(gaussian_blur(img, 0), img)
+    with pytest.raises(ConfigError, match="gradient"):
+        FitSettings(gradient_sigma_px=-1)
+
+
 def test_opt_reduces_the_energy_and_keeps_the_geometry(small, case):
     settings = FitSettings(stages=("landmarks", "opt"), samples=800)
     r = fit(small, CAM, [Observation(case.image, case.landmarks, case.confidence.copy())],
