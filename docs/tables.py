@@ -355,6 +355,8 @@ TABLES = {
     "fit_ict_envbg_detail": lambda: fit_table("fit_ict_envbg_detail.json"),
     "opt_before_after": opt_before_after,
     "opt_effects": lambda: benchmark("opt_effects").table(load("opt_effects_ict.json")),
+    "opt_image_gap": lambda: benchmark("opt_image_gap").table(
+        load("opt_image_gap_builtin.json")),
     "opt_effects_weights": lambda: benchmark("opt_effects").table(
         load("opt_effects_ict_weights.json")),
     "opt_visibility": lambda: benchmark("opt_step").visibility_table(
