@@ -28,6 +28,9 @@ from . import path
 from .point import PointIntegrator
 from .transfer import camera_visible
 
+# Vertex moves below this keep the BVH (float32 rounding of a posed face is ~1e-4 mm).
+POSITION_TOLERANCE_MM = 1e-3
+
 
 @dataclass
 class RasterRender:
@@ -84,11 +87,23 @@ class RasterIntegrator:
         self._mesh = path.mesh(zeros, model.triangles, zeros + 0.5, name="raster")
         self._scene = mi.load_dict({"type": "scene", "face": self._mesh})
         self._params = mi.traverse(self._scene)
+        self._positions = None  # what the BVH holds (view frame)
+
+    def _set_positions(self, P: np.ndarray) -> None:
+        """The mesh's vertices (view frame); Mitsuba rebuilds the BVH (50-60 ms on ICT) only
+        when they moved by more than a micrometre: a fit's render and its texture's
+        visibility pose the same vertices, once in Dr.Jit and once in numpy."""
+        P = np.ascontiguousarray(P, dtype=np.float32)
+        if self._positions is not None and self._positions.shape == P.shape and \
+                np.abs(P - self._positions).max() <= POSITION_TOLERANCE_MM:
+            return
+        self._params["face.vertex_positions"] = mi.Float(P.ravel())
+        self._params.update()
+        self._positions = P
 
     def _hits(self, positions_view: np.ndarray, camera: Camera, rays_view: mi.Vector3f):
         """Primary-ray visibility at the given vertex positions: (hit mask, triangle ids)."""
-        self._params["face.vertex_positions"] = mi.Float(positions_view.ravel())
-        self._params.update()
+        self._set_positions(positions_view)
         ray = mi.Ray3f(mi.Point3f(0.0), dr.normalize(rays_view))
         pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
         hit = pi.is_valid()
@@ -104,8 +119,7 @@ class RasterIntegrator:
         of its distance counts as occlusion)."""
         flip = np.array([1, -1, -1], np.float32)
         P = np.asarray(positions_cv, dtype=np.float32) * flip
-        self._params["face.vertex_positions"] = mi.Float(P.ravel())
-        self._params.update()
+        self._set_positions(P)
         Q = P if points_cv is None else np.asarray(points_cv, dtype=np.float32) * flip
         return camera_visible(self._scene, Q)
 

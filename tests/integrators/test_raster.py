@@ -135,3 +135,22 @@ def test_a_fitted_face_renders_its_own_vertices_and_albedo(small, kind):
     assert np.abs(render_fitted(small, x, small.shape(c.alpha, c.delta), CAM, kind)
                   - got).max() > 0.05 * want.max()
     assert decoders(small) is decoders(small)  # built once per model
+
+
+def test_a_render_and_a_visibility_query_of_the_same_pose_share_one_bvh(small, monkeypatch):
+    """The render's BVH serves a vertex-visibility query of the same vertices posed in numpy
+    (float rounding apart); a moved mesh rebuilds it and answers as a fresh integrator does."""
+    raster = RasterIntegrator(small)
+    X = random_codes(small, 1, seed=5)
+    raster.render(code_tensor(small.layout(), X), CAM)
+    V, _, _ = path.face_geometry(small, small.layout().split(X[0]))
+    moved = V + np.array([0.0, 0.0, 300.0])  # pushed back: a new BVH, its own answer
+    expected = RasterIntegrator(small).vertex_visibility(moved)
+    updates = []
+    real = type(raster._params).update
+    monkeypatch.setattr(type(raster._params), "update",
+                        lambda self, *a, **k: updates.append(1) or real(self, *a, **k))
+    seen = raster.vertex_visibility(V)
+    assert updates == [] and 0.2 < seen.mean() < 0.9
+    assert np.array_equal(raster.vertex_visibility(moved), expected)
+    assert updates == [1]
