@@ -60,6 +60,7 @@ class GaussNewton:
                  robust: bool = False, gradient_sigma: float = 0.0):
         self.robust = robust  # Cauchy lane weights on the photometric term (fitting/robust.py)
         self.gradient_sigma = gradient_sigma  # px, the image gradient's scale in J (above)
+        self._gradient_images = {}  # id(image) -> (image, its gradient image), the last run's
         self.model, self.camera, self.w = model, camera, weights
         self.integ = PointIntegrator(model)
         self.energy = Energy(model, camera, weights, device_model=self.integ.dm)
@@ -96,6 +97,37 @@ class GaussNewton:
             shadows=self.visibility != "camera", vertex_ids=lanes.vertex_ids,
             albedo=np.array(r.albedo).T if self.visibility == "bounce" else None,
             to_camera=(R @ MODEL_TO_OPENCV.T, t))
+
+    def gradient_image(self, image: np.ndarray, x: np.ndarray) -> mi.TensorXf:
+        """What the geometric columns read dI/du from (the module docstring): `image`
+        smoothed by `gradient_sigma` px over the face's box at code x (the face area of the
+        mean shape projected under x's pose, grown by a quarter of its size), the rest of
+        the photo as it is: the lanes never leave the box, and a face a tenth of the photo's
+        size costs a hundredth of the blur. The last run's are kept: Opt's pose and full
+        stages smooth a photo once."""
+        if self.gradient_sigma <= 0:
+            return image_tensor(image)
+        kept = self._gradient_images.get(id(image))
+        if kept is not None and kept[0] is image:
+            return kept[1]
+        c = self.layout.split(x)
+        uv = self.camera.project_posed(self.model.mean_shape[self.sampler.candidates],
+                                       c.rotation, c.translation)
+        lo, hi = uv.min(0), uv.max(0)
+        H, W = image.shape[:2]
+        size = np.array([W, H])
+        x0, y0 = np.clip(np.floor(lo - 0.25 * (hi - lo)), 0, size).astype(int)
+        x1, y1 = np.clip(np.ceil(hi + 0.25 * (hi - lo)), 0, size).astype(int)
+        out = np.array(image, dtype=np.float32)
+        if x1 > x0 and y1 > y0:
+            r = int(np.ceil(3 * self.gradient_sigma))  # the kernel's reach: read beyond the box
+            a0, b0 = max(x0 - r, 0), max(y0 - r, 0)
+            smooth = gaussian_blur(out[b0:min(y1 + r, H), a0:min(x1 + r, W)],
+                                   self.gradient_sigma)
+            out[y0:y1, x0:x1] = smooth[y0 - b0:y1 - b0, x0 - a0:x1 - a0]
+        tensor = image_tensor(out)
+        self._gradient_images[id(image)] = (image, tensor)
+        return tensor
 
     # -- pieces ----------------------------------------------------------------------------
     def lanes(self, obs: Observation) -> Lanes:
@@ -351,7 +383,9 @@ class GaussNewton:
         free = np.concatenate([sh, ow])  # per image, in the order of its Jacobian columns
         targets = [image_tensor(o.image) for o in obs]
         gradient_targets = targets if self.gradient_sigma <= 0 else \
-            [image_tensor(gaussian_blur(o.image, self.gradient_sigma)) for o in obs]
+            [self.gradient_image(o.image, x) for o, x in zip(obs, X, strict=True)]
+        self._gradient_images = {id(o.image): self._gradient_images[id(o.image)] for o in obs
+                                 if id(o.image) in self._gradient_images}
         X = np.stack([self._project(x) for x in X])
         out = OptResult(x=X)
 

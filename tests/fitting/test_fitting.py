@@ -174,6 +174,24 @@ def test_the_smoothed_gradient_changes_only_the_image_gradient_in_the_geometric_
     assert not np.allclose(J_s[:, geo], J[:, geo], rtol=1e-2)
 
 
+def test_the_gradient_image_is_smoothed_over_the_face_and_made_once(small, case):
+    from mi_face.data.images import gaussian_blur
+
+    gn = GaussNewton(small, CAM, samples=300, gradient_sigma=1.0)
+    x = small.layout().join(case.code)
+    image = case.image.copy()
+    image[:4, :4] = 5.0  # a corner far from the face: left as it is
+    g = gn.gradient_image(image, x)
+    out = np.array(g)[0]
+    full = gaussian_blur(image, 1.0)
+    assert np.allclose(out[case.mask], full[case.mask], atol=1e-6)
+    assert np.array_equal(out[:2, :2], image[:2, :2])
+    assert gn.gradient_image(image, x) is g  # the pose and the full stage share it
+    assert gn.gradient_image(image.copy(), x) is not g
+    exact = GaussNewton(small, CAM, samples=300, gradient_sigma=0.0)
+    assert np.array_equal(np.array(exact.gradient_image(image, x))[0], image)
+
+
 def test_the_image_blur_is_a_normalised_gaussian():
     from mi_face.data.images import gaussian_blur
 
