@@ -103,8 +103,8 @@ class GaussNewton:
         smoothed by `gradient_sigma` px over the face's box at code x (the face area of the
         mean shape projected under x's pose, grown by a quarter of its size), the rest of
         the photo as it is: the lanes never leave the box, and a face a tenth of the photo's
-        size costs a hundredth of the blur. The last run's are kept: Opt's pose and full
-        stages smooth a photo once."""
+        size costs a hundredth of the blur. The last run's are kept per image object (Opt's
+        pose and full stages smooth a photo once; an array changed in place is not seen)."""
         if self.gradient_sigma <= 0:
             return image_tensor(image)
         kept = self._gradient_images.get(id(image))

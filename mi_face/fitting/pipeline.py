@@ -370,6 +370,7 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
                "visibility": settings.visibility, "robust": settings.robust,
                "albedo_detail": settings.albedo_detail,
+               "gradient_sigma_px": settings.gradient_sigma_px,
                **({"path": dataclasses.asdict(settings.path)} if "path" in settings.stages
                   else {}),
                "log": result.log, "files": files}
