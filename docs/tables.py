@@ -396,6 +396,7 @@ TABLES = {
     "fml": lambda: benchmark("fml").table(load("fml_ict.json")),
     "fml_s2000": lambda: benchmark("fml").table(load("fml_ict_s2000.json")),
     "fml_smooth": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5.json")),
+    "fml_smooth_s2000": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5_s2000.json")),
     "fml_identity_signal": lambda: benchmark("fml_identity_signal").table(
         load("fml_identity_signal.json")),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
