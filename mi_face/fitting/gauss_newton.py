@@ -60,7 +60,7 @@ class GaussNewton:
                  robust: bool = False, gradient_sigma: float = 0.0):
         self.robust = robust  # Cauchy lane weights on the photometric term (fitting/robust.py)
         self.gradient_sigma = gradient_sigma  # px, the image gradient's scale in J (above)
-        self._gradient_images = {}  # id(image) -> (image, its gradient image), the last run's
+        self._gradient_images = []  # the last run's (image, its gradient image)
         self.model, self.camera, self.w = model, camera, weights
         self.integ = PointIntegrator(model)
         self.energy = Energy(model, camera, weights, device_model=self.integ.dm)
@@ -103,13 +103,9 @@ class GaussNewton:
         smoothed by `gradient_sigma` px over the face's box at code x (the face area of the
         mean shape projected under x's pose, grown by a quarter of its size), the rest of
         the photo as it is: the lanes never leave the box, and a face a tenth of the photo's
-        size costs a hundredth of the blur. The last run's are kept per image object (Opt's
-        pose and full stages smooth a photo once; an array changed in place is not seen)."""
+        size costs a hundredth of the blur."""
         if self.gradient_sigma <= 0:
             return image_tensor(image)
-        kept = self._gradient_images.get(id(image))
-        if kept is not None and kept[0] is image:
-            return kept[1]
         c = self.layout.split(x)
         uv = self.camera.project_posed(self.model.mean_shape[self.sampler.candidates],
                                        c.rotation, c.translation)
@@ -125,9 +121,7 @@ class GaussNewton:
             smooth = gaussian_blur(out[b0:min(y1 + r, H), a0:min(x1 + r, W)],
                                    self.gradient_sigma)
             out[y0:y1, x0:x1] = smooth[y0 - b0:y1 - b0, x0 - a0:x1 - a0]
-        tensor = image_tensor(out)
-        self._gradient_images[id(image)] = (image, tensor)
-        return tensor
+        return image_tensor(out)
 
     # -- pieces ----------------------------------------------------------------------------
     def lanes(self, obs: Observation) -> Lanes:
@@ -382,10 +376,16 @@ class GaussNewton:
         n_sh, n_ow = len(sh), len(ow)
         free = np.concatenate([sh, ow])  # per image, in the order of its Jacobian columns
         targets = [image_tensor(o.image) for o in obs]
-        gradient_targets = targets if self.gradient_sigma <= 0 else \
-            [self.gradient_image(o.image, x) for o, x in zip(obs, X, strict=True)]
-        self._gradient_images = {id(o.image): self._gradient_images[id(o.image)] for o in obs
-                                 if id(o.image) in self._gradient_images}
+        gradient_targets = targets
+        if self.gradient_sigma > 0:
+            # The previous run's serve the same image objects again (Opt's pose and full
+            # stages smooth a photo once; an array changed in place is not seen).
+            kept = {id(im): (im, g) for im, g in self._gradient_images}
+            self._gradient_images = [
+                kept[id(o.image)] if id(o.image) in kept and kept[id(o.image)][0] is o.image
+                else (o.image, self.gradient_image(o.image, x))
+                for o, x in zip(obs, X, strict=True)]
+            gradient_targets = [g for _, g in self._gradient_images]
         X = np.stack([self._project(x) for x in X])
         out = OptResult(x=X)
 

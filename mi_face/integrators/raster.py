@@ -24,12 +24,8 @@ import numpy as np
 from ..backend import dr, mi
 from ..camera import Camera
 from ..lighting import sh_basis
-from . import path
 from .point import PointIntegrator
-from .transfer import camera_visible
-
-# Vertex moves below this keep the BVH (float32 rounding of a posed face is ~1e-4 mm).
-POSITION_TOLERANCE_MM = 1e-3
+from .transfer import RayMesh, camera_visible
 
 
 @dataclass
@@ -83,29 +79,13 @@ class RasterIntegrator:
         self.point = point or PointIntegrator(model)
         self.layout = self.point.layout
         self._triangles = mi.UInt32(np.ascontiguousarray(model.triangles, np.uint32).ravel())
-        zeros = np.zeros((model.n_vertices, 3))
-        self._mesh = path.mesh(zeros, model.triangles, zeros + 0.5, name="raster")
-        self._scene = mi.load_dict({"type": "scene", "face": self._mesh})
-        self._params = mi.traverse(self._scene)
-        self._positions = None  # what the BVH holds (view frame)
-
-    def _set_positions(self, P: np.ndarray) -> None:
-        """The mesh's vertices (view frame); Mitsuba rebuilds the BVH (50-60 ms on ICT) only
-        when they moved by more than a micrometre: a fit's render and its texture's
-        visibility pose the same vertices, once in Dr.Jit and once in numpy."""
-        P = np.ascontiguousarray(P, dtype=np.float32)
-        if self._positions is not None and self._positions.shape == P.shape and \
-                np.abs(P - self._positions).max() <= POSITION_TOLERANCE_MM:
-            return
-        self._params["face.vertex_positions"] = mi.Float(P.ravel())
-        self._params.update()
-        self._positions = P
+        self._mesh = RayMesh(model.triangles, model.n_vertices, "raster")  # view frame
 
     def _hits(self, positions_view: np.ndarray, camera: Camera, rays_view: mi.Vector3f):
         """Primary-ray visibility at the given vertex positions: (hit mask, triangle ids)."""
-        self._set_positions(positions_view)
+        self._mesh.set_positions(positions_view)
         ray = mi.Ray3f(mi.Point3f(0.0), dr.normalize(rays_view))
-        pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
+        pi = self._mesh.scene.ray_intersect_preliminary(ray, coherent=True)
         hit = pi.is_valid()
         tri = dr.select(hit, pi.prim_index, 0)
         dr.eval(hit, tri)
@@ -119,9 +99,9 @@ class RasterIntegrator:
         of its distance counts as occlusion)."""
         flip = np.array([1, -1, -1], np.float32)
         P = np.asarray(positions_cv, dtype=np.float32) * flip
-        self._set_positions(P)
+        self._mesh.set_positions(P)
         Q = P if points_cv is None else np.asarray(points_cv, dtype=np.float32) * flip
-        return camera_visible(self._scene, Q)
+        return camera_visible(self._mesh.scene, Q)
 
     def render(self, x: mi.TensorXf, camera: Camera, occlusion=None,
                vertices: mi.Float | None = None,

@@ -61,6 +61,38 @@ def camera_visible(scene: mi.Scene, points: np.ndarray, centre: np.ndarray | Non
     return (t > dist * (1 - 1e-3)) & (P @ f > 0)
 
 
+# Vertex moves below this keep a `RayMesh`'s BVH (float32 rounding of a posed face: ~1e-4 mm).
+POSITION_TOLERANCE_MM = 1e-3
+
+
+class RayMesh:
+    """One mesh topology in a Mitsuba scene, for ray casts at changing vertex positions.
+
+    `set_positions` rebuilds Mitsuba's BVH (25-60 ms on ICT) only when a vertex moved by more
+    than POSITION_TOLERANCE_MM: a solver's step that changes the pose alone, or a fit's
+    render and its texture's visibility of the same vertices posed once in Dr.Jit and once in
+    numpy, share one build."""
+
+    def __init__(self, triangles: np.ndarray, n_vertices: int, name: str):
+        from . import path
+
+        zeros = np.zeros((n_vertices, 3))
+        self.scene = mi.load_dict({"type": "scene",
+                                   "face": path.mesh(zeros, triangles, zeros + 0.5, name=name)})
+        self._params = mi.traverse(self.scene)
+        self._positions = None  # what the BVH holds
+
+    def set_positions(self, P: np.ndarray) -> None:
+        """The mesh's vertices (N, 3), in whatever frame its rays are cast."""
+        P = np.ascontiguousarray(P, dtype=np.float32)
+        if self._positions is not None and self._positions.shape == P.shape and \
+                np.abs(P - self._positions).max() <= POSITION_TOLERANCE_MM:
+            return
+        self._params["face.vertex_positions"] = mi.Float(P.ravel())
+        self._params.update()
+        self._positions = P
+
+
 @dataclass(frozen=True)
 class Occlusion:
     """Per-vertex visibility of one or more images (B of them), view frame.
@@ -97,15 +129,9 @@ class OcclusionCaster:
     comparison)."""
 
     def __init__(self, triangles: np.ndarray, n_vertices: int, rays: int = 64, seed: int = 0):
-        from . import path
-
         side = max(int(round(np.sqrt(rays))), 1)
         self.rays = side * side
-        zeros = np.zeros((n_vertices, 3))
-        scene = mi.load_dict({"type": "scene",
-                              "face": path.mesh(zeros, triangles, zeros + 0.5, name="occluder")})
-        self._scene, self._params = scene, mi.traverse(scene)
-        self._positions = None  # what the BVH holds
+        self._mesh = RayMesh(triangles, n_vertices, "occluder")
         self._triangles = mi.UInt32(np.ascontiguousarray(triangles, np.uint32).ravel())
         # Stratified samples of the unit square, jittered once: the same pattern every call.
         rng = np.random.default_rng(seed)
@@ -113,16 +139,6 @@ class OcclusionCaster:
         jitter = rng.random((2, side, side))
         self._square = np.stack([(i + jitter[0]) / side, (j + jitter[1]) / side], -1) \
             .reshape(-1, 2).astype(np.float32)
-
-    def _set_positions(self, P: np.ndarray) -> None:
-        """The occluder's vertices; Mitsuba rebuilds its BVH (35-45 ms on 26k triangles) only
-        when they changed."""
-        P = np.ascontiguousarray(P, dtype=np.float32)
-        if self._positions is not None and np.array_equal(P, self._positions):
-            return
-        self._params["face.vertex_positions"] = mi.Float(P.ravel())
-        self._params.update()
-        self._positions = P
 
     def occlusion(self, positions: np.ndarray, normals: np.ndarray,
                   shadows: bool = True, vertex_ids: np.ndarray | None = None,
@@ -142,11 +158,11 @@ class OcclusionCaster:
         to_view = (np.diag([1.0, -1.0, -1.0]) @ R).astype(np.float32)  # OpenCV -> view frame
         P = np.asarray(positions, np.float32)
         n = np.asarray(normals, np.float32)
-        self._set_positions(P)
+        self._mesh.set_positions(P)
         ids = np.arange(len(P)) if vertex_ids is None else np.unique(vertex_ids)
         visible = np.ones(len(P), bool)
         # the camera's centre and viewing direction (OpenCV +z) in the mesh's frame
-        visible[ids] = camera_visible(self._scene, P[ids], -R.T @ t, R.T @ [0.0, 0.0, 1.0])
+        visible[ids] = camera_visible(self._mesh.scene, P[ids], -R.T @ t, R.T @ [0.0, 0.0, 1.0])
         correction = np.zeros((len(P), 3, 9), np.float32)
         if shadows:
             offset = 1e-4 * float(np.ptp(P, axis=0).max())
@@ -180,7 +196,7 @@ class OcclusionCaster:
         # a ray from the vertex itself would hit the triangles around it at t = 0. Opaque, so
         # that a new value does not compile a new kernel.
         ray = mi.Ray3f(origin + normal * dr.opaque(mi.Float, offset), w)
-        hit = self._scene.ray_intersect_preliminary(ray, coherent=False)
+        hit = self._mesh.scene.ray_intersect_preliminary(ray, coherent=False)
         blocked = mi.Float(hit.is_valid())
         dr.eval(blocked, w, hit.prim_index, hit.prim_uv)  # trace once
         # T~ - Y(n) = -(pi / A_l) mean_k (1 - V_k) Y(w_k) + (the estimate of (pi / A_l)

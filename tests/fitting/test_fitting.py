@@ -174,8 +174,9 @@ def test_the_smoothed_gradient_changes_only_the_image_gradient_in_the_geometric_
     assert not np.allclose(J_s[:, geo], J[:, geo], rtol=1e-2)
 
 
-def test_the_gradient_image_is_smoothed_over_the_face_and_made_once(small, case):
+def test_the_gradient_image_is_smoothed_over_the_face_and_made_once(small, case, monkeypatch):
     from mi_face.data.images import gaussian_blur
+    from mi_face.fitting import gauss_newton
 
     gn = GaussNewton(small, CAM, samples=300, gradient_sigma=1.0)
     x = small.layout().join(case.code)
@@ -186,8 +187,15 @@ def test_the_gradient_image_is_smoothed_over_the_face_and_made_once(small, case)
     full = gaussian_blur(image, 1.0)
     assert np.allclose(out[case.mask], full[case.mask], atol=1e-6)
     assert np.array_equal(out[:2, :2], image[:2, :2])
-    assert gn.gradient_image(image, x) is g  # the pose and the full stage share it
-    assert gn.gradient_image(image.copy(), x) is not g
+    blurs = []  # the pose and the full stage share it: one blur per image object
+    monkeypatch.setattr(gauss_newton, "gaussian_blur",
+                        lambda *a: blurs.append(1) or gaussian_blur(*a))
+    obs = Observation(image, case.landmarks, case.confidence.copy())
+    gn.run(x, obs, 1, "pose")
+    gn.run(x, obs, 1, "all")
+    assert blurs == [1]
+    gn.run(x, Observation(image.copy(), case.landmarks, case.confidence.copy()), 1, "pose")
+    assert blurs == [1, 1]
     exact = GaussNewton(small, CAM, samples=300, gradient_sigma=0.0)
     assert np.array_equal(np.array(exact.gradient_image(image, x))[0], image)
 

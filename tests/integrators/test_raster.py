@@ -147,8 +147,8 @@ def test_a_render_and_a_visibility_query_of_the_same_pose_share_one_bvh(small, m
     moved = V + np.array([0.0, 0.0, 300.0])  # pushed back: a new BVH, its own answer
     expected = RasterIntegrator(small).vertex_visibility(moved)
     updates = []
-    real = type(raster._params).update
-    monkeypatch.setattr(type(raster._params), "update",
+    real = type(raster._mesh._params).update
+    monkeypatch.setattr(type(raster._mesh._params), "update",
                         lambda self, *a, **k: updates.append(1) or real(self, *a, **k))
     seen = raster.vertex_visibility(V)
     assert updates == [] and 0.2 < seen.mean() < 0.9

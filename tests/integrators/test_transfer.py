@@ -118,8 +118,8 @@ def test_a_posed_mesh_gives_the_occlusion_of_its_camera_frame_copy(monkeypatch):
     c = OcclusionCaster(F, len(V), rays=256)
     want = c.occlusion(V, n)
     builds = []
-    update = type(c._params).update
-    monkeypatch.setattr(type(c._params), "update", lambda self: (builds.append(1),
+    update = type(c._mesh._params).update
+    monkeypatch.setattr(type(c._mesh._params), "update", lambda self: (builds.append(1),
                                                                  update(self))[1])
     got = c.occlusion(Vm, nm, to_camera=(R, t))
     facing = -np.einsum("ij,ij->i", n, V / np.linalg.norm(V, axis=1)[:, None])
