@@ -44,62 +44,6 @@ def sh_basis(x, y, z) -> list:
     ]
 
 
-def sh_basis_bands(x, y, z, bands: int) -> list:
-    """The bands^2 real SH basis functions of bands 0..bands-1 at unit directions (x, y, z),
-    in the order and sign convention of `sh_basis` (i = l*l + l + m, no Condon-Shortley
-    phase); any array type. Used beyond band 2, where the light's detail lives
-    (`cosine_lobe`).
-
-    Written without trigonometry: with P~_l^m = P_l^m(z) / (1 - z^2)^(m/2), a polynomial
-    (P~_m^m = (2m - 1)!!, P~_(m+1)^m = (2m + 1) z P~_m^m, then
-    (l - m) P~_l^m = (2l - 1) z P~_(l-1)^m - (l + m - 1) P~_(l-2)^m), and
-    (1 - z^2)^(m/2) (cos m phi, sin m phi) = (Re, Im) (x + i y)^m,
-
-        Y_l^(+-m) = sqrt(2) K_l^m P~_l^m(z) (Re, Im) (x + i y)^m,  Y_l^0 = K_l^0 P~_l^0(z),
-
-    K_l^m = sqrt((2l + 1) / (4 pi) (l - m)! / (l + m)!)."""
-    from math import factorial, pi, sqrt
-
-    out = [None] * (bands * bands)
-    re, im = 1.0 + 0.0 * x, 0.0 * x  # (x + i y)^0
-    double_factorial = 1.0  # (2m - 1)!!
-    for m in range(bands):
-        if m:
-            re, im = re * x - im * y, re * y + im * x
-            double_factorial *= 2 * m - 1
-        p_prev, p = None, double_factorial + 0.0 * z  # P~_m^m
-        for l in range(m, bands):
-            if l == m + 1:
-                p_prev, p = p, (2 * m + 1) * z * p
-            elif l > m + 1:
-                p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
-            k = sqrt((2 * l + 1) / (4 * pi) * factorial(l - m) / factorial(l + m))
-            if m == 0:
-                out[l * l + l] = k * p
-            else:
-                out[l * l + l + m] = sqrt(2.0) * k * p * re
-                out[l * l + l - m] = sqrt(2.0) * k * p * im
-    return out
-
-
-def cosine_lobe(bands: int) -> np.ndarray:
-    """(bands^2,) A_l / pi per coefficient: the clamped cosine's SH convolution weights
-    (Ramamoorthi & Hanrahan 2001), so that the irradiance over pi of radiance L is
-    sum_i (A_l / pi) L_i Y_i(n). A_1 = 2 pi / 3, A_l = 0 for odd l > 1, and for even l
-    A_l = 2 pi (-1)^(l/2 - 1) / ((l + 2)(l - 1)) l! / (2^l ((l/2)!)^2)."""
-    from math import factorial
-
-    def a_over_pi(l: int) -> float:
-        if l == 1:
-            return 2.0 / 3.0
-        if l % 2:
-            return 0.0
-        return 2.0 * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1)) * \
-            factorial(l) / (2 ** l * factorial(l // 2) ** 2)
-
-    return np.array([a_over_pi(l) for l in range(bands) for _ in range(2 * l + 1)])
-
-
 def sh_basis_np(dirs: np.ndarray) -> np.ndarray:
     """(..., 9) basis values for unit directions (..., 3)."""
     d = np.asarray(dirs, dtype=np.float64)

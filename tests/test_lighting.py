@@ -96,24 +96,3 @@ def test_real_hdr_map_projects(shared_data):
     for n in np.array([[0, 0, 1.0], [0, 1.0, 0], [0.6, 0, -0.8]]):
         E_num = np.einsum("hwc,hw->c", full, np.clip(dr @ n, 0, None) * dAr)
         assert np.allclose(lighting.irradiance(L, n[None])[0], E_num, rtol=5e-3)
-
-
-def test_the_higher_bands_extend_the_nine_and_stay_orthonormal():
-    d, w = _quadrature()
-    Y = np.stack(lighting.sh_basis_bands(d[:, 0], d[:, 1], d[:, 2], 7), -1)
-    assert Y.shape == (len(d), 49)
-    assert np.allclose(Y[:, :9], lighting.sh_basis_np(d), atol=1e-6)
-    G = (Y * w[:, None]).T @ Y
-    assert np.allclose(G, np.eye(49), atol=2e-4)
-
-
-def test_the_cosine_lobe_convolves_every_band():
-    """Funk-Hecke: (1 / pi) int max(n.w, 0) Y_i(w) dw = (A_l / pi) Y_i(n), to band 6."""
-    d, w = _quadrature(300)
-    Y = np.stack(lighting.sh_basis_bands(d[:, 0], d[:, 1], d[:, 2], 7), -1)
-    A = lighting.cosine_lobe(7)
-    assert A[[0, 1, 4, 9, 16, 25, 36]] == pytest.approx([1, 2 / 3, 1 / 4, 0, -1 / 24, 0, 1 / 64])
-    for n in np.array([[0, 0, 1.0], [0.48, -0.6, 0.64]]):
-        lobe = (Y * (np.clip(d @ n, 0, None) * w)[:, None]).sum(0) / np.pi
-        Yn = np.array(lighting.sh_basis_bands(*n, 7))
-        assert np.allclose(lobe, A * Yn, atol=1e-4)

@@ -48,10 +48,6 @@ def register(sub) -> None:
     f.add_argument("--gradient-sigma", type=float, metavar="PX", help="the scale of the image "
                    "gradient in Opt's Jacobian: a Gaussian of PX pixels keeps the pixel noise "
                    "out of the shape's steps (default 1; 0 = the exact Jacobian)")
-    f.add_argument("--light-bands", type=int, metavar="L", help="SH bands of Opt's light: "
-                   "beyond 3 (with shadows) the bands 3..L-1 join as a detail light estimated "
-                   "per step, for the cast shadows of small lamps (default 3, at most 9; "
-                   "docs/fitting.md)")
     f.add_argument("--albedo-detail", type=int, metavar="K", help="smooth skin-colour detail "
                    "Opt may add to the albedo (K manifold harmonics as melanin and blood "
                    "changes), so that blotches and redness do not pull the shape; default 24, "
@@ -115,8 +111,6 @@ def cmd_fit(args) -> int:
                               if args.albedo_detail is not None else {}),
                            **({"gradient_sigma_px": args.gradient_sigma}
                               if args.gradient_sigma is not None else {}),
-                           **({"light_bands": args.light_bands}
-                              if args.light_bands is not None else {}),
                            opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first

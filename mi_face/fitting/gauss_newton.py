@@ -45,7 +45,7 @@ from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, ve
 from ..integrators.transfer import Occlusion, OcclusionCaster
 from ..losses import LossWeights, bilinear, image_tensor
 from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
-from .robust import residual_scale, robust_lane_weights
+from .robust import robust_lane_weights
 
 # Forward-mode flags that keep the tangents of targets other targets depend on (uv feeds the
 # sampled colour, v the normal m); the default clears them as interior nodes (to zero).
@@ -57,11 +57,8 @@ class GaussNewton:
 
     def __init__(self, model, camera: Camera, weights: LossWeights = OPT_WEIGHTS,
                  samples: int | None = 2000, seed: int = 0, visibility: str = "off",
-                 robust: bool = False, gradient_sigma: float = 0.0, light_bands: int = 3):
+                 robust: bool = False, gradient_sigma: float = 0.0):
         self.robust = robust  # Cauchy lane weights on the photometric term (fitting/robust.py)
-        # SH bands of the light: beyond 3 (with shadows) each step adds the bands 3.. as a
-        # held detail light estimated from the image (`detail_light`)
-        self.light_bands = light_bands if visibility in ("shadows", "bounce") else 3
         self.gradient_sigma = gradient_sigma  # px, the image gradient's scale in J (above)
         self._gradient_images = []  # the last run's (image, its gradient image)
         self.model, self.camera, self.w = model, camera, weights
@@ -99,48 +96,7 @@ class GaussNewton:
             np.array(r.position).T, np.array(r.normal).T,
             shadows=self.visibility != "camera", vertex_ids=lanes.vertex_ids,
             albedo=np.array(r.albedo).T if self.visibility == "bounce" else None,
-            to_camera=(R @ MODEL_TO_OPENCV.T, t), light_bands=self.light_bands)
-
-    def detail_light(self, x: np.ndarray, target, lanes: Lanes,
-                     occlusion: Occlusion) -> Occlusion:
-        """`occlusion` with the shading of the light's SH bands 3..light_bands-1 (the detail
-        SH-9 cannot hold: a small lamp's cast shadows, `integrators/transfer.py`), estimated
-        from the image at code x and held for the step like the occlusion itself.
-
-        Per channel, the lanes' colours are fitted by the whole light at once, the nine
-        bands' transfer Y(n) + correction and the detail transfer T times the albedo (linear
-        least squares, the robust weights of the current residuals), and the detail part is
-        kept (the nine bands stay Opt's unknowns). Its prior is a delta light's: any light of
-        band-0 radiance L_00 has a mean square of L_00^2 per coefficient at most (sum_m
-        L_lm^2 = (2l + 1) / (4 pi) P^2 for a point light of power P, L_00 = P / sqrt(4 pi)),
-        so each coefficient is N(0, L_00^2), against the residuals' noise, the per-channel
-        variance 4 b^2 of the l2,1 norm's Laplace law (`robust.residual_scale`)."""
-        ids = lanes.vertex_ids[0]
-        r = self.integ.render(code_tensor(self.layout, x), self.camera, ids[None],
-                              occlusion=occlusion)
-        observed = np.array(bilinear(target, r.uv, dr.zeros(mi.UInt32, len(ids)))).T
-        vis = np.array(r.visible)
-        d = observed - np.array(r.color).T
-        b = residual_scale(d, vis)
-        K = occlusion.detail_transfer.shape[2]
-        light = np.zeros((1, 3, K))
-        gamma0 = self.layout.split(x).gamma[:, 0]
-        if b > 0:
-            w = robust_lane_weights(d, vis) * vis
-            albedo = np.array(r.albedo).T
-            from ..lighting import sh_basis_np
-
-            Y = sh_basis_np(np.array(r.normal).T * [1, -1, -1])[:, None] + \
-                occlusion.correction[0][ids]  # (S, 3, 9)
-            T = occlusion.detail_transfer[0][ids]
-            for c in range(3):
-                if gamma0[c] <= 0:  # no light to have detail
-                    continue
-                A = albedo[:, c, None] * np.concatenate([Y[:, c], T], 1)
-                normal = (A * w[:, None]).T @ A
-                normal[9:, 9:] += np.eye(K) * 4 * b * b / gamma0[c] ** 2
-                light[0, c] = np.linalg.solve(normal, (A * w[:, None]).T @ observed[:, c])[9:]
-        return occlusion.with_detail_light(light)
+            to_camera=(R @ MODEL_TO_OPENCV.T, t))
 
     def gradient_image(self, image: np.ndarray, x: np.ndarray) -> mi.TensorXf:
         """What the geometric columns read dI/du from (the module docstring): `image`
@@ -440,8 +396,6 @@ class GaussNewton:
         def held(X, lanes):
             """What a step holds constant: occlusion and robust lane weights per image."""
             occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
-            if self.light_bands > 3:
-                occ = [self.detail_light(X[b], targets[b], lanes[b], occ[b]) for b in range(B)]
             return occ, [self.lane_weights(X[b], targets[b], lanes[b], occ[b])
                          for b in range(B)]
 

@@ -36,7 +36,6 @@ STAGE_NAMES = ("landmarks", "opt", "path", "refine")
 # the surface, worse than Opt's shape on 40-70 % of the cases (docs/fitting.md).
 DEFAULT_STAGES = ("landmarks", "opt")
 VISIBILITY = ("off", "camera", "shadows", "bounce")
-MAX_LIGHT_BANDS = 9  # the detail light's: 72 coefficients per channel from 64 rays per vertex
 
 
 @dataclass(frozen=True)
@@ -67,9 +66,6 @@ class FitSettings:
     # The scale (px) of the image gradient in Opt's Jacobian (fitting/gauss_newton.py): a
     # Gaussian of 1 px keeps the pixel noise out of J^T J; 0 = the bilinear interpolant's own.
     gradient_sigma_px: float = 1.0
-    # SH bands of Opt's light: beyond 3 (with shadows) the bands 3.. join as a detail light
-    # estimated per step (GaussNewton.detail_light), the code keeping its nine
-    light_bands: int = 3
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -92,9 +88,6 @@ class FitSettings:
         if not (np.isfinite(self.gradient_sigma_px) and 0 <= self.gradient_sigma_px <= 10):
             raise ConfigError(f"the image gradient's scale must be 0..10 px, got "
                               f"{self.gradient_sigma_px}")
-        if not 3 <= self.light_bands <= MAX_LIGHT_BANDS:
-            raise ConfigError(f"Opt's light bands must be 3..{MAX_LIGHT_BANDS}, got "
-                              f"{self.light_bands}")
         if not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise ConfigError(f"the landmark noise must be a positive number of pixels, got "
                               f"{self.sigma_px}")
@@ -176,12 +169,12 @@ class Fitter:
         from .gauss_newton import GaussNewton
 
         key = (settings.weights, settings.samples, settings.visibility, settings.robust,
-               settings.albedo_detail, settings.gradient_sigma_px, settings.light_bands)
+               settings.albedo_detail, settings.gradient_sigma_px)
         if key not in self._solvers:
             self._solvers[key] = GaussNewton(
                 self.opt_model(settings.albedo_detail), self.camera, settings.weights,
                 settings.samples, visibility=settings.visibility, robust=settings.robust,
-                gradient_sigma=settings.gradient_sigma_px, light_bands=settings.light_bands)
+                gradient_sigma=settings.gradient_sigma_px)
         gn = self._solvers[key]
         gn.sampler.reseed(0)
         return gn
@@ -377,7 +370,6 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                "visibility": settings.visibility, "robust": settings.robust,
                "albedo_detail": settings.albedo_detail,
                "gradient_sigma_px": settings.gradient_sigma_px,
-               "light_bands": settings.light_bands,
                **({"path": dataclasses.asdict(settings.path)} if "path" in settings.stages
                   else {}),
                "log": result.log, "files": files}

@@ -144,16 +144,12 @@ class RasterIntegrator:
         Y = sh_basis(n_cam.x, -n_cam.y, -n_cam.z)
         transfer = [Y] * 3
         if occlusion is not None:
-            # (B N 3 9,) and (B N 3,); corner indices are b N + v
-            _, corr, detail = occlusion.device_arrays()
+            corr = occlusion.device_arrays()[1]  # (B N 3 9,), corner indices are b N + v
             transfer = [[Y[i] + sum(w[k] * dr.gather(mi.Float, corr, (corner[k] * 3 + c) * 9 + i)
                                     for k in range(3)) for i in range(9)] for c in range(3)]
         g = b * self.layout.size + self.layout.slices()["gamma"].start
         shade = [sum(dr.gather(mi.Float, x.array, g + c * 9 + i) * transfer[c][i]
                      for i in range(9)) for c in range(3)]
-        if occlusion is not None:  # the detail light's shading, interpolated like the rest
-            shade = [shade[c] + sum(w[k] * dr.gather(mi.Float, detail, corner[k] * 3 + c)
-                                    for k in range(3)) for c in range(3)]
         # One-sided: a triangle seen from behind (normal along the ray) is black.
         front = hit & (dr.detach(dr.dot(dr.cross(p[1] - p[0], p[2] - p[0]), d)) < 0)
         color = dr.select(front, mi.Color3f(albedo.x * shade[0], albedo.y * shade[1],

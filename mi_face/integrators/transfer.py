@@ -29,26 +29,17 @@ sum_b gamma_cb (Y_b(n) + correction_cb). Both are computed by Mitsuba ray casts
 against the current mesh and held constant while the code changes a little (within one
 Gauss-Newton step, as visibility is in thesis ch. 2.2.3): the derivative through Y_b(n) and
 everything else stays exact, only the change of the occlusion itself is not differentiated.
-
-*The light's detail.* Nine coefficients describe the irradiance of an unoccluded surface well
-(the cosine lobe's A_l is 0 or tiny beyond band 2), but not what a face shadows: a small lamp's
-cast shadow is the product of a sharp light and a sharp visibility, and the nine bands of
-either cannot hold it. With `light_bands` > 3 the caster also gives each vertex its transfer
-on the bands 3..light_bands-1 in radiance units, T_i = (A_l / pi) Y_i(n) - mean_k (1 - V_k)
-Y_i(w_k) (the same rays), so that a solver can add the shading sum_i L_ci T_i of those bands'
-light L (estimated from the image, `fitting.gauss_newton`), held like the rest.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from ..backend import device_array, dr, mi
-from ..lighting import GAMMA_PER_RADIANCE, cosine_lobe, sh_basis, sh_basis_bands
+from ..lighting import GAMMA_PER_RADIANCE, sh_basis
 
 
 def camera_visible(scene: mi.Scene, points: np.ndarray, centre: np.ndarray | None = None,
@@ -107,46 +98,24 @@ class Occlusion:
     """Per-vertex visibility of one or more images (B of them), view frame.
 
     camera_visible: (B, N) bool, the camera sees the vertex (not hidden by the face);
-    correction: (B, N, 3, 9) float32, T~_cb - Y_b(n) per channel in the code's gamma units;
-    detail_transfer: (B, N, K) float32 or None, the transfer T_i on the K = light_bands^2 - 9
-    coefficients beyond band 2, radiance units (the module docstring; 0 where no ray was
-    cast);
-    detail_shading: (B, N, 3) float32 or None, the shading sum_i L_ci T_i those bands' light
-    adds (`with_detail_light`)."""
+    correction: (B, N, 3, 9) float32, T~_cb - Y_b(n) per channel in the code's gamma units."""
 
     camera_visible: np.ndarray
     correction: np.ndarray
-    detail_transfer: np.ndarray | None = None
-    detail_shading: np.ndarray | None = None
 
     @staticmethod
     def stack(items: list[Occlusion]) -> Occlusion:
-        def joined(name: str):
-            parts = [getattr(o, name) for o in items]
-            return None if any(p is None for p in parts) else np.concatenate(parts)
-
         return Occlusion(np.concatenate([o.camera_visible for o in items]),
-                         np.concatenate([o.correction for o in items]),
-                         joined("detail_transfer"), joined("detail_shading"))
-
-    def with_detail_light(self, light: np.ndarray) -> Occlusion:
-        """This occlusion with the shading of the detail light `light` (B, 3, K), radiance SH
-        of the bands beyond 2, on every vertex with a detail transfer."""
-        shading = np.einsum("bnk,bck->bnc", self.detail_transfer, light).astype(np.float32)
-        return dataclasses.replace(self, detail_shading=shading)
+                         np.concatenate([o.correction for o in items]))
 
     @cached_property
-    def _device(self) -> tuple[mi.Bool, mi.Float, mi.Float]:
-        B, N = self.camera_visible.shape
-        shading = np.zeros((B, N, 3), np.float32) if self.detail_shading is None \
-            else self.detail_shading
+    def _device(self) -> tuple[mi.Bool, mi.Float]:
         return (device_array(mi.Bool, self.camera_visible),
-                device_array(mi.Float, self.correction), device_array(mi.Float, shading))
+                device_array(mi.Float, self.correction))
 
-    def device_arrays(self) -> tuple[mi.Bool, mi.Float, mi.Float]:
-        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,), the
-        detail light's shading (B N 3,, zero without one); copied to the device once per
-        occlusion, not at each of a step's evaluations."""
+    def device_arrays(self) -> tuple[mi.Bool, mi.Float]:
+        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,);
+        copied to the device once per occlusion, not at each of a step's evaluations."""
         return self._device
 
 
@@ -174,16 +143,14 @@ class OcclusionCaster:
     def occlusion(self, positions: np.ndarray, normals: np.ndarray,
                   shadows: bool = True, vertex_ids: np.ndarray | None = None,
                   albedo: np.ndarray | None = None,
-                  to_camera: tuple[np.ndarray, np.ndarray] | None = None,
-                  light_bands: int = 3) -> Occlusion:
+                  to_camera: tuple[np.ndarray, np.ndarray] | None = None) -> Occlusion:
         """Occlusion of the mesh at these positions (N, 3) with unit normals (N, 3), given in
         the OpenCV camera frame or, with `to_camera` = (R, t), in a frame that p = R v + t maps
         into it (e.g. the model's, so that a change of pose alone keeps the BVH);
         `shadows=False` leaves the correction at zero (visibility only); per-vertex `albedo`
         (N, 3) adds one bounce of interreflection. `vertex_ids` casts rays from those
         vertices only (the others keep visible and uncorrected): what a solver's sampled
-        lanes read. `light_bands` > 3 (with shadows) adds the detail transfer of the bands
-        3..light_bands-1 at those vertices (the module docstring).
+        lanes read.
 
         The rays are cast in the mesh's own frame; the SH basis is evaluated at their
         directions in the view frame, where the code's light lives."""
@@ -197,35 +164,23 @@ class OcclusionCaster:
         # the camera's centre and viewing direction (OpenCV +z) in the mesh's frame
         visible[ids] = camera_visible(self._mesh.scene, P[ids], -R.T @ t, R.T @ [0.0, 0.0, 1.0])
         correction = np.zeros((len(P), 3, 9), np.float32)
-        detail = None
         if shadows:
             offset = 1e-4 * float(np.ptp(P, axis=0).max())
             if albedo is None:
-                correction[ids], lost = self._correction(P[ids], n[ids], offset, to_view,
-                                                         bands=light_bands)
+                correction[ids] = self._correction(P[ids], n[ids], offset, to_view)
             else:  # the bounce reads every vertex's own shadows at its hit points
-                correction[:], lost_all = self._correction(P, n, offset, to_view,
-                                                           bands=light_bands)
-                lost = None if lost_all is None else lost_all[ids]
+                correction[:] = self._correction(P, n, offset, to_view)
                 correction[ids] += self._correction(P[ids], n[ids], offset, to_view, n,
                                                     albedo, correction[:, 0])
-            if lost is not None:
-                # T_i = (A_l / pi) Y_i(n) - mean_k (1 - V_k) Y_i(w_k), view frame
-                nv = n[ids].astype(np.float64) @ to_view.T
-                Y = np.stack(sh_basis_bands(nv[:, 0], nv[:, 1], nv[:, 2], light_bands), -1)
-                detail = np.zeros((len(P), light_bands ** 2 - 9), np.float32)
-                detail[ids] = (cosine_lobe(light_bands) * Y)[:, 9:] - lost
-        return Occlusion(visible[None], correction[None],
-                         None if detail is None else detail[None])
+        return Occlusion(visible[None], correction[None])
 
     def _correction(self, P: np.ndarray, n: np.ndarray, offset: float, to_view: np.ndarray,
                     normals: np.ndarray | None = None, albedo: np.ndarray | None = None,
-                    shadows: np.ndarray | None = None, bands: int = 3):
+                    shadows: np.ndarray | None = None) -> np.ndarray:
         """(M, 3, 9) at the M points P with normals n (the mesh's frame, `to_view` (3, 3)
         rotates it into the view frame): the shadows, or with `albedo` (N, 3) only the
         bounce, whose hit points shade with the mesh's vertex `normals` (N, 3) and `shadows`
-        (N, 9). The shadows come with the blocked share of the bands 3..bands-1, mean_k
-        (1 - V_k) Y_i(w_k) (M, bands^2 - 9), or None for bands = 3."""
+        (N, 9)."""
         N, K = len(P), self.rays
         lane = dr.arange(mi.UInt32, N * K)
         v, k = lane // K, lane % K
@@ -248,17 +203,15 @@ class OcclusionCaster:
         # mean_k Y(w_k) minus its exact value Y(n)): the second part is quadrature noise of
         # the open sky, dropped, so that an unoccluded vertex has exactly zero shadowing.
         wv = _rotate(to_view, w)
+        Y = sh_basis(wv.x, wv.y, wv.z)
+        sums = [dr.block_sum(blocked * Yb, K) for Yb in Y]
+        dr.eval(*sums)
         if albedo is not None:
             return self._bounce(hit, w, K, to_view, normals, albedo,
                                 shadows).astype(np.float32)
-        Y = sh_basis(wv.x, wv.y, wv.z) if bands <= 3 else \
-            sh_basis_bands(wv.x, wv.y, wv.z, bands)
-        sums = [dr.block_sum(blocked * Yb, K) for Yb in Y]
-        dr.eval(*sums)
         lost = np.stack([np.array(b) for b in sums], -1) / K
-        shadow = -lost[:, :9] / GAMMA_PER_RADIANCE  # (M, 9)
-        return (np.repeat(shadow[:, None, :], 3, axis=1).astype(np.float32),
-                lost[:, 9:] if bands > 3 else None)
+        shadow = -lost / GAMMA_PER_RADIANCE  # (M, 9)
+        return np.repeat(shadow[:, None, :], 3, axis=1).astype(np.float32)
 
     def _bounce(self, hit, w: mi.Vector3f, K: int, to_view: np.ndarray, normals: np.ndarray,
                 albedo: np.ndarray, shadows: np.ndarray) -> np.ndarray:

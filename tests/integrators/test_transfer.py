@@ -7,7 +7,6 @@ import trimesh
 
 from mi_face.camera import Camera
 from mi_face.integrators import path
-from mi_face.integrators.raster import RasterIntegrator
 from mi_face.integrators.transfer import Occlusion, OcclusionCaster
 from mi_face.lighting import sh_basis_np
 
@@ -61,65 +60,6 @@ def test_the_bottom_of_a_bowl_sees_a_45_degree_cone():
     assert np.allclose(part.correction[0, i], occ.correction[0, i])
     assert np.all(np.delete(part.correction[0], i, 0) == 0)
     assert np.delete(part.camera_visible[0], i).all()
-
-
-def test_the_detail_transfer_of_a_45_degree_cone_and_of_open_sky():
-    """Bands 3..5 at the bowl's bottom: the zonal T_l0 = 2 int_0^(pi/4) cos t sin t Y_l0(t) dt
-    of the open cone (the rest 0 by symmetry); on a convex surface the cosine lobe's
-    (A_l / pi) Y_i(n) exactly, as nothing is blocked."""
-    from mi_face.lighting import cosine_lobe, sh_basis_bands
-
-    V, F, n = bowl()
-    occ = OcclusionCaster(F, len(V), rays=1024).occlusion(V, n, light_bands=6)
-    assert occ.detail_transfer.shape == (1, len(V), 36 - 9)
-    i = np.argmax(V[:, 2])
-    t = np.linspace(0, np.pi / 4, 4001)
-    Y = np.stack(sh_basis_bands(0 * t, 0 * t, np.cos(t), 6), -1)  # along the normal: view +z
-    zonal = 2 * np.trapezoid((np.cos(t) * np.sin(t))[:, None] * Y, t, axis=0)
-    got = occ.detail_transfer[0, i]
-    for l in (3, 4, 5):
-        assert got[l * l + l - 9] == pytest.approx(zonal[l * l + l], abs=0.02)
-    others = [k - 9 for k in range(9, 36) if k not in (12, 20, 30)]
-    assert np.abs(got[others]).max() < 0.03
-    S, Fs, ns = sphere()
-    open_sky = OcclusionCaster(Fs, len(S)).occlusion(S, ns, light_bands=5)
-    nv = ns * FLIP
-    lobe = cosine_lobe(5) * np.stack(sh_basis_bands(nv[:, 0], nv[:, 1], nv[:, 2], 5), -1)
-    assert np.allclose(open_sky.detail_transfer[0], lobe[:, 9:], atol=1e-6)
-    assert OcclusionCaster(Fs, len(S)).occlusion(S, ns).detail_transfer is None
-
-
-def test_the_detail_light_shades_every_decoder_alike(small):
-    """A detail light's shading, T_i L_ci per vertex, is added by the point and the raster
-    decoders and survives stacking."""
-    from mi_face.integrators.point import PointIntegrator, code_tensor
-
-    cam = Camera.from_fov(96, 96, 25)
-    lay = small.layout()
-    x = lay.join(lay.default())
-    r = PointIntegrator(small).render(code_tensor(lay, x), cam)
-    occ = OcclusionCaster(small.triangles, small.n_vertices).occlusion(
-        np.array(r.position).T, np.array(r.normal).T, light_bands=4)
-    light = np.random.default_rng(0).normal(0, 0.3, (1, 3, 7))
-    lit = occ.with_detail_light(light)
-    want = np.einsum("nk,ck->nc", occ.detail_transfer[0], light[0])
-    assert np.allclose(lit.detail_shading[0], want, atol=1e-6)
-    a = PointIntegrator(small).render(code_tensor(lay, x), cam, occlusion=occ)
-    b = PointIntegrator(small).render(code_tensor(lay, x), cam, occlusion=lit)
-    gap = np.array(b.shading).T - np.array(a.shading).T
-    assert np.allclose(gap, want, atol=1e-5)
-    raster = RasterIntegrator(small)
-    plain, shaded = (raster.render(code_tensor(lay, x), cam, occlusion=o) for o in (occ, lit))
-    m = plain.mask[0]
-    corners = small.triangles[plain.triangle_id[0][m]]  # (P, 3)
-    interpolated = np.einsum("pk,pkc->pc", plain.barycentrics[0][m], want[corners])
-    albedo = np.array(plain.albedo)[0][m]
-    image_gap = np.array(shaded.image)[0][m] - np.array(plain.image)[0][m]
-    assert np.abs(want).max() > 0.01
-    assert np.allclose(image_gap, albedo * interpolated, atol=1e-5)
-    both = Occlusion.stack([lit, lit])
-    assert both.detail_shading.shape == (2, small.n_vertices, 3)
-    assert Occlusion.stack([lit, occ]).detail_shading is None
 
 
 def test_stacked_occlusions_keep_their_images():
