@@ -66,12 +66,12 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     if model.uv is None or model.uv_triangles is None:
         raise ConfigError(f"{model.name} has no texture coordinates")
     c = model.layout().split(x)
-    rows, cols, tri, bary = _model_texels(model, size)
-    corners = model.triangles[tri]  # (M, 3) vertex ids
+    rows, cols, tri, bary, corners = _model_texels(model, size)
     R, t = pose_to_camera(c.rotation, c.translation)
-    P = vertices @ R.T + t
-    X = np.einsum("mk,mkd->md", bary, P[corners])
-    n = np.cross(P[corners[:, 1]] - P[corners[:, 0]], P[corners[:, 2]] - P[corners[:, 0]])
+    P = (vertices @ R.T + t).astype(np.float32)
+    X = _interpolate(P, corners, bary)  # the texels' surface points, camera frame
+    F = model.triangles
+    n = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])[tri]  # their faces' normals
     uvp = camera.project(X)
     H, W = image.shape[:2]
     seen = (np.einsum("md,md->m", n, X) < 0) & (X[:, 2] > 0) & (uvp[:, 0] >= 0) & \
@@ -79,12 +79,12 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
     if seen.any():
         seen[seen] = decoders(model)[1].vertex_visibility(P, X[seen])
     photo = np.zeros((size, size, 3), np.float32)
-    photo[rows[seen], cols[seen]] = _bilinear(image, uvp[seen])
+    photo[rows[seen], cols[seen]] = _bilinear(np.asarray(image, np.float32), uvp[seen])
     seen_map = np.zeros((size, size), bool)
     seen_map[rows[seen], cols[seen]] = True
     rho = model.albedo(c.beta) if albedo is None else albedo
     albedo = np.zeros((size, size, 3), np.float32)
-    albedo[rows, cols] = np.einsum("mk,mkd->md", bary, rho[corners])
+    albedo[rows, cols] = _interpolate(np.asarray(rho, np.float32), corners, bary)
     covered = np.zeros((size, size), bool)
     covered[rows, cols] = True
     return PhotoTexture(photo, seen_map, albedo, covered)
@@ -92,22 +92,31 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
 
 @lru_cache(maxsize=4)
 def _model_texels(model, size: int):
-    """`uv_texels` of a model's layout, computed once per model and size (a batch of fits
-    writes one texture per image; FaceModel hashes by identity)."""
-    out = uv_texels(model.uv, model.uv_triangles, size)
+    """`uv_texels` of a model's layout and the texels' triangle corners (M, 3), barycentrics
+    in float32, computed once per model and size (a batch of fits writes one texture per
+    image; FaceModel hashes by identity)."""
+    rows, cols, tri, bary = uv_texels(model.uv, model.uv_triangles, size)
+    out = (rows, cols, tri, bary.astype(np.float32), model.triangles[tri])
     for a in out:
         a.setflags(write=False)
     return out
 
 
+def _interpolate(values: np.ndarray, corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(M, D) barycentric mixes of per-vertex `values` (N, D) at the corners (M, 3)."""
+    return bary[:, :1] * values[corners[:, 0]] + bary[:, 1:2] * values[corners[:, 1]] + \
+        bary[:, 2:] * values[corners[:, 2]]
+
+
 def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Colours at continuous pixel coordinates (pixel centres at +0.5), clamped at the border."""
+    """Colours at continuous pixel coordinates (pixel centres at +0.5), clamped at the border;
+    in the image's precision."""
     H, W = image.shape[:2]
     x = np.clip(uv[:, 0] - 0.5, 0, W - 1)
     y = np.clip(uv[:, 1] - 0.5, 0, H - 1)
     x0, y0 = np.minimum(x.astype(int), W - 2 if W > 1 else 0), \
         np.minimum(y.astype(int), H - 2 if H > 1 else 0)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    fx, fy = (x - x0)[:, None].astype(image.dtype), (y - y0)[:, None].astype(image.dtype)
     x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
     top = image[y0, x0] * (1 - fx) + image[y0, x1] * fx
     bottom = image[y1, x0] * (1 - fx) + image[y1, x1] * fx
