@@ -108,8 +108,7 @@ class Energy:
     # The per-vertex part (freezable): every Dr.Jit array is an argument, the ints are the
     # configuration.
     def _core_impl(self, V, R, x, target, vid, incidence, corners, triangles, lm_lanes, lm_uv,
-                   lm_conf, occ_visible, occ_correction, occ_sun_visible, occ_sun,
-                   lane_weights, B, S, H, W, n_landmarks,
+                   lm_conf, occ_visible, occ_correction, lane_weights, B, S, H, W, n_landmarks,
                    occluded, weighted, with_grad):
         if with_grad:
             dr.enable_grad(V, R, x)
@@ -117,8 +116,7 @@ class Energy:
         out = shade_points(V, R, x, vid, incidence, corners, triangles, self.camera,
                            self.layout, B, S, self.dm.max_valence, 3 * N if self.k else 0,
                            3 * N if self.kb else 0,
-                           occlusion=(occ_visible, occ_correction, occ_sun_visible, occ_sun, N)
-                           if occluded else None)
+                           occlusion=(occ_visible, occ_correction, N) if occluded else None)
         render = PointRender(**out, vertex_ids=None, batch=B, per_image=S)
         xt = mi.TensorXf(x, shape=(B, self.layout.size))
         img = mi.TensorXf(target, shape=(B, H, W, 3))
@@ -166,8 +164,7 @@ class Energy:
         t = landmark_targets
         lm = (mi.UInt32(0), mi.Point2f(0, 0), mi.Float(0), 0) if t is None else \
             (t.lanes, t.uv, t.confidence, t.per_image)
-        occ = (mi.Bool(True), mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)) \
-            if occlusion is None else \
+        occ = (mi.Bool(True), mi.Float(0.0)) if occlusion is None else \
             occlusion.device_arrays()
         lw = mi.Float(1.0) if lane_weights is None else \
             device_array(mi.Float, lane_weights)

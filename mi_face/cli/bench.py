@@ -32,8 +32,6 @@ def register(sub) -> None:
     bf.add_argument("--gradient-sigma", type=float, metavar="PX", help="the image gradient's "
                     "scale in Opt's Jacobian (as for mi-face fit); the JSON's name gains "
                     "_grad-sigma-PX")
-    bf.add_argument("--sun", choices=["on", "off"], help="a directional light beside Opt's SH "
-                    "light (as for mi-face fit); the JSON's name gains _sun-on|off")
     bf.add_argument("--stages", help="comma-separated stages (as for mi-face fit); the JSON's "
                     "name gains _stages-A+B")
     bf.add_argument("--path-seconds", type=float, help="the path stage's time budget per "
@@ -78,8 +76,6 @@ def cmd_bench_fit(args) -> int:
         parts["albedo_detail"] = args.albedo_detail
     if args.gradient_sigma is not None:
         parts["gradient_sigma_px"] = args.gradient_sigma
-    if args.sun:
-        parts["sun"] = args.sun == "on"
     if args.stages:
         parts["stages"] = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     if args.path_seconds is not None:
@@ -108,7 +104,6 @@ def cmd_bench_fit(args) -> int:
             (f"_albedo-detail-{args.albedo_detail}" if args.albedo_detail is not None else "") + \
             (f"_grad-sigma-{args.gradient_sigma:g}" if args.gradient_sigma is not None
              else "") + \
-            (f"_sun-{args.sun}" if args.sun else "") + \
             (f"_stages-{'+'.join(settings.stages)}" if args.stages else "") + \
             (f"_path-{args.path_seconds:g}s" if args.path_seconds is not None else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \

@@ -128,7 +128,6 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                            "visibility": settings.visibility, "robust": settings.robust,
                            "albedo_detail": settings.albedo_detail,
                            "gradient_sigma_px": settings.gradient_sigma_px,
-                           "sun": settings.sun,
                            "samples": settings.samples},
               "summary": summary, "rows": rows}
     if out is not None:

@@ -45,17 +45,7 @@ from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, ve
 from ..integrators.transfer import Occlusion, OcclusionCaster
 from ..losses import LossWeights, bilinear, image_tensor
 from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
-from .robust import residual_scale, robust_lane_weights
-
-
-def fibonacci_sphere(n: int) -> np.ndarray:
-    """(n, 3) nearly uniform unit directions (the golden-angle spiral)."""
-    i = np.arange(n) + 0.5
-    z = 1 - 2 * i / n
-    phi = np.pi * (1 + 5 ** 0.5) * i
-    r = np.sqrt(1 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
-
+from .robust import robust_lane_weights
 
 # Forward-mode flags that keep the tangents of targets other targets depend on (uv feeds the
 # sampled colour, v the normal m); the default clears them as interior nodes (to zero).
@@ -67,11 +57,8 @@ class GaussNewton:
 
     def __init__(self, model, camera: Camera, weights: LossWeights = OPT_WEIGHTS,
                  samples: int | None = 2000, seed: int = 0, visibility: str = "off",
-                 robust: bool = False, gradient_sigma: float = 0.0, sun: bool = False):
+                 robust: bool = False, gradient_sigma: float = 0.0):
         self.robust = robust  # Cauchy lane weights on the photometric term (fitting/robust.py)
-        # a directional light beside the SH, found in the image per run (`sun_light`)
-        self.sun = sun and visibility in ("shadows", "bounce")
-        self._sun_directions = []  # per image of the current run: view-frame unit or None
         self.gradient_sigma = gradient_sigma  # px, the image gradient's scale in J (above)
         self._gradient_images = []  # the last run's (image, its gradient image)
         self.model, self.camera, self.w = model, camera, weights
@@ -110,86 +97,6 @@ class GaussNewton:
             shadows=self.visibility != "camera", vertex_ids=lanes.vertex_ids,
             albedo=np.array(r.albedo).T if self.visibility == "bounce" else None,
             to_camera=(R @ MODEL_TO_OPENCV.T, t))
-
-    def _mesh_frame(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The unposed mesh at code x as `occlusion` casts against it: positions and unit
-        normals (N, 3) in the model frame with the camera's axes, and the rotation (3, 3)
-        from that frame into the view frame."""
-        s = self.layout.slices()
-        unposed = x.copy()
-        unposed[s["rotation"]], unposed[s["translation"]] = 0.0, 0.0
-        r = self.integ.render(code_tensor(self.layout, unposed), self.camera)
-        c = self.layout.split(x)
-        R, _ = pose_to_camera(c.rotation, c.translation)
-        to_view = np.diag([1.0, -1.0, -1.0]) @ R @ MODEL_TO_OPENCV.T
-        return np.array(r.position).T, np.array(r.normal).T, to_view
-
-    def sun_light(self, x: np.ndarray, target, lanes: Lanes, occlusion: Occlusion,
-                  b: int) -> Occlusion:
-        """`occlusion` with a sun: a directional light of colour E_c beside the SH light,
-        shading E_c max(n.s, 0) V(s) with V its hard shadow (one ray per lane), what the nine
-        SH bands cannot draw (a small lamp's or the sun's cast shadows, docs/fitting.md).
-
-        Its direction s is chosen once per run (the first step of the pose and of the full
-        stage) among 256 directions of the sphere, then 64 around the best: per channel, the
-        lanes' colours are fitted by the SH transfer times the albedo (robust weights of the
-        current residuals), and a direction's gain is how much its column, albedo max(n.s,
-        0) V(s) with a non-negative E_c, lowers the residual sum of squares. It is kept only
-        if the gain pays for its five parameters by the Bayesian information criterion
-        (gain / sigma^2 > 5 ln(3 S), sigma^2 = 4 b^2 the per-channel variance of the l2,1
-        norm's Laplace law, `robust.residual_scale`). Every step then refits E_c at that
-        direction with the step's shadows; the nine bands stay Opt's unknowns."""
-        ids = lanes.vertex_ids[0]
-        r = self.integ.render(code_tensor(self.layout, x), self.camera, ids[None],
-                              occlusion=occlusion)
-        y = np.array(bilinear(target, r.uv, dr.zeros(mi.UInt32, len(ids)))).T
-        vis = np.array(r.visible)
-        d = y - np.array(r.color).T
-        scale = residual_scale(d, vis)
-        if scale <= 0:
-            return occlusion
-        w = robust_lane_weights(d, vis) * vis
-        sw = np.sqrt(w)[:, None]
-        albedo = np.array(r.albedo).T
-        n_view = np.array(r.normal).T * [1, -1, -1]
-        from ..lighting import sh_basis_np
-
-        Y = sh_basis_np(n_view)[:, None] + occlusion.correction[0][ids]  # (S, 3, 9)
-        Q = [np.linalg.qr(sw * albedo[:, c, None] * Y[:, c])[0] for c in range(3)]
-        rest = [sw[:, 0] * y[:, c] - Q[c] @ (Q[c].T @ (sw[:, 0] * y[:, c])) for c in range(3)]
-        P, normals, to_view = self._mesh_frame(x)
-
-        def fit(directions: np.ndarray):
-            """Per direction (D, 3) and channel: the non-negative E_c and the gain."""
-            V = self.caster.sun_visibility(P, normals, ids, directions @ to_view)  # (D, S)
-            lit = np.clip(n_view @ directions.T, 0, None) * V.T  # (S, D)
-            E, gain = np.zeros((len(directions), 3)), np.zeros(len(directions))
-            for c in range(3):
-                a = sw * albedo[:, c, None] * lit
-                a -= Q[c] @ (Q[c].T @ a)
-                num, den = a.T @ rest[c], (a * a).sum(0) + 1e-30
-                E[:, c] = np.clip(num / den, 0, None)
-                gain += np.where(num > 0, num * num / den, 0.0)
-            return E, gain, V
-
-        if self._sun_directions[b] is None:
-            coarse = fibonacci_sphere(256)
-            _, gain, _ = fit(coarse)
-            best = coarse[np.argmax(gain)]
-            fine = best + 0.25 * fibonacci_sphere(64)  # within about 15 degrees
-            fine = np.vstack([best, fine / np.linalg.norm(fine, axis=1, keepdims=True)])
-            _, gain, _ = fit(fine)
-            k = int(np.argmax(gain))
-            n_rows = 3 * int(vis.sum())
-            threshold = 5 * np.log(max(n_rows, 2)) * 4 * scale * scale
-            self._sun_directions[b] = fine[k] if gain[k] > threshold else False
-        s = self._sun_directions[b]
-        if s is False:
-            return occlusion
-        E, _, V = fit(s[None])
-        visible = np.ones(occlusion.camera_visible.shape, np.float32)
-        visible[0, ids] = V[0]
-        return occlusion.with_sun(np.concatenate([s, E[0]])[None], visible)
 
     def gradient_image(self, image: np.ndarray, x: np.ndarray) -> mi.TensorXf:
         """What the geometric columns read dI/du from (the module docstring): `image`
@@ -489,13 +396,10 @@ class GaussNewton:
         def held(X, lanes):
             """What a step holds constant: occlusion and robust lane weights per image."""
             occ = [self.occlusion(x, ln) for x, ln in zip(X, lanes, strict=True)]
-            if self.sun:
-                occ = [self.sun_light(X[b], targets[b], lanes[b], occ[b], b) for b in range(B)]
             return occ, [self.lane_weights(X[b], targets[b], lanes[b], occ[b])
                          for b in range(B)]
 
         lanes = [self.lanes(o) for o in obs]
-        self._sun_directions = [None] * B  # chosen anew by each run's first step
         occ, pw = held(X, lanes)
         e = total(X, lanes, occ, pw)
         out.energies.append(e)

@@ -66,8 +66,6 @@ class FitSettings:
     # The scale (px) of the image gradient in Opt's Jacobian (fitting/gauss_newton.py): a
     # Gaussian of 1 px keeps the pixel noise out of J^T J; 0 = the bilinear interpolant's own.
     gradient_sigma_px: float = 1.0
-    # a directional light beside Opt's SH light, found in the image (GaussNewton.sun_light)
-    sun: bool = False
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -171,12 +169,12 @@ class Fitter:
         from .gauss_newton import GaussNewton
 
         key = (settings.weights, settings.samples, settings.visibility, settings.robust,
-               settings.albedo_detail, settings.gradient_sigma_px, settings.sun)
+               settings.albedo_detail, settings.gradient_sigma_px)
         if key not in self._solvers:
             self._solvers[key] = GaussNewton(
                 self.opt_model(settings.albedo_detail), self.camera, settings.weights,
                 settings.samples, visibility=settings.visibility, robust=settings.robust,
-                gradient_sigma=settings.gradient_sigma_px, sun=settings.sun)
+                gradient_sigma=settings.gradient_sigma_px)
         gn = self._solvers[key]
         gn.sampler.reseed(0)
         return gn
@@ -371,7 +369,7 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
                "visibility": settings.visibility, "robust": settings.robust,
                "albedo_detail": settings.albedo_detail,
-               "gradient_sigma_px": settings.gradient_sigma_px, "sun": settings.sun,
+               "gradient_sigma_px": settings.gradient_sigma_px,
                **({"path": dataclasses.asdict(settings.path)} if "path" in settings.stages
                   else {}),
                "log": result.log, "files": files}

@@ -276,12 +276,11 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
     normals n (B * S lanes; lane l of image b[l] at vertex vid[l]), albedos from R_alb (B
     rows of row_r values, 0 shares one row) and the flat codes x.
 
-    `occlusion` (camera_visible, correction, sun_visible, sun, stride) are
-    `transfer.Occlusion.device_arrays()` of the B images' vertices (stride N; 0 shares one
-    image's among all B): the lanes the camera cannot see are not visible, channel c's
-    shading gains sum_b gamma_cb correction_cb (the face's own shadows and light it reflects
-    onto itself), and the sun's E_c max(n.s, 0) V, the occlusion and the sun held constant
-    (detached; the normal n is not)."""
+    `occlusion` (camera_visible, correction, stride) are `transfer.Occlusion.device_arrays()`
+    of the B images' vertices (stride N; 0 shares one image's among all B): the lanes the
+    camera cannot see are not visible, and channel c's shading gains
+    sum_b gamma_cb correction_cb (the face's own shadows and light it reflects onto itself),
+    both held constant (detached)."""
     s = layout.slices()
     lane = dr.arange(mi.UInt32, B * S)
     flat, size = x, layout.size
@@ -297,17 +296,12 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
     g0 = s["gamma"].start
     transfer = [Y] * 3  # per channel
     if occlusion is not None:
-        camera_visible, correction, sun_visible, sun, stride = occlusion
+        camera_visible, correction, stride = occlusion
         at = b * stride + vid
         transfer = [[Y[i] + dr.gather(mi.Float, correction, (at * 3 + c) * 9 + i)
                      for i in range(9)] for c in range(3)]
     shade = [sum(_per_image(flat, g0 + c * 9 + i, size, b) * transfer[c][i] for i in range(9))
              for c in range(3)]
-    if occlusion is not None:
-        sb = (b if stride else 0) * 6
-        s_dir = mi.Vector3f(*(dr.gather(mi.Float, sun, sb + k) for k in range(3)))
-        lit = dr.maximum(dr.dot(n_view, s_dir), 0.0) * dr.gather(mi.Float, sun_visible, at)
-        shade = [shade[c] + dr.gather(mi.Float, sun, sb + 3 + c) * lit for c in range(3)]
     # Albedo per lane, again through a single gather out of the GEMM result.
     r3 = dr.arange(mi.UInt32, B * S * 3)
     Rg = dr.gather(mi.Float, R_alb,

@@ -144,18 +144,12 @@ class RasterIntegrator:
         Y = sh_basis(n_cam.x, -n_cam.y, -n_cam.z)
         transfer = [Y] * 3
         if occlusion is not None:
-            # (B N 3 9,), (B N,), (B 6,); corner indices are b N + v
-            _, corr, sun_visible, sun = occlusion.device_arrays()
+            corr = occlusion.device_arrays()[1]  # (B N 3 9,), corner indices are b N + v
             transfer = [[Y[i] + sum(w[k] * dr.gather(mi.Float, corr, (corner[k] * 3 + c) * 9 + i)
                                     for k in range(3)) for i in range(9)] for c in range(3)]
         g = b * self.layout.size + self.layout.slices()["gamma"].start
         shade = [sum(dr.gather(mi.Float, x.array, g + c * 9 + i) * transfer[c][i]
                      for i in range(9)) for c in range(3)]
-        if occlusion is not None:  # the sun, its visibility interpolated like the correction
-            s_dir = mi.Vector3f(*(dr.gather(mi.Float, sun, b * 6 + k) for k in range(3)))
-            seen = sum(w[k] * dr.gather(mi.Float, sun_visible, corner[k]) for k in range(3))
-            lit = dr.maximum(dr.dot(mi.Vector3f(n_cam.x, -n_cam.y, -n_cam.z), s_dir), 0.0) * seen
-            shade = [shade[c] + dr.gather(mi.Float, sun, b * 6 + 3 + c) * lit for c in range(3)]
         # One-sided: a triangle seen from behind (normal along the ray) is black.
         front = hit & (dr.detach(dr.dot(dr.cross(p[1] - p[0], p[2] - p[0]), d)) < 0)
         color = dr.select(front, mi.Color3f(albedo.x * shade[0], albedo.y * shade[1],

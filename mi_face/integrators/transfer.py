@@ -33,7 +33,6 @@ everything else stays exact, only the change of the occlusion itself is not diff
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -103,43 +102,20 @@ class Occlusion:
 
     camera_visible: np.ndarray
     correction: np.ndarray
-    # a directional light beside the SH (the sun, a small lamp), held: (B, 6) its direction
-    # s (view frame, unit) and colour E_c, the shading E_c max(n.s, 0) V it adds, and (B, N)
-    # float32 V, 1 where the vertex sees it (the face does not block the ray towards s)
-    sun: np.ndarray | None = None
-    sun_visible: np.ndarray | None = None
 
     @staticmethod
     def stack(items: list[Occlusion]) -> Occlusion:
-        with_sun = any(o.sun is not None for o in items)
         return Occlusion(np.concatenate([o.camera_visible for o in items]),
-                         np.concatenate([o.correction for o in items]),
-                         np.concatenate([o._sun_arrays()[0] for o in items]) if with_sun
-                         else None,
-                         np.concatenate([o._sun_arrays()[1] for o in items]) if with_sun
-                         else None)
-
-    def with_sun(self, sun: np.ndarray, visible: np.ndarray) -> Occlusion:
-        return dataclasses.replace(self, sun=np.asarray(sun, np.float32),
-                                   sun_visible=np.asarray(visible, np.float32))
-
-    def _sun_arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        B, N = self.camera_visible.shape
-        if self.sun is None:
-            return np.zeros((B, 6), np.float32), np.zeros((B, N), np.float32)
-        return self.sun, self.sun_visible
+                         np.concatenate([o.correction for o in items]))
 
     @cached_property
-    def _device(self) -> tuple[mi.Bool, mi.Float, mi.Float, mi.Float]:
-        sun, sun_visible = self._sun_arrays()
+    def _device(self) -> tuple[mi.Bool, mi.Float]:
         return (device_array(mi.Bool, self.camera_visible),
-                device_array(mi.Float, self.correction), device_array(mi.Float, sun_visible),
-                device_array(mi.Float, sun))
+                device_array(mi.Float, self.correction))
 
-    def device_arrays(self) -> tuple[mi.Bool, mi.Float, mi.Float, mi.Float]:
-        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,), the
-        sun's visibility (B N,) and the sun (B 6,, zero without one); copied to the device
-        once per occlusion, not at each of a step's evaluations."""
+    def device_arrays(self) -> tuple[mi.Bool, mi.Float]:
+        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,);
+        copied to the device once per occlusion, not at each of a step's evaluations."""
         return self._device
 
 
@@ -197,28 +173,6 @@ class OcclusionCaster:
                 correction[ids] += self._correction(P[ids], n[ids], offset, to_view, n,
                                                     albedo, correction[:, 0])
         return Occlusion(visible[None], correction[None])
-
-    def sun_visibility(self, positions: np.ndarray, normals: np.ndarray, vertex_ids: np.ndarray,
-                       directions: np.ndarray) -> np.ndarray:
-        """(D, M) True where vertex vertex_ids[m] sees direction d (D, 3): the ray from it
-        towards d is not blocked by the mesh. Positions, normals and directions in the mesh's
-        frame; the mesh must be the one of the last `occlusion` call (its BVH is reused)."""
-        P = np.asarray(positions, np.float32)
-        self._mesh.set_positions(P)
-        offset = 1e-4 * float(np.ptp(P, axis=0).max())
-        ids = np.asarray(vertex_ids)
-        D, M = len(directions), len(ids)
-        lane = dr.arange(mi.UInt32, D * M)
-        k, i = lane // M, lane % M
-        flat = device_array(mi.Float, np.ascontiguousarray(P[ids]))
-        origin = mi.Point3f(*(dr.gather(mi.Float, flat, i * 3 + c) for c in range(3)))
-        nflat = device_array(mi.Float, np.ascontiguousarray(normals[ids], np.float32))
-        normal = mi.Vector3f(*(dr.gather(mi.Float, nflat, i * 3 + c) for c in range(3)))
-        dflat = device_array(mi.Float, np.ascontiguousarray(directions, np.float32))
-        w = mi.Vector3f(*(dr.gather(mi.Float, dflat, k * 3 + c) for c in range(3)))
-        ray = mi.Ray3f(origin + normal * dr.opaque(mi.Float, offset), w)
-        hit = self._mesh.scene.ray_intersect_preliminary(ray, coherent=False)
-        return ~np.array(hit.is_valid()).reshape(D, M)
 
     def _correction(self, P: np.ndarray, n: np.ndarray, offset: float, to_view: np.ndarray,
                     normals: np.ndarray | None = None, albedo: np.ndarray | None = None,
