@@ -9,8 +9,10 @@ Jacobian: closed-form light and albedo columns, the geometric columns from one f
 pass over the code's copies), J^T J and J^T F, and one energy evaluation (each step evaluates
 two: the trial and the fresh samples' reference). Then Opt as `mi-face fit` runs it (2 pose +
 5 full steps). Then, at 2000 samples, Opt with each kind of visibility and with the robust
-weights (`--visibility`, `--robust`), side by side on the same case. Writes
-results/opt_step.json and results/opt_visibility.json and prints the tables.
+weights (`--visibility`, `--robust`), side by side on the same case, and what one occlusion
+refresh costs: the occluder's BVH build, and the rest (the mesh's render, the lanes' camera
+and shadow rays) with the BVH kept. Writes
+results/opt_step.json, opt_visibility.json and opt_occlusion.json and prints the tables.
 """
 
 from __future__ import annotations
@@ -61,6 +63,40 @@ def opt_ms(model, camera, case, settings) -> float:
     return 1e3 * float(np.median(opt[1:]))
 
 
+def occlusion_row(model, camera, case, repeats: int) -> dict:
+    """What one occlusion refresh of Opt costs at the defaults (shadows, 2000 samples): the
+    occluder's BVH build for a changed shape (Mitsuba's), and the rest of the refresh (the
+    mesh's render, the lanes' camera and shadow rays) with the BVH kept; medians of
+    `repeats`."""
+    from mi_face.fitting import GaussNewton, Observation
+    from mi_face.fitting.landmark_init import fit_landmarks
+
+    f = fit_landmarks(model, camera, case.landmarks, case.confidence.copy())
+    x = model.layout().join(f.code)
+    gn = GaussNewton(model, camera, samples=2000, visibility="shadows")
+    lanes = gn.lanes(Observation(case.image, case.landmarks, case.confidence.copy(),
+                                 f.vertices))
+    gn.occlusion(x, lanes)  # builds the BVH and compiles the kernels
+    mesh = gn.caster._mesh
+    P = mesh._positions.copy()
+    moved = iter(range(1, 10 ** 6))
+    return {"model": model.name, "triangles": len(model.triangles),
+            "lanes": int(len(np.unique(lanes.vertex_ids))),
+            "bvh_ms": median_ms(lambda: mesh.set_positions(P + 0.01 * next(moved)), repeats),
+            "rays_ms": median_ms(lambda: (mesh.set_positions(P), gn.occlusion(x, lanes)),
+                                 repeats)}
+
+
+def occlusion_table(rows: list) -> str:
+    lines = ["| model | triangles | BVH build (a changed shape) | per triangle | lanes | "
+             "the rest of the refresh (render, rays) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['model']} | {r['triangles']} | {r['bvh_ms']:.1f} ms | "
+                     f"{1e3 * r['bvh_ms'] / r['triangles']:.2f} us | {r['lanes']} | "
+                     f"{r['rays_ms']:.1f} ms |")
+    return "\n".join(lines)
+
+
 # (visibility, robust weights, skin-colour detail harmonics); the last is today's default.
 VISIBILITY = [("off", False, 0), ("camera", False, 0), ("shadows", False, 0), ("shadows", True, 0),
               ("bounce", True, 0), ("shadows", True, 24)]
@@ -82,10 +118,11 @@ def main() -> int:
     camera = Camera.from_fov(240, 240, 25)
     from mi_face.fitting import FitSettings
 
-    rows, vis_rows = [], []
+    rows, vis_rows, occ_rows = [], [], []
     for spec in args.model:
         model = load_model(spec)
         case = make_case(model, camera, np.random.default_rng(0), (), kind="raster")
+        occ_rows.append(occlusion_row(model, camera, case, args.repeats))
         for samples in args.samples:
             rows.append(step_row(model, camera, case, samples, args.repeats))
             print(f"  {model.name}, {samples} samples: Opt {rows[-1]['opt_ms']:.0f} ms",
@@ -102,6 +139,8 @@ def main() -> int:
     atomic_write_text(args.output, json.dumps(rows, indent=1))
     atomic_write_text(args.output.with_name("opt_visibility.json"),
                       json.dumps(vis_rows, indent=1))
+    atomic_write_text(args.output.with_name("opt_occlusion.json"),
+                      json.dumps(occ_rows, indent=1))
     print("\n| model | samples | J: rows x columns (geometric) | linearise | J^T J, J^T F "
           "| energy | Opt (2 + 5 steps) |")
     print("|---|---|---|---|---|---|---|")
@@ -112,6 +151,8 @@ def main() -> int:
               f"{r['opt_ms']:.0f} ms |")
     print()
     print(visibility_table(vis_rows))
+    print()
+    print(occlusion_table(occ_rows))
     return 0
 
 

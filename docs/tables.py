@@ -361,6 +361,7 @@ TABLES = {
         load("opt_effects_ict_weights.json")),
     "opt_visibility": lambda: benchmark("opt_step").visibility_table(
         load("opt_visibility.json")),
+    "opt_occlusion": lambda: benchmark("opt_step").occlusion_table(load("opt_occlusion.json")),
     "opt_step": opt_step,
     "landmark_precision": landmark_precision,
     "detection": detection,
