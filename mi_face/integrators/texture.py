@@ -93,10 +93,21 @@ def photo_texture(model, x: np.ndarray, vertices: np.ndarray, camera: Camera,
 @lru_cache(maxsize=4)
 def _model_texels(model, size: int):
     """`uv_texels` of a model's layout and the texels' triangle corners (M, 3), barycentrics
-    in float32, computed once per model and size (a batch of fits writes one texture per
-    image; FaceModel hashes by identity)."""
-    rows, cols, tri, bary = uv_texels(model.uv, model.uv_triangles, size)
-    out = (rows, cols, tri, bary.astype(np.float32), model.triangles[tri])
+    in float32: once per model and size in a process (a batch of fits writes one texture per
+    image; FaceModel hashes by identity), and from the disk cache (`model.cache`) in a fresh
+    one, where computing them cost a cold ICT fit 0.5 s."""
+    from ..model.cache import cached_arrays
+
+    def build() -> dict:
+        rows, cols, tri, bary = uv_texels(model.uv, model.uv_triangles, size)
+        return {"rows": rows.astype(np.int32), "cols": cols.astype(np.int32),
+                "triangles": tri.astype(np.int32), "barycentrics": bary.astype(np.float32)}
+
+    key = b"".join(np.ascontiguousarray(a).tobytes() for a in (
+        model.uv, model.uv_triangles, np.array([size])))
+    t = cached_arrays("uv_texels", key, build)
+    tri = t["triangles"]
+    out = (t["rows"], t["cols"], tri, t["barycentrics"], model.triangles[tri])
     for a in out:
         a.setflags(write=False)
     return out
