@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -103,7 +104,8 @@ def _model_texels(model, size: int):
         return {"rows": rows.astype(np.int32), "cols": cols.astype(np.int32),
                 "triangles": tri.astype(np.int32), "barycentrics": bary.astype(np.float32)}
 
-    key = b"".join(np.ascontiguousarray(a).tobytes() for a in (
+    # the key holds this file's source: an edited `uv_texels` never meets a stale layout
+    key = Path(__file__).read_bytes() + b"".join(np.ascontiguousarray(a).tobytes() for a in (
         model.uv, model.uv_triangles, np.array([size])))
     t = cached_arrays("uv_texels", key, build)
     tri = t["triangles"]

@@ -36,6 +36,26 @@ def test_photo_texture_takes_the_image_where_the_face_is_seen(ict_face):
     assert tex.albedo[tex.covered].min() >= 0
 
 
+def test_the_texel_layout_is_cached_on_disk_for_the_next_process(ict_face, tmp_path,
+                                                                  monkeypatch):
+    from mi_face.integrators import texture
+
+    monkeypatch.setenv("MI_FACE_CACHE", str(tmp_path))
+    texture._model_texels.cache_clear()  # as a fresh process finds it
+    built = texture._model_texels(ict_face, 64)
+    assert len(list(tmp_path.glob("uv_texels_*.npz"))) == 1
+    texture._model_texels.cache_clear()
+    monkeypatch.setattr(texture, "uv_texels", lambda *a: pytest.fail("recomputed"))
+    loaded = texture._model_texels(ict_face, 64)
+    for a, b in zip(built, loaded, strict=True):
+        assert np.array_equal(a, b)
+    rows, cols, tri, bary = uv_texels(ict_face.uv, ict_face.uv_triangles, 64)
+    assert np.array_equal(loaded[0], rows) and np.array_equal(loaded[2], tri)
+    assert np.array_equal(loaded[4], ict_face.triangles[tri])
+    assert np.allclose(loaded[3], bary, atol=1e-7)
+    texture._model_texels.cache_clear()
+
+
 def test_models_without_uv_are_refused(small):
     from mi_face.errors import ConfigError
 
