@@ -287,9 +287,13 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
     p, n_view = camera_frame(v, x, layout, B, b, n)
     n_cam = mi.Normal3f(n_view.x, -n_view.y, -n_view.z)
 
-    # Pinhole projection (OpenCV pixel convention).
+    # Pinhole projection (OpenCV pixel convention). The intrinsics enter the kernel as opaque
+    # values: as literals every new camera (another photo's EXIF focal length, a fitted one)
+    # compiled the whole fit's kernels anew, 2 s on ICT.
+    fx, fy, cx, cy, width, height = (dr.opaque(mi.Float, float(a)) for a in (
+        camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height))
     z = dr.maximum(p.z, 1e-3)
-    uv = mi.Point2f(camera.fx * p.x / z + camera.cx, camera.fy * p.y / z + camera.cy)
+    uv = mi.Point2f(fx * p.x / z + cx, fy * p.y / z + cy)
 
     # SH-Lambertian shading with MoFA's gamma in the view frame (channel-major).
     Y = sh_basis(n_view.x, n_view.y, n_view.z)
@@ -312,8 +316,8 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
     # Visibility: backface culling plus the image rectangle (not differentiated).
     front = dr.detach(dr.dot(n_cam, mi.Vector3f(p))) < 0
     uvd = dr.detach(uv)
-    inside = (dr.detach(p.z) > 1e-3) & (uvd.x >= 0) & (uvd.x < camera.width) & \
-        (uvd.y >= 0) & (uvd.y < camera.height)
+    inside = (dr.detach(p.z) > 1e-3) & (uvd.x >= 0) & (uvd.x < width) & \
+        (uvd.y >= 0) & (uvd.y < height)
     front = front & (dr.detach(p.z) > 1e-3)
     visible = front & inside
     if occlusion is not None:

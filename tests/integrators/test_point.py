@@ -294,3 +294,24 @@ def test_vertex_geometry_gives_positions_and_one_ring_normals(small):
             got_n /= np.linalg.norm(got_n, axis=1, keepdims=True)
             assert np.allclose(got_v, Vb[ids], atol=2e-4)
             assert np.allclose(got_n, small.vertex_normals(Vb)[ids], atol=2e-4)
+
+
+def test_another_camera_runs_the_same_kernels(small):
+    """The intrinsics are opaque kernel inputs: a photo with another focal length (or
+    principal point) reuses the compiled kernels instead of compiling the fit's anew."""
+    x = code_tensor(small.layout(), small.layout().join(small.layout().default())[None])
+    integrator = PointIntegrator(small)
+
+    def kernels(camera) -> set:
+        dr.kernel_history()  # clear
+        r = integrator.render(x, camera)
+        dr.eval(r.uv, r.color)
+        return {k["hash"] for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT}
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        a = kernels(Camera.from_fov(96, 96, 25))
+        b = kernels(Camera(96, 96, 150.0, 152.0, 47.0, 49.5))
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert a and a == b
