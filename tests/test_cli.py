@@ -199,6 +199,19 @@ def test_fit_two_images_with_json_landmarks(tmp_path, fit_inputs):
     assert (tmp_path / "out" / "face_1.code.json").is_file()
 
 
+def test_fit_with_the_focal_length_fitted(tmp_path, fit_inputs):
+    r = run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts",
+            "--stages", "landmarks", "--fit-focal", "-o", tmp_path / "out", "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    focal = summary["log"][0]
+    assert focal["stage"] == "focal" and summary["fit_focal"] is True
+    assert summary["camera"]["fx"] == pytest.approx(focal["f_px"])
+    assert focal["f0_px"] == pytest.approx(0.5 * 96 / np.tan(np.radians(12.5)))
+    assert 8 <= focal["fov_y_deg"] <= 90
+    assert [e["stage"] for e in summary["log"]] == ["focal", "landmarks", "total"]
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--landmarks"], "one landmark file per image"),
     (["--stages", "landmarks,fly"], "unknown stage"),

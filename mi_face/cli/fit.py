@@ -48,6 +48,9 @@ def register(sub) -> None:
     f.add_argument("--gradient-sigma", type=float, metavar="PX", help="the scale of the image "
                    "gradient in Opt's Jacobian: a Gaussian of PX pixels keeps the pixel noise "
                    "out of the shape's steps (default 1; 0 = the exact Jacobian)")
+    f.add_argument("--fit-focal", action="store_true", help="fit the focal length to the "
+                   "landmarks first (from the EXIF or --fov camera, which a prior keeps it "
+                   "near): for close photos of unknown focal length (docs/fitting.md)")
     f.add_argument("--albedo-detail", type=int, metavar="K", help="smooth skin-colour detail "
                    "Opt may add to the albedo (K manifold harmonics as melanin and blood "
                    "changes), so that blotches and redness do not pull the shape; default 24, "
@@ -111,6 +114,7 @@ def cmd_fit(args) -> int:
                               if args.albedo_detail is not None else {}),
                            **({"gradient_sigma_px": args.gradient_sigma}
                               if args.gradient_sigma is not None else {}),
+                           fit_focal=args.fit_focal,
                            opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first

@@ -330,6 +330,99 @@ def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.
     return f
 
 
+# The focal length as a free parameter of the landmark stage (`fit_focal`): the vertical
+# fields of view searched, and the prior on log f around the camera's own focal length (a
+# portrait lens at 25 degrees is the default camera, `fitting.inputs`): a factor of
+# exp(0.5) = 1.65 either way is one standard deviation, so phone wide angles (60-70 degrees)
+# and long portrait lenses (10-15 degrees) stay reachable where the landmarks ask for them.
+FOCAL_FOV_DEG = (8.0, 90.0)
+FOCAL_GRID = 12
+FOCAL_LOG_SIGMA = 0.5
+
+
+def fit_focal(model, camera: Camera, landmark_sets: list, sigma_px: float = 2.0,
+              ) -> tuple[Camera, dict]:
+    """The camera of these landmarks' images with its focal length fitted (square pixels,
+    the principal point kept): the profile of the landmark stage's MAP energy over the focal
+    length f, the landmarks' weighted squared reprojection error plus the shape prior of each
+    image's own fit at that f (`fit_landmarks`, warm from its neighbour), plus the prior
+    (ln f - ln f0)^2 / FOCAL_LOG_SIGMA^2 around the camera's f0; a grid of FOCAL_GRID fields of
+    view over FOCAL_FOV_DEG, then golden-section refinement around the best. `landmark_sets`:
+    per image (points (68, 2), confidence (68,), dense points or None), one camera for all
+    (one photographer's camera: the multi-image mode). The outliers the robust fit at f0
+    drops stay out at every f, so every f explains the same points. Returns the camera and
+    {"fov_y_deg", "f0_px", "f_px", "energy" (at f), "energy_f0"}."""
+    sets = []
+    for pts, conf, dense in landmark_sets:
+        f0 = fit_landmarks_robust(model, camera, pts, conf, sigma_px, dense=dense)
+        keep = ~f0.dropped
+        conf = np.where(keep[:len(pts)], conf, 0.0)
+        if dense is not None:
+            dense = dataclasses.replace(dense, weight=np.where(keep[len(pts):], dense.weight,
+                                                               0.0))
+        sets.append((pts, conf, dense))
+
+    def camera_at(f: float) -> Camera:
+        return Camera(camera.width, camera.height, f, f * camera.fy / camera.fx, camera.cx,
+                      camera.cy)
+
+    codes: dict = {}  # log f -> the images' codes fitted there
+    energies: dict = {}  # log f -> the MAP energy
+
+    def energy(log_f: float) -> float:
+        cam = camera_at(float(np.exp(log_f)))
+        near = min(codes, key=lambda k: abs(k - log_f)) if codes else None
+        total = ((log_f - np.log(camera.fx)) / FOCAL_LOG_SIGMA) ** 2
+        fits = []
+        for i, (pts, conf, dense) in enumerate(sets):
+            start = None if near is None else codes[near][i]
+            f = fit_landmarks(model, cam, pts, conf, sigma_px, code=copy.deepcopy(start),
+                              warm=start is not None, dense=dense)
+            total += _map_energy(f, pts, conf, dense, sigma_px)
+            fits.append(f.code)
+        codes[log_f], energies[log_f] = fits, float(total)
+        return float(total)
+
+    def log_f_of(fov: float) -> float:
+        return float(np.log(0.5 * camera.height / np.tan(np.radians(fov) / 2)))
+
+    log_f0 = float(np.log(camera.fx))
+    energy(log_f0)
+    grid = np.linspace(log_f_of(FOCAL_FOV_DEG[1]), log_f_of(FOCAL_FOV_DEG[0]), FOCAL_GRID)
+    values = [energy(float(g)) for g in grid]
+    k = int(np.argmin(values))
+    lo, hi = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, len(grid) - 1)])
+    ratio = (np.sqrt(5) - 1) / 2  # golden section on [lo, hi]
+    a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    ea, eb = energy(a), energy(b)
+    for _ in range(6):
+        if ea < eb:
+            hi, b, eb = b, a, ea
+            a = hi - ratio * (hi - lo)
+            ea = energy(a)
+        else:
+            lo, a, ea = a, b, eb
+            b = lo + ratio * (hi - lo)
+            eb = energy(b)
+    best = min(energies, key=energies.get)
+    cam = camera_at(float(np.exp(best)))
+    return cam, {"fov_y_deg": float(np.degrees(2 * np.arctan(0.5 * camera.height / cam.fy))),
+                 "f0_px": float(camera.fx), "f_px": float(cam.fx),
+                 "energy_f0": energies[log_f0], "energy": energies[best]}
+
+
+def _map_energy(fit: LandmarkFit, pts: np.ndarray, confidence: np.ndarray, dense,
+                sigma_px: float) -> float:
+    """The landmark stage's MAP energy of a fit: sum_j c_j ||u_j - s_j||^2 / sigma^2 over the
+    used points (the 68, then the dense ones with their relative weights) plus the prior
+    ||alpha||^2 + ||delta||^2, what `fit_landmarks` minimises."""
+    c = confidence if dense is None else np.concatenate(
+        [confidence, dense.confidence_at(sigma_px)])
+    r = np.nan_to_num(fit.residual_px)
+    return float((c[:len(r)] * r ** 2).sum() / sigma_px ** 2 +
+                 (fit.code.alpha ** 2).sum() + (fit.code.delta ** 2).sum())
+
+
 def _pose_search(model, camera: Camera, pts, used, ids, pose_residuals, pose_jacobian,
                  size: int):
     """Pose of the mean face from a few yaw starts (translation from the landmarks' spread);

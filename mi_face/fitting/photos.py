@@ -39,15 +39,21 @@ def fit_people(fitter: Fitter, people: list, settings: FitSettings, out: Path,
         if len(people) > 1:
             progress(f"{names[0]}:")
         try:
-            result = fitter.fit(person, settings, init=None if init is None else init(person),
-                                progress=progress)
+            person_fitter, focal = fitter, None
+            if settings.fit_focal:
+                person_fitter, focal = _with_fitted_focal(fitter, person, settings, progress)
+            result = person_fitter.fit(person, settings,
+                                       init=None if init is None else init(person),
+                                       progress=progress)
         except LandmarkError as e:
             if len(people) == 1:
                 raise
             progress(f"  {names[0]} not fitted: {e}")
             failed.append(names[0])
             continue
-        summary = write_outputs(out, fitter.model, fitter.camera, person, result, names,
+        if focal is not None:
+            result.log.insert(0, focal)
+        summary = write_outputs(out, fitter.model, person_fitter.camera, person, result, names,
                                 settings, "fit.json" if len(people) == 1 else
                                 f"{names[0]}.fit.json")
         summaries.append(summary)
@@ -57,6 +63,24 @@ def fit_people(fitter: Fitter, people: list, settings: FitSettings, out: Path,
         atomic_write_text(out / "fit.json", json.dumps({"faces": summaries,
                                                         "not_fitted": failed}, indent=1))
     return summaries, failed
+
+
+def _with_fitted_focal(fitter: Fitter, person: list, settings: FitSettings, progress):
+    """A Fitter at the camera whose focal length the person's landmarks fit
+    (`landmark_init.fit_focal`, from the fitter's camera), and the log entry that says so."""
+    from .landmark_init import fit_focal
+
+    if not all(o.has_landmarks for o in person):
+        raise MiFaceError("--fit-focal fits the focal length to the landmarks; these images "
+                          "have none")
+    t0 = time.perf_counter()
+    camera, info = fit_focal(fitter.model, fitter.camera,
+                             [(o.landmarks, o.confidence, o.dense) for o in person],
+                             settings.sigma_px)
+    seconds = time.perf_counter() - t0
+    progress(f"  focal length: {info['f_px']:.0f} px ({info['fov_y_deg']:.1f} degrees "
+             f"vertical; started at {info['f0_px']:.0f} px) ({seconds:.2f} s)")
+    return Fitter(fitter.model, camera), {"stage": "focal", **info, "seconds": seconds}
 
 
 def image_files(paths: list) -> list[Path]:

@@ -66,6 +66,9 @@ class FitSettings:
     # The scale (px) of the image gradient in Opt's Jacobian (fitting/gauss_newton.py): a
     # Gaussian of 1 px keeps the pixel noise out of J^T J; 0 = the bilinear interpolant's own.
     gradient_sigma_px: float = 1.0
+    # the focal length fitted to the landmarks before the stages (landmark_init.fit_focal;
+    # `fitting.photos.fit_people` applies it), else the camera's as given
+    fit_focal: bool = False
 
     def __post_init__(self):
         bad = [s for s in self.stages if s not in STAGE_NAMES]
@@ -370,6 +373,7 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                "visibility": settings.visibility, "robust": settings.robust,
                "albedo_detail": settings.albedo_detail,
                "gradient_sigma_px": settings.gradient_sigma_px,
+               "fit_focal": settings.fit_focal,
                **({"path": dataclasses.asdict(settings.path)} if "path" in settings.stages
                   else {}),
                "log": result.log, "files": files}
