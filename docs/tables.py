@@ -362,6 +362,7 @@ TABLES = {
     "opt_visibility": lambda: benchmark("opt_step").visibility_table(
         load("opt_visibility.json")),
     "opt_occlusion": lambda: benchmark("opt_step").occlusion_table(load("opt_occlusion.json")),
+    "focal": lambda: benchmark("focal").table(load("focal.json")["rows"]),
     "opt_step": opt_step,
     "landmark_precision": landmark_precision,
     "detection": detection,
