@@ -340,10 +340,10 @@ FOCAL_GRID = 12
 FOCAL_LOG_SIGMA = 0.5
 
 
-def fit_focal(model, camera: Camera, landmark_sets: list, sigma_px: float = 2.0,
-              ) -> tuple[Camera, dict]:
-    """The camera of these landmarks' images with its focal length fitted (square pixels,
-    the principal point kept): the profile of the landmark stage's MAP energy over the focal
+def fit_focal(model, camera: Camera, landmark_sets: list,
+              sigma_px: float = 2.0) -> tuple[Camera, dict]:
+    """The camera of these landmarks' images with its focal length fitted (its pixel aspect
+    and principal point kept): the profile of the landmark stage's MAP energy over the focal
     length f, the landmarks' weighted squared reprojection error plus the shape prior of each
     image's own fit at that f (`fit_landmarks`, warm from its neighbour), plus the prior
     (ln f - ln f0)^2 / FOCAL_LOG_SIGMA^2 around the camera's f0; a grid of FOCAL_GRID fields of
