@@ -108,17 +108,21 @@ def bilinear(image: mi.TensorXf, uv: mi.Point2f, b: mi.UInt32) -> mi.Color3f:
     Differentiable with respect to uv (through the interpolation weights) and the image.
     """
     _, H, W, _ = image.shape
-    x = dr.clip(uv.x - 0.5, 0.0, W - 1.0)
-    y = dr.clip(uv.y - 0.5, 0.0, H - 1.0)
-    x0 = mi.UInt32(dr.minimum(dr.floor(dr.detach(x)), W - 2.0)) if W > 1 else mi.UInt32(0)
-    y0 = mi.UInt32(dr.minimum(dr.floor(dr.detach(y)), H - 2.0)) if H > 1 else mi.UInt32(0)
+    # The size enters the kernel as opaque values: as literals every photo of another size
+    # compiled the fit's kernels anew (1.1 s on ICT).
+    Hf, Wf = (dr.opaque(mi.Float, float(n)) for n in (H, W))
+    Hi, Wi = (dr.opaque(mi.UInt32, n) for n in (H, W))
+    x = dr.clip(uv.x - 0.5, 0.0, Wf - 1.0)
+    y = dr.clip(uv.y - 0.5, 0.0, Hf - 1.0)
+    x0 = mi.UInt32(dr.minimum(dr.floor(dr.detach(x)), Wf - 2.0)) if W > 1 else mi.UInt32(0)
+    y0 = mi.UInt32(dr.minimum(dr.floor(dr.detach(y)), Hf - 2.0)) if H > 1 else mi.UInt32(0)
     fx, fy = x - mi.Float(x0), y - mi.Float(y0)
     dx, dy = (1 if W > 1 else 0), (1 if H > 1 else 0)
     data = image.array
     out = []
     for c in range(3):
         def at(xx, yy, c=c):
-            return dr.gather(mi.Float, data, ((b * H + yy) * W + xx) * 3 + c)
+            return dr.gather(mi.Float, data, ((b * Hi + yy) * Wi + xx) * 3 + c)
         top = dr.lerp(at(x0, y0), at(x0 + dx, y0), fx)
         bottom = dr.lerp(at(x0, y0 + dy), at(x0 + dx, y0 + dy), fx)
         out.append(dr.lerp(top, bottom, fy))
@@ -197,7 +201,8 @@ def photometric_image(image: mi.TensorXf, target: mi.TensorXf, pixel_weights: mi
 def landmarks(render: PointRender, targets: LandmarkTargets, width: float) -> mi.Float:
     """(B,) sum_j c_j ||u_kj - s_j||^2 in image-width units (eq. 4.9)."""
     u = dr.gather(mi.Point2f, render.uv, targets.lanes)
-    per = targets.confidence * dr.squared_norm(u - targets.uv) / (width * width)
+    w = dr.opaque(mi.Float, float(width))  # not a literal: another image size, same kernel
+    per = targets.confidence * dr.squared_norm(u - targets.uv) / (w * w)
     return dr.block_sum(per, targets.per_image)
 
 

@@ -61,3 +61,27 @@ def test_replays_follow_new_inputs(small):
     e4, _ = energy.value_and_grad(X1, target, ids)
     assert composable(small, X1, target, ids, None, LossWeights())[0] == pytest.approx(
         float(e4[0]), rel=1e-5)
+
+
+def test_another_image_size_runs_the_same_kernels(small):
+    """The image's size and the camera enter the kernels as opaque values: a batch of
+    photos of many sizes compiles the energy (and its gradient) once."""
+    rng = np.random.default_rng(0)
+    X = random_codes(small, 1, seed=3)
+    lanes = rng.choice(small.n_vertices, 5, replace=False)[None]
+
+    def kernels(width: int, height: int) -> set:
+        cam = Camera.from_fov(width, height, 25)
+        target = rng.uniform(0, 1, (1, height, width, 3)).astype(np.float32)
+        lm = LandmarkTargets.from_arrays(rng.uniform(10, 50, (1, 5, 2)), np.ones((1, 5)), lanes)
+        dr.kernel_history()  # clear
+        Energy(small, cam, LossWeights(land=0.3), freeze=False).value_and_grad(
+            X, target, None, lm)
+        return {k["hash"] for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT}
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        a, b = kernels(64, 64), kernels(80, 56)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert a and a == b

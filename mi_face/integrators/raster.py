@@ -127,8 +127,9 @@ class RasterIntegrator:
 
         # Everything else for the whole batch at once, differentiable: lane = b * HW + pixel.
         lane = dr.arange(mi.UInt32, B * HW)
-        b = lane // HW
-        d = dr.gather(mi.Vector3f, d_cv, lane % HW)
+        hw = dr.opaque(mi.UInt32, HW)  # not a literal: another image size, the same kernels
+        b = lane // hw
+        d = dr.gather(mi.Vector3f, d_cv, lane % hw)
         corner = [dr.gather(mi.UInt32, self._triangles, 3 * tri + k) + b * N for k in range(3)]
         # Per-vertex quantities, flattened once (x0 y0 z0 x1 ...) for 3-wide gathers.
         pos, nrm, alb = dr.ravel(pts.position), dr.ravel(pts.normal), dr.ravel(pts.albedo)
