@@ -345,7 +345,7 @@ def fit_focal(model, camera: Camera, landmark_sets: list,
     """The camera of these landmarks' images with its focal length fitted (its pixel aspect
     and principal point kept): the profile of the landmark stage's MAP energy over the focal
     length f, the landmarks' weighted squared reprojection error plus the shape prior of each
-    image's own fit at that f (`fit_landmarks`, warm from its neighbour), plus the prior
+    image's own fit at that f (`fit_landmarks`, from the mean face), plus the prior
     (ln f - ln f0)^2 / FOCAL_LOG_SIGMA^2 around the camera's f0; a grid of FOCAL_GRID fields of
     view over FOCAL_FOV_DEG, then golden-section refinement around the best. `landmark_sets`:
     per image (points (68, 2), confidence (68,), dense points or None), one camera for all
@@ -366,21 +366,18 @@ def fit_focal(model, camera: Camera, landmark_sets: list,
         return Camera(camera.width, camera.height, f, f * camera.fy / camera.fx, camera.cx,
                       camera.cy)
 
-    codes: dict = {}  # log f -> the images' codes fitted there
     energies: dict = {}  # log f -> the MAP energy
 
     def energy(log_f: float) -> float:
+        # Each fit starts cold (the pose search from the mean face): started warm from a
+        # neighbouring focal length's fit it ended in that fit's basin, and the profile kept
+        # the start's focal length where the landmarks asked for another.
         cam = camera_at(float(np.exp(log_f)))
-        near = min(codes, key=lambda k: abs(k - log_f)) if codes else None
         total = ((log_f - np.log(camera.fx)) / FOCAL_LOG_SIGMA) ** 2
-        fits = []
-        for i, (pts, conf, dense) in enumerate(sets):
-            start = None if near is None else codes[near][i]
-            f = fit_landmarks(model, cam, pts, conf, sigma_px, code=copy.deepcopy(start),
-                              warm=start is not None, dense=dense)
-            total += _map_energy(f, pts, conf, dense, sigma_px)
-            fits.append(f.code)
-        codes[log_f], energies[log_f] = fits, float(total)
+        for pts, conf, dense in sets:
+            total += _map_energy(fit_landmarks(model, cam, pts, conf, sigma_px, dense=dense),
+                                 pts, conf, dense, sigma_px)
+        energies[log_f] = float(total)
         return float(total)
 
     def log_f_of(fov: float) -> float:
