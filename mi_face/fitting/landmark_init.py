@@ -376,7 +376,7 @@ def fit_focal(model, camera: Camera, landmark_sets: list,
         total = ((log_f - np.log(camera.fx)) / FOCAL_LOG_SIGMA) ** 2
         for pts, conf, dense in sets:
             total += _map_energy(fit_landmarks(model, cam, pts, conf, sigma_px, dense=dense),
-                                 pts, conf, dense, sigma_px)
+                                 conf, dense, sigma_px)
         energies[log_f] = float(total)
         return float(total)
 
@@ -408,8 +408,7 @@ def fit_focal(model, camera: Camera, landmark_sets: list,
                  "energy_f0": energies[log_f0], "energy": energies[best]}
 
 
-def _map_energy(fit: LandmarkFit, pts: np.ndarray, confidence: np.ndarray, dense,
-                sigma_px: float) -> float:
+def _map_energy(fit: LandmarkFit, confidence: np.ndarray, dense, sigma_px: float) -> float:
     """The landmark stage's MAP energy of a fit: sum_j c_j ||u_j - s_j||^2 / sigma^2 over the
     used points (the 68, then the dense ones with their relative weights) plus the prior
     ||alpha||^2 + ||delta||^2, what `fit_landmarks` minimises."""
