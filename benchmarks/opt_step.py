@@ -70,6 +70,7 @@ def occlusion_row(model, camera, case, repeats: int) -> dict:
     `repeats`."""
     from mi_face.fitting import GaussNewton, Observation
     from mi_face.fitting.landmark_init import fit_landmarks
+    from mi_face.integrators.transfer import RayMesh
 
     f = fit_landmarks(model, camera, case.landmarks, case.confidence.copy())
     x = model.layout().join(f.code)
@@ -77,14 +78,14 @@ def occlusion_row(model, camera, case, repeats: int) -> dict:
     lanes = gn.lanes(Observation(case.image, case.landmarks, case.confidence.copy(),
                                  f.vertices))
     gn.occlusion(x, lanes)  # builds the BVH and compiles the kernels
-    mesh = gn.caster._mesh
-    P = mesh._positions.copy()
+    mesh = RayMesh(model.triangles, model.n_vertices, "occluder")  # the same build
+    P = model.shape(f.code.alpha, f.code.delta)
     moved = iter(range(1, 10 ** 6))
     return {"model": model.name, "triangles": len(model.triangles),
             "lanes": int(len(np.unique(lanes.vertex_ids))),
             "bvh_ms": median_ms(lambda: mesh.set_positions(P + 0.01 * next(moved)), repeats),
-            "rays_ms": median_ms(lambda: (mesh.set_positions(P), gn.occlusion(x, lanes)),
-                                 repeats)}
+            # the same code again: its mesh has not moved, so the BVH is kept
+            "rays_ms": median_ms(lambda: gn.occlusion(x, lanes), repeats)}
 
 
 def occlusion_table(rows: list) -> str:

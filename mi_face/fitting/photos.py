@@ -14,6 +14,7 @@ and compiled kernels are kept between images of one size.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import time
@@ -42,7 +43,7 @@ def fit_people(fitter: Fitter, people: list, settings: FitSettings, out: Path,
             person_fitter, focal = fitter, None
             if settings.fit_focal:
                 person_fitter, focal = _with_fitted_focal(fitter, person, settings, progress)
-            result = person_fitter.fit(person, settings,
+            result = person_fitter.fit(person, dataclasses.replace(settings, fit_focal=False),
                                        init=None if init is None else init(person),
                                        progress=progress)
         except LandmarkError as e:

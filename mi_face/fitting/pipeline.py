@@ -67,7 +67,8 @@ class FitSettings:
     # Gaussian of 1 px keeps the pixel noise out of J^T J; 0 = the bilinear interpolant's own.
     gradient_sigma_px: float = 1.0
     # the focal length fitted to the landmarks before the stages (landmark_init.fit_focal;
-    # `fitting.photos.fit_people` applies it), else the camera's as given
+    # `fitting.photos.fit_people` applies it, a Fitter of one camera refuses it), else the
+    # camera's as given
     fit_focal: bool = False
 
     def __post_init__(self):
@@ -188,6 +189,10 @@ class Fitter:
         from .adam import adam
         from .landmark_init import contour_landmark_vertices, fit_landmarks_robust
 
+        if settings.fit_focal:
+            raise ConfigError("a Fitter has one camera: fit_focal chooses the camera before it "
+                              "(fitting.photos.fit_people does, or landmark_init.fit_focal "
+                              "gives the camera for a Fitter)")
         model, camera = self.model, self.camera
         lay = model.layout()
         B = len(observations)

@@ -55,3 +55,12 @@ def test_images_without_landmarks_cannot_fit_a_focal_length(small, case, tmp_pat
     with pytest.raises(MiFaceError, match="fit-focal"):
         fit_people(Fitter(small, DEFAULT), [(["a"], [Observation(case.image)])],
                    FitSettings(stages=("opt",), fit_focal=True), tmp_path)
+
+
+def test_a_fitter_of_one_camera_refuses_to_fit_the_focal_length(small, case):
+    from mi_face.errors import ConfigError
+    from mi_face.fitting import FitSettings, Fitter, Observation
+
+    with pytest.raises(ConfigError, match="one camera"):
+        Fitter(small, DEFAULT).fit([Observation(case.image, case.landmarks, case.confidence)],
+                                   FitSettings(fit_focal=True), progress=lambda m: None)
