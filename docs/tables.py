@@ -157,6 +157,25 @@ def landmark_precision() -> str:
                *[f"sigma_px {s}" for s in sigmas]], rows)
 
 
+def detector_error_modes() -> str:
+    """A dense detector's correlated error modelled in the landmark stage (measured, not
+    kept: the code is in git, docs/fitting.md)."""
+    rows = []
+    for model in ("ict", "builtin"):
+        r = load(f"detector_error_modes_{model}.json")
+        scales = sorted({x["scale"] for x in r["rows"]})
+        for k in sorted({x["modes"] for x in r["rows"]}):
+            by = {x["scale"]: x for x in r["rows"] if x["modes"] == k}
+            best = min(by.values(), key=lambda x: x["geometric_mm"])
+            rows.append([r["model"], k, f"{100 * by[scales[0]]['explained_held_out']:.0f} %",
+                         *(f"{by[s]['geometric_mm']:.2f} mm" for s in scales),
+                         f"{100 * (1 - best['geometric_mm'] / r['mean_face_mm']):.0f} % "
+                         f"(x{best['scale']:g})"])
+    return md(["model", "error modes K", "variance they explain on the held-out views",
+               *(f"landmark stage, noise x{s:g}" for s in scales), "best: removed vs mean face"],
+              rows)
+
+
 def photo_speed(name: str = "photo_speed.json") -> str:
     return benchmark("photo_speed").table(load(name))
 
@@ -372,6 +391,7 @@ TABLES = {
     "fit_ict_mediapipe_envbg_path": lambda: fit_table(
         "fit_ict_mediapipe_envbg_stages-landmarks+opt+path.json"),
     "photo_speed": photo_speed,
+    "detector_error_modes": detector_error_modes,
     "photo_speed_mediapipe": lambda: photo_speed("photo_speed_mediapipe.json"),
     "fit_builtin_dlib": lambda: fit_table("fit_builtin_dlib_vis-off_robust-off.json"),
     "fit_builtin_envbg": lambda: fit_table("fit_builtin_envbg.json"),
