@@ -101,28 +101,20 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     code = code or layout.default()
     pts68, conf68 = pts, confidence
     vertices = model_landmark_vertices(model, confidence)
-    # The detector's correlated error (`problem.DensePoints.modes`): K unknown amplitudes z
-    # with a unit prior, the detected points read as s_j - sum_k z_k m_kj.
-    modes = np.zeros((0, len(pts), 2))
     if dense is not None:
         vertices = np.concatenate([vertices, np.where(dense.weight > 0, dense.vertices, -1)])
         pts = np.concatenate([pts, dense.uv])
         confidence = np.concatenate([confidence, dense.confidence_at(sigma_px)])
-        modes = np.zeros((0, len(pts), 2)) if dense.modes is None else np.concatenate(
-            [np.zeros((len(dense.modes), len(pts68), 2)), dense.modes], 1)
     used = vertices >= 0
     if used.sum() < 6:
         raise LandmarkError(f"only {int(used.sum())} usable landmarks (the model defines "
                             f"{int((model.landmarks >= 0).sum())}); at least 6 are needed")
     w = np.sqrt(confidence) / sigma_px
     k_id, k_exp = model.n_id if shape else 0, model.n_exp if shape else 0
-    k_err = len(modes) if shape else 0
-    mode_cols = modes[:k_err, used].reshape(k_err, 2 * int(used.sum())).T * \
-        np.repeat(w[used], 2)[:, None]
-    lo = np.full(6 + k_id + k_exp + k_err, -np.inf)
-    hi = np.full(6 + k_id + k_exp + k_err, np.inf)
+    lo = np.full(6 + k_id + k_exp, -np.inf)
+    hi = np.full(6 + k_id + k_exp, np.inf)
     if model.expression_kind == "blendshape":
-        lo[6 + k_id:6 + k_id + k_exp], hi[6 + k_id:6 + k_id + k_exp] = 0.0, 1.0
+        lo[6 + k_id:], hi[6 + k_id:] = 0.0, 1.0
 
     rows: dict = {}
 
@@ -140,15 +132,8 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     def coefficients(p):
         alpha = np.zeros(model.n_id)
         delta = np.zeros(model.n_exp)
-        alpha[:k_id], delta[:k_exp] = p[6:6 + k_id], p[6 + k_id:6 + k_id + k_exp]
+        alpha[:k_id], delta[:k_exp] = p[6:6 + k_id], p[6 + k_id:]
         return alpha, delta
-
-    def shifted(p):
-        """(n, 2) the used points less the detector error the amplitudes explain."""
-        if not k_err:
-            return pts[used]
-        z = p[6 + k_id + k_exp:]
-        return pts[used] - np.tensordot(z, modes[:k_err, used], 1)
 
     def shape_of(p, ids):
         alpha, delta = coefficients(p)
@@ -162,7 +147,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     def residuals(p, ids):
         V, _, _ = shape_of(p, ids)
         uv = camera.project_posed(V, p[:3], p[3:6])
-        r = ((uv - shifted(p)) * w[used, None]).ravel()
+        r = ((uv - pts[used]) * w[used, None]).ravel()
         return np.concatenate([r, p[6:]])
 
     def jacobian(p, ids, pose_only=False):
@@ -182,9 +167,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         J[: 2 * n, 3:6] = dudP.reshape(2 * n, 3)
         if k_id + k_exp and not pose_only:
             Bk = np.concatenate(basis_rows(ids)[1:]) @ R.T  # (K, n, 3) rotated modes
-            J[: 2 * n, 6:6 + k_id + k_exp] = np.einsum("nij,knj->nik", dudP,
-                                                       Bk).reshape(2 * n, -1)
-            J[: 2 * n, 6 + k_id + k_exp:] = mode_cols
+            J[: 2 * n, 6:] = np.einsum("nij,knj->nik", dudP, Bk).reshape(2 * n, -1)
             J[2 * n:, 6:] = np.eye(len(p) - 6)
         for a in range(3):
             h = np.zeros(3)
@@ -198,7 +181,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         p = np.concatenate([q, rest])
         V, _, _ = shape_of(p, ids)
         uv = camera.project_posed(V, p[:3], p[3:6])
-        return ((uv - shifted(p)) * w[used, None]).ravel()
+        return ((uv - pts[used]) * w[used, None]).ravel()
 
     def pose_jacobian(q, rest, ids):
         return jacobian(np.concatenate([q, rest]), ids, pose_only=True)
@@ -206,10 +189,10 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     ids = vertices[used]
     if warm:
         p = np.concatenate([code.rotation, code.translation, code.alpha[:k_id],
-                            code.delta[:k_exp], np.zeros(k_err)]).astype(np.float64)
+                            code.delta[:k_exp]]).astype(np.float64)
     else:
         p = _pose_search(model, camera, pts, used, ids, pose_residuals, pose_jacobian,
-                         6 + k_id + k_exp + k_err)
+                         6 + k_id + k_exp)
     for _ in range(max(1, iterations)):
         Vall = model.shape(*coefficients(p))
         vertices = slide_contour(model, camera, Vall, p[:3], p[3:6], pts, vertices)
@@ -223,7 +206,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     code.rotation, code.translation = p[:3].copy(), p[3:6].copy()
     code.alpha, code.delta = alpha, delta
     V, _, _ = shape_of(p, ids)
-    err = np.linalg.norm(camera.project_posed(V, p[:3], p[3:6]) - shifted(p), axis=1)
+    err = np.linalg.norm(camera.project_posed(V, p[:3], p[3:6]) - pts[used], axis=1)
     residual = np.full(len(pts), np.nan)
     residual[used] = err
     fit = LandmarkFit(code=code, vertices=np.where(used, vertices, -1),

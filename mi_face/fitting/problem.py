@@ -56,9 +56,6 @@ class DensePoints:
     vertices: np.ndarray
     weight: np.ndarray
     sigma_px: float
-    # (K, D, 2) px: the detector's correlated error modes on this face, each scaled to one
-    # standard deviation (benchmarks/detector_error_modes.py); None: independent points
-    modes: np.ndarray | None = None
 
     def confidence_at(self, sigma_px: float) -> np.ndarray:
         """(D,) the weights as confidences of landmarks whose unit noise is `sigma_px`:
