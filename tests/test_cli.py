@@ -539,3 +539,8 @@ def test_bench_fit_with_the_environment_behind_the_face(tmp_path):
     assert (tmp_path / "fit_builtin_envbg_opt-albedo+pose+light.json").is_file()
     s = res["summary"]["exact"]
     assert s["opt"]["geometric_mm"] == s["landmarks"]["geometric_mm"]  # Opt kept the shape
+
+
+def test_bench_fit_whole_head_needs_a_model_whose_head_is_known(tmp_path):
+    _one_line_error(run("bench", "fit", "--cases", 1, "--size", 64, "--head", "whole", "-o",
+                        tmp_path), "ict model only")

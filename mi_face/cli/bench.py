@@ -50,6 +50,10 @@ def register(sub) -> None:
     bf.add_argument("--appearance", choices=["model", "detailed"], default="model",
                     help="the faces' albedo: the model's albedo space, or that with detail "
                     "outside it (blotches, freckles, stubble, brow and iris colour, pores)")
+    bf.add_argument("--head", choices=["face", "whole"], default="face",
+                    help="what the cases show: the model's face area, or the whole head it "
+                    "was cut from, with eyes, mouth interior and neck (ict); the JSON's name "
+                    "gains _head-whole")
     bf.add_argument("--detector", help="also fit each case from this face detector's landmarks "
                     "(dlib; pip install mi_face[detect])")
     bf.add_argument("-o", "--output", help="folder for fit_<model>.json")
@@ -94,10 +98,16 @@ def cmd_bench_fit(args) -> int:
     results = []
     for name in models:
         model = load_model(name)
+        head = None
+        if args.head == "whole":
+            from ..data.head import whole_head
+
+            head = whole_head(name, model)
         tag = ("" if args.renderer == "path" else f"_{args.renderer}") + \
             (f"_{args.detector}" if args.detector else "") + \
             ("_envbg" if args.background == "environment" else "") + \
             ("_detail" if args.appearance == "detailed" else "") + \
+            ("_head-whole" if head is not None else "") + \
             (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "") + \
             (f"_vis-{args.visibility}" if args.visibility else "") + \
             (f"_robust-{args.robust}" if args.robust else "") + \
@@ -112,7 +122,7 @@ def cmd_bench_fit(args) -> int:
                  f"{args.renderer}" + (f" {args.spp} spp" if args.renderer == "path" else ""))
         res = run(model, args.cases, args.size, args.spp, envmaps, args.seed, settings,
                   progress, out, renderer=args.renderer, detector=det,
-                  background=args.background, appearance=args.appearance)
+                  background=args.background, appearance=args.appearance, head=head)
         results.append(res)
         if not args.json:
             print(table(res))

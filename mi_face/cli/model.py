@@ -43,6 +43,9 @@ def register(sub) -> None:
     mc.add_argument("--views", type=int, default=24, help="path-traced faces to measure on")
     mc.add_argument("--size", type=int, default=320, help="their size (px)")
     mc.add_argument("--spp", type=int, default=64)
+    mc.add_argument("--head", choices=["face", "whole"], default="face",
+                    help="what the views show: the model's face area, or the whole head it "
+                    "was cut from, with eyes, mouth interior and neck (ict; as photos do)")
     mc.add_argument("-o", "--output", type=Path, help="the JSON file (default: the user's "
                     "cache, where fits look for it)")
     mc.add_argument("--overwrite", action="store_true", help="replace an existing file")
@@ -116,12 +119,17 @@ def cmd_model_correspondence(args) -> int:
     if not getattr(det, "dense", False):
         raise ConfigError(f"the {args.detector} detector has no dense points; use mediapipe")
     model = load_model(args.model)
+    head = None
+    if args.head == "whole":
+        from ..data.head import whole_head
+
+        head = whole_head(args.model, model)
     out = args.output or user_file(det.name, model)
     out.parent.mkdir(parents=True, exist_ok=True)
     check_output_file(out, args.overwrite)
     progress = progress_printer(args.json)
     corr, views = build_correspondence(model, det, args.views, args.size, args.spp,
-                                       envmap_files(), progress=progress)
+                                       envmap_files(), progress=progress, head=head)
     scale, _ = calibrate_noise(model, corr, views, progress)
     corr = dataclasses.replace(corr, noise_scale=scale)
     atomic_write_text(out, corr.to_json())

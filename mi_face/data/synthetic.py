@@ -73,10 +73,13 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
               kind: str = "path", spp: int = 256, id_scale: float = 0.8,
               expression_scale: float = 0.5, landmark_noise_px: float = 2.0,
               background_kind: str = "noise", appearance: str = "model",
-              detail_kinds=None, identity: tuple | None = None) -> Case:
+              detail_kinds=None, identity: tuple | None = None, head=None) -> Case:
     """`detail_kinds`: which kinds of `skin_detail.DETAIL_KINDS` a "detailed" appearance
     applies (default all). `identity` (alpha, beta) gives the person instead of a random one
-    (the frames of one person in a multi-frame corpus); the rest is drawn as always."""
+    (the frames of one person in a multi-frame corpus); the rest is drawn as always. `head`
+    (`data.head.Head` of `model`) renders the whole head around the face (eyes, mouth
+    interior, the back of the head); the case, its shape, landmarks and mask stay the face
+    model's, and the same seed draws the same person, pose and light with or without it."""
     from ..errors import ConfigError
     from ..integrators import path
     from ..integrators.render import code_under, render_image
@@ -120,6 +123,8 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
     # Point and raster images shade with the code's gamma, already the light's SH: passing
     # the light again would project it onto SH a second time.
     seed = int(rng.integers(1 << 30))
+    if head is not None:  # its own stream: the rest of the case is drawn as without it
+        shown = head.around(shown, np.random.default_rng(seed + 1))
     if background_kind == "environment":
         mask = render_image(model, c, camera, "raster").sum(-1) > 0  # the face's pixels
         if kind == "path":  # the map behind the face, in the same path-traced image
@@ -127,14 +132,17 @@ def make_case(model, camera: Camera, rng: np.random.Generator, envmaps=(),
                 "type": "path", "max_depth": 8, "hide_emitters": False}), seed=seed)
         else:
             face = render_image(shown, c, camera, kind)
-            image = np.where(mask[..., None], face, path.environment_image(camera, env))
+            cover = mask if head is None else face.sum(-1) > 0
+            image = np.where(cover[..., None], face, path.environment_image(camera, env))
         image = image.astype(np.float32)
     else:  # noise
         face = render_image(shown, c, camera, kind, env if kind == "path" else None, spp=spp,
                             seed=seed)
-        mask = face.sum(-1) > 0
+        covered = face.sum(-1) > 0
+        mask = covered if head is None else \
+            render_image(model, c, camera, "raster").sum(-1) > 0
         bg = background(rng, camera.height, camera.width)
-        image = np.where(mask[..., None], face, bg).astype(np.float32)
+        image = np.where(covered[..., None], face, bg).astype(np.float32)
     defined = model.landmarks >= 0
     pts = np.zeros((68, 2))
     pts[defined] = camera.project_posed(V[model.landmarks[defined]], c.rotation,

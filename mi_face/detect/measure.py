@@ -65,11 +65,11 @@ class View:
 
 
 def build_correspondence(model, detector, views: int = 24, size: int = 320, spp: int = 64,
-                         envmaps=(), seed: int = SEED, progress=print
+                         envmaps=(), seed: int = SEED, progress=print, head=None
                          ) -> tuple[DenseCorrespondence, list[View]]:
     """Measure the correspondence of `detector` (a backend with dense points) on `views`
-    path-traced faces of `model` (see the module docstring); also the views it was measured
-    on."""
+    path-traced faces of `model` (see the module docstring), showing the whole `head`
+    (`data.head.Head`) when given; also the views it was measured on."""
     from ..camera import Camera
     from ..data.synthetic import make_case
 
@@ -80,15 +80,22 @@ def build_correspondence(model, detector, views: int = 24, size: int = 320, spp:
     seen = []
     for k in range(views):
         case = make_case(model, camera, rng, envmaps, spp=spp,
-                         background_kind="environment" if len(envmaps) else "noise")
+                         background_kind="environment" if len(envmaps) else "noise",
+                         head=head)
         true_centre = case.landmarks[case.confidence > 0].mean(0)
         faces = [f for f in detector.detect(case.image) if f.dense is not None]
         if not faces:
             progress(f"  view {k + 1}/{views}: no face found")
             continue
         face = min(faces, key=lambda f: np.linalg.norm(f.dense.mean(0) - true_centre))
-        tri, bary = surface_hits(model, camera, case.code, case.vertices, face.dense)
-        corner = np.where(tri[:, None] >= 0, model.triangles[np.maximum(tri, 0)], -1)
+        # Against the whole mesh the image shows: a point on an eye hits the eyeball, not
+        # the face behind it, and a hit counts only on the face model's own triangles.
+        mesh = model if head is None else head.model
+        shown = case.vertices if head is None else mesh.shape(case.code.alpha, case.code.delta)
+        tri, bary = surface_hits(mesh, camera, case.code, shown, face.dense)
+        corner = np.where(tri[:, None] >= 0, mesh.triangles[np.maximum(tri, 0)], -1)
+        off_face = (corner >= model.n_vertices).any(1)
+        tri[off_face], corner[off_face] = -1, -1
         pos = np.einsum("pk,pkd->pd", bary, mean[np.maximum(corner, 0)])
         pos[tri < 0] = np.nan
         placed.append(pos)

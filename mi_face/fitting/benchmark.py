@@ -34,7 +34,7 @@ DETECTED_NOISE_PX = 4.0  # the landmark noise the landmark stage assumes for a d
 def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), seed: int = 0,
         settings: FitSettings | None = None, progress=print, out: Path | None = None,
         renderer: str = "path", detector=None, background: str = "noise",
-        appearance: str = "model") -> dict:
+        appearance: str = "model", head=None) -> dict:
     """`renderer` "raster" renders the cases with mi_face's own image formation (the raster
     reference under the SH of the light) instead of path tracing: what Opt reaches without the
     model error of the SH-Lambertian simplification. With a `detector` each case is also
@@ -43,7 +43,9 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
     a dense detector's points too, with the model's dense correspondence, alone ("dense")
     and with the 68 ("dense+68"), next to their error against the projected correspondence.
     `background` "environment" puts the light's own map behind the face, `appearance`
-    "detailed" gives the faces albedo detail outside the model's albedo space (`make_case`)."""
+    "detailed" gives the faces albedo detail outside the model's albedo space, `head`
+    (`data.head.Head`) renders the whole head around the face: eyes, mouth interior, neck
+    (`make_case`)."""
     settings = settings or FitSettings()
     camera = Camera.from_fov(size, size, 25)
     correspondence = None
@@ -57,7 +59,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
     for i in range(n_cases):
         t0 = time.perf_counter()
         case = make_case(model, camera, rng, envmaps, kind=renderer, spp=spp,
-                         background_kind=background, appearance=appearance)
+                         background_kind=background, appearance=appearance, head=head)
         render_s = time.perf_counter() - t0
         mean = model.mean_shape.astype(np.float64)
         inner = inner_face_mask(model, case.vertices)
@@ -122,6 +124,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
               "lights": sorted({r["light"] for r in rows}),
               "detector": None if detector is None else detector.name,
               "background": background, "appearance": appearance,
+              "head": "face" if head is None else "whole",
               "settings": {"stages": list(settings.stages), "optimizer": settings.optimizer,
                            "opt_iterations": settings.opt_iterations,
                            "opt_parts": list(settings.opt_parts),
@@ -196,6 +199,8 @@ def table(result: dict) -> str:
         how += ", the environment map behind the face"
     if result.get("appearance") == "detailed":
         how += ", albedo detail outside the model's space"
+    if result.get("head") == "whole":
+        how += ", the whole head (eyes, mouth interior, neck)"
     lines = [f"{result['model']} ({result['vertices']} vertices), {result['cases']} cases, "
              f"{result['size']}x{result['size']} px {how}", "",
              "| landmarks | stage | geometric (mm) | removed vs mean face | worse than the stage "
