@@ -127,5 +127,5 @@ def load_correspondence(model, detector: str) -> DenseCorrespondence:
         if path.is_file():
             return DenseCorrespondence.from_json(path.read_text())
     raise ConfigError(f"model {model.name!r} has no dense correspondence for the {detector} "
-                      f"detector yet; make it once with: mi-face model correspondence "
-                      f"--model MODEL --detector {detector}")
+                      f"detector yet; make it once with: mi-face model correspondence MODEL "
+                      f"--detector {detector}")
