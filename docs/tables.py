@@ -388,6 +388,9 @@ TABLES = {
     "detection_mediapipe": lambda: detection("detection_mediapipe.json"),
     "fit_builtin_mediapipe_envbg": lambda: fit_table("fit_builtin_mediapipe_envbg.json"),
     "fit_ict_mediapipe_envbg": lambda: fit_table("fit_ict_mediapipe_envbg.json"),
+    "fit_ict_mediapipe_envbg_head-whole": lambda: fit_table(
+        "fit_ict_mediapipe_envbg_head-whole.json"),
+    "fit_ict_head-whole": lambda: fit_table("fit_ict_head-whole.json"),
     "fit_ict_mediapipe_envbg_path": lambda: fit_table(
         "fit_ict_mediapipe_envbg_stages-landmarks+opt+path.json"),
     "photo_speed": photo_speed,
