@@ -107,20 +107,24 @@ def reconstruct_astronaut(model, out: Path, progress=print) -> dict | None:
     from .data.color import srgb_to_linear
     from .data.images import write_png
     from .data.landmarks2d import read_landmarks
-    from .detect import available, detector
+    from .errors import MiFaceError
     from .fitting import FitSettings, Observation, fit, write_outputs
+    from .fitting.inputs import detected_people, detector_correspondence, fit_detector
 
     image = srgb_to_linear(skimage.data.astronaut() / 255.0).astype(np.float32)
     camera = Camera.from_fov(image.shape[1], image.shape[0], 25.0)
-    faces = detector("dlib").detect(image) if "dlib" in available() else []
-    if faces:
-        pts, conf, source = faces[0].landmarks, faces[0].confidence, "detected (dlib)"
-    else:
+    try:  # as `mi-face fit` detects (the detector it would choose), else the shipped points
+        det = fit_detector("auto", model)
+        [(_, obs)] = detected_people([Observation(image)], ["astronaut"], det, 0,
+                                     progress=lambda m: None,
+                                     correspondence=detector_correspondence(model, det))
+        source = f"detected ({det.name})"
+    except MiFaceError:
         pts, conf = read_landmarks(files("mi_face.data") / "astronaut.pts")
+        obs = [Observation(image, pts, conf)]
         source = "shipped with mi_face (mi_face/data/astronaut.pts)"
     progress(f"astronaut: landmarks {source}")
     t = time.perf_counter()
-    obs = [Observation(image, pts, conf)]
     settings = FitSettings()
     result = fit(model, camera, obs, settings, progress=lambda m: None)
     out.mkdir(parents=True, exist_ok=True)

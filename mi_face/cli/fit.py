@@ -20,8 +20,10 @@ def register(sub) -> None:
                    "per image (default: detect the faces, `pip install mi_face[detect]`)")
     f.add_argument("--face", type=int, help="without --landmarks: fit only detected face K "
                    "(0 = the largest; default: every face of one image, each on its own)")
-    f.add_argument("--detector", default="dlib", help="the face detector: dlib (68 points) or "
-                   "mediapipe (dense points too, pip install mi_face[dense])")
+    f.add_argument("--detector", default="auto", help="the face detector: auto (MediaPipe's "
+                   "dense points when installed and the model has their correspondence, else "
+                   "dlib), dlib (68 points, pip install mi_face[detect]) or mediapipe (dense "
+                   "points, pip install mi_face[dense])")
     f.add_argument("--model", default="builtin", help="builtin, ict, or an mi_face .npz")
     f.add_argument("--stages", default="landmarks,opt",
                    help="comma-separated subset of landmarks,opt,path,refine (path: Mitsuba's "
@@ -122,9 +124,11 @@ def cmd_fit(args) -> int:
         max_size = MAX_FIT_PX if args.max_size is None else (args.max_size or None)
         det = None
         if not args.landmarks:
-            from ..detect import detector
+            from ..fitting.inputs import fit_detector
 
-            det = detector(args.detector)
+            det = fit_detector(args.detector, model)
+            if args.detector == "auto":
+                progress(f"detector: {det.name}")
         if args.each:
             if args.init:
                 raise ConfigError("--init is not available with --each")

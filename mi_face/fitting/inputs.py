@@ -64,6 +64,39 @@ def read_observations(images: list, landmark_files: list | None = None,
 MIN_FACE_PX = 64
 
 
+def fit_detector(name: str, model):
+    """The detector a fit of `model` uses: the backend `name`, or for "auto" MediaPipe's dense
+    points when it is installed and the model has a correspondence for it (on path-traced ICT
+    faces with eyes they take the default fit to 39 % of the mean face's error removed where
+    dlib's 68 points reach 16 %, at a twentieth of dlib's time; docs/fitting.md), else dlib's
+    68 points, else MediaPipe (whose points then need the model's correspondence:
+    `detector_correspondence` says how to make it); neither installed is one error saying how
+    to install one."""
+    from .. import detect
+
+    if name != "auto":
+        if name not in detect.BACKENDS:
+            raise ConfigError(f"unknown detector {name!r}; choose from auto, "
+                              f"{', '.join(detect.BACKENDS)}")
+        return detect.detector(name)
+    installed = detect.available()
+    if "mediapipe" in installed:
+        from ..detect.correspondence import load_correspondence
+
+        try:
+            load_correspondence(model, "mediapipe")
+            return detect.detector("mediapipe")
+        except ConfigError:  # no correspondence for this model: dlib's 68 points, if it can
+            pass
+    if "dlib" in installed:
+        return detect.detector("dlib")
+    if "mediapipe" in installed:
+        return detect.detector("mediapipe")
+    raise detect.DetectorMissing(
+        f"no face detector is installed; {detect.INSTALL_HINT_DENSE} (MediaPipe, preferred) "
+        f"or {detect.INSTALL_HINT.split(': ', 1)[1]} (dlib)")
+
+
 def detector_correspondence(model, detector):
     """The model's dense correspondence for a dense `detector` (its `dense` attribute), else
     None; a dense detector without one for this model is a ConfigError saying how to make
