@@ -404,7 +404,6 @@ def _overlay(model, camera: Camera, result: FitResult, b: int, obs: Observation,
         return mixed
     im = Image.fromarray(linear_to_srgb8(mixed))
     draw = ImageDraw.Draw(im)
-    r = max(1.0, min(im.size) / 250)
     lv = result.landmark_vertices[b] if result.landmark_vertices else None
     lv = model.landmarks if lv is None else lv
     c = model.layout().split(result.x[b])
@@ -415,6 +414,11 @@ def _overlay(model, camera: Camera, result: FitResult, b: int, obs: Observation,
         given, at = np.concatenate([given, obs.dense.uv[on]]), \
             np.concatenate([at, obs.dense.vertices[on]])
     fitted = camera.project_posed(V[at], c.rotation, c.translation)
+    # Dots sized to the face, not the photo (a small face in a large photo drowned under its
+    # 250 dense points): a 68-point face spreads ~80 px at 240 px, its dots 1.5 px; the
+    # dense points, several times as many, half that.
+    spread = float(np.linalg.norm(given - given.mean(0), axis=1).mean()) if len(given) else 0.0
+    r = max(1.0, spread / 50 / (2 if obs.dense is not None else 1))
     for (x, y), colour in [*((p, (60, 230, 60)) for p in given),
                            *((p, (240, 50, 50)) for p in fitted)]:
         draw.ellipse((x - r, y - r, x + r, y + r), fill=colour)
