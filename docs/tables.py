@@ -391,6 +391,8 @@ TABLES = {
     "fit_ict_mediapipe_envbg_head-whole": lambda: fit_table(
         "fit_ict_mediapipe_envbg_head-whole.json"),
     "fit_ict_head-whole": lambda: fit_table("fit_ict_head-whole.json"),
+    "fit_ict_envbg_detail_head-whole": lambda: fit_table(
+        "fit_ict_envbg_detail_head-whole.json"),
     "fit_ict_dlib_envbg_head-whole": lambda: fit_table("fit_ict_dlib_envbg_head-whole.json"),
     "fit_ict_mediapipe_envbg_path": lambda: fit_table(
         "fit_ict_mediapipe_envbg_stages-landmarks+opt+path.json"),
