@@ -544,3 +544,13 @@ def test_bench_fit_with_the_environment_behind_the_face(tmp_path):
 def test_bench_fit_whole_head_needs_a_model_whose_head_is_known(tmp_path):
     _one_line_error(run("bench", "fit", "--cases", 1, "--size", 64, "--head", "whole", "-o",
                         tmp_path), "ict model only")
+
+
+def test_bench_fit_with_the_whole_ict_head(tmp_path, ict_npz):
+    r = run("bench", "fit", "--model", "ict", "--cases", 1, "--size", 64, "--spp", 4,
+            "--iterations", 1, "--samples", 300, "--sh-only", "--head", "whole", "--stages",
+            "landmarks", "-o", tmp_path, "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)[0]
+    assert res["head"] == "whole" and res["summary"]["exact"]["landmarks"]["geometric_mm"][0] > 0
+    assert (tmp_path / "fit_ict_head-whole_stages-landmarks.json").is_file()
