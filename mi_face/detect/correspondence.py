@@ -121,11 +121,20 @@ def user_file(detector: str, model) -> Path:
     return cache_dir() / "correspondences" / _file_name(detector, model)
 
 
-def load_correspondence(model, detector: str) -> DenseCorrespondence:
-    """The model's correspondence for `detector`: packaged, else from the user's cache."""
+def correspondence_file(model, detector: str) -> Path | None:
+    """Where the model's correspondence for `detector` is: packaged, else in the user's
+    cache; None when it has none."""
     for path in (PACKAGED / _file_name(detector, model), user_file(detector, model)):
         if path.is_file():
-            return DenseCorrespondence.from_json(path.read_text())
+            return path
+    return None
+
+
+def load_correspondence(model, detector: str) -> DenseCorrespondence:
+    """The model's correspondence for `detector` (`correspondence_file`)."""
+    path = correspondence_file(model, detector)
+    if path is not None:
+        return DenseCorrespondence.from_json(path.read_text())
     raise ConfigError(f"model {model.name!r} has no dense correspondence for the {detector} "
                       f"detector yet; make it once with: mi-face model correspondence MODEL "
                       f"--detector {detector}")

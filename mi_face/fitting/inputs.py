@@ -79,16 +79,12 @@ def fit_detector(name: str, model):
             raise ConfigError(f"unknown detector {name!r}; choose from auto, "
                               f"{', '.join(detect.BACKENDS)}")
         return detect.detector(name)
-    installed = detect.available()
-    if "mediapipe" in installed:
-        from ..detect.correspondence import load_correspondence
+    from ..detect.correspondence import correspondence_file
 
-        try:
-            load_correspondence(model, "mediapipe")
-            return detect.detector("mediapipe")
-        except ConfigError:  # no correspondence for this model: dlib's 68 points, if it can
-            pass
-    if "dlib" in installed:
+    installed = detect.available()
+    if "mediapipe" in installed and correspondence_file(model, "mediapipe") is not None:
+        return detect.detector("mediapipe")
+    if "dlib" in installed:  # without a correspondence for this model: dlib's 68 points
         return detect.detector("dlib")
     if "mediapipe" in installed:
         return detect.detector("mediapipe")
