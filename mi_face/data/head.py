@@ -51,14 +51,18 @@ PUPIL_DEGREES = 9.0
 @dataclass(frozen=True)
 class Head:
     """`model`: the whole head (a FaceModel whose first `n_face` vertices are the face
-    model's); per vertex (N,) `part_of` its part (an index into `parts`) and `eyeball` which
-    eye it belongs to (0, 1; -1 elsewhere)."""
+    model's); per vertex (N,) `part_of` its part (an index into `parts`), `eyeball` which eye
+    it belongs to (0, 1; -1 elsewhere), `skin_from` the face vertex whose albedo rows a
+    skin-like vertex takes (-1 elsewhere) and `eye_zone` (0 sclera, 1 iris, 2 pupil; -1 off
+    the eyes): what the albedo of every image needs, computed once."""
 
     model: object
     n_face: int
     parts: tuple
     part_of: np.ndarray
     eyeball: np.ndarray
+    skin_from: np.ndarray
+    eye_zone: np.ndarray
 
     def around(self, face, rng: np.random.Generator):
         """The whole head with `face`'s albedo (mean and modes, e.g. a detailed one) on the
@@ -70,14 +74,14 @@ class Head:
         mean = np.array(m.albedo_mean, dtype=np.float64)
         basis = np.zeros_like(m.albedo_basis, dtype=np.float64)
         mean[:self.n_face], basis[:, :self.n_face] = face.albedo_mean, face.albedo_basis
-        skin = np.isin(self.part_of, [self.parts.index(p) for p in SKIN_LIKE])
-        near = _nearest_face_vertex(m.mean_shape, self.n_face, np.flatnonzero(skin))
+        skin = self.skin_from >= 0
+        near = self.skin_from[skin]
         mean[skin], basis[:, skin] = mean[near], basis[:, near]
         for name, colour in PART_ALBEDO.items():
             mean[self.part_of == self.parts.index(name)] = colour
         iris = IRIS_COLOURS[rng.integers(len(IRIS_COLOURS))]
-        eye = self.eyeball >= 0
-        mean[eye] = _eye_albedo(m.mean_shape[eye], self.eyeball[eye], iris)
+        for zone, colour in enumerate((SCLERA, iris, PUPIL)):
+            mean[self.eye_zone == zone] = colour
         return m.with_albedo(mean.astype(np.float32), basis.astype(np.float32),
                              m.albedo_sigma, f"{face.albedo_source}, head parts")
 
@@ -110,29 +114,29 @@ def ict_head(face_model, full_model) -> Head:
     for k, (a, b) in enumerate(EYEBALLS):
         eyeball[a:b] = k
     kept = np.flatnonzero(part_of >= 0)
-    return Head(full_model.restricted(kept, name=f"{full_model.name} (head)"), n, parts,
-                part_of[kept], eyeball[kept])
-
-
-def _nearest_face_vertex(V: np.ndarray, n_face: int, ids: np.ndarray) -> np.ndarray:
+    model = full_model.restricted(kept, name=f"{full_model.name} (head)")
+    part_of, eyeball = part_of[kept], eyeball[kept]
+    V = model.mean_shape
+    skin = np.isin(part_of, [parts.index(p) for p in SKIN_LIKE])
+    skin_from = np.full(len(V), -1)
     from scipy.spatial import cKDTree
 
-    return cKDTree(V[:n_face]).query(V[ids])[1]
+    skin_from[skin] = cKDTree(V[:n]).query(V[skin])[1]
+    return Head(model, n, parts, part_of, eyeball, skin_from, _eye_zones(V, eyeball))
 
 
-def _eye_albedo(P: np.ndarray, eye_ids: np.ndarray, iris) -> np.ndarray:
-    """Sclera, iris and pupil by each vertex's angle from its eyeball's front pole (the
-    vertex farthest forward, +z), seen from the eyeball's centre (the mean of its
-    vertices)."""
-    out = np.empty((len(P), 3))
-    for k in np.unique(eye_ids):
-        on = eye_ids == k
-        E = P[on]
+def _eye_zones(V: np.ndarray, eyeball: np.ndarray) -> np.ndarray:
+    """(N,) sclera 0, iris 1, pupil 2 (-1 off the eyes) by each eyeball vertex's angle from
+    its eyeball's front pole (the vertex farthest forward, +z), seen from the eyeball's
+    centre (the mean of its vertices)."""
+    zone = np.full(len(V), -1)
+    for k in (0, 1):
+        on = eyeball == k
+        E = V[on]
         c = E.mean(0)
         pole = E[np.argmax(E[:, 2])] - c
         d = E - c
         cos = d @ pole / np.maximum(np.linalg.norm(d, axis=1) * np.linalg.norm(pole), 1e-9)
         angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-        out[on] = np.where((angle < PUPIL_DEGREES)[:, None], PUPIL,
-                           np.where((angle < IRIS_DEGREES)[:, None], iris, SCLERA))
-    return out
+        zone[on] = np.where(angle < PUPIL_DEGREES, 2, np.where(angle < IRIS_DEGREES, 1, 0))
+    return zone
