@@ -46,7 +46,7 @@ class PointRender:
     uv: mi.Point2f  # continuous pixel coordinates
     color: mi.Color3f  # shaded linear radiance
     visible: mi.Bool  # front-facing and inside the image
-    front: mi.Bool  # front-facing and in front of the camera (may project outside the image)
+    front: mi.Bool  # front-facing, in front of the camera, not hidden (may be outside the image)
     depth: mi.Float  # z in the camera frame (mm)
     position: mi.Point3f  # camera-frame positions (mm)
     normal: mi.Normal3f  # camera-frame unit normals
@@ -278,7 +278,7 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
 
     `occlusion` (camera_visible, correction, stride) are `transfer.Occlusion.device_arrays()`
     of the B images' vertices (stride N; 0 shares one image's among all B): the lanes the
-    camera cannot see are not visible, and channel c's shading gains
+    camera cannot see are neither visible nor front, and channel c's shading gains
     sum_b gamma_cb correction_cb (the face's own shadows and light it reflects onto itself),
     both held constant (detached)."""
     s = layout.slices()
@@ -319,9 +319,9 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
     inside = (dr.detach(p.z) > 1e-3) & (uvd.x >= 0) & (uvd.x < width) & \
         (uvd.y >= 0) & (uvd.y < height)
     front = front & (dr.detach(p.z) > 1e-3)
+    if occlusion is not None:  # a lane hidden behind the face is neither
+        front &= dr.gather(mi.Bool, camera_visible, at)
     visible = front & inside
-    if occlusion is not None:
-        visible &= dr.gather(mi.Bool, camera_visible, at)
     shading = mi.Color3f(*shade)
     dr.eval(uv, color, visible, front, p, n_cam, albedo, shading)
     return {"uv": uv, "color": color, "visible": visible, "front": front, "depth": p.z,

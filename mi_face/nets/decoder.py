@@ -11,9 +11,10 @@ reference `nets.torch_decoder.TorchDecoder` in tests/nets.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
-from ..backend import dr
+from ..backend import dr, mi
 from ..camera import Camera
 from ..energy import LaneSampler
 from ..integrators.point import PointIntegrator
@@ -22,9 +23,10 @@ from ..losses import LossWeights, energy
 
 class MoFADecoder(torch.nn.Module):
     def __init__(self, model, camera: Camera, weights: LossWeights | None = None,
-                 samples: int | None = None, seed: int = 0):
+                 samples: int | None = None, seed: int = 0, visibility: bool = False):
         super().__init__()
         self.model, self.camera = model, camera
+        self.visibility = CameraVisibility(model) if visibility else None
         self.w = weights or LossWeights()
         self.integ = PointIntegrator(model)
         self.layout = model.layout()
@@ -37,6 +39,40 @@ class MoFADecoder(torch.nn.Module):
         and confidences (B, 68) for the surrogate landmark term (eq. 4.9)."""
         lanes = draw_lanes(self, codes.shape[0], landmarks_uv, landmarks_conf)
         return mofa_energy(self, codes.float().contiguous(), images.float().contiguous(), lanes)
+
+
+class CameraVisibility:
+    """Which sampled lanes the camera sees: a ray cast from the camera centre against each
+    image's own face (`integrators.transfer`), detached and held for the evaluation.
+
+    The point integrator alone culls back faces only, so a front-facing vertex behind the
+    nose or inside the mouth corner samples the pixel of the surface in front of it. On the
+    raster corpus at the true codes those lanes are 12-19 % of the visible ones and carry
+    40-80 % of the squared photometric residual: a decoder without this mask trains the
+    networks to explain an occluder's colour with a wrong shape (docs/model_learning.md)."""
+
+    def __init__(self, model):
+        from ..integrators.transfer import OcclusionCaster
+
+        self.caster = OcclusionCaster(model.triangles, model.n_vertices, rays=1)
+
+    def __call__(self, integ: PointIntegrator, camera: Camera, x: torch.Tensor,
+                 vertex_ids: np.ndarray, vertex_offset: torch.Tensor | None = None):
+        """The `transfer.Occlusion` of the B images at codes x (B, size) with optional vertex
+        offsets (B, N * 3), for the lanes `vertex_ids` (B, S)."""
+        from ..integrators.transfer import Occlusion
+
+        B, N = x.shape[0], integ.model.n_vertices
+        with torch.no_grad():
+            xt = mi.TensorXf(x.detach().float().contiguous().numpy())
+            off = None if vertex_offset is None else \
+                mi.Float(vertex_offset.detach().float().contiguous().numpy().ravel())
+        r = integ.render(xt, camera, vertex_offset=off)
+        P = np.array(r.position).T.reshape(B, N, 3)
+        n = np.array(r.normal).T.reshape(B, N, 3)
+        ids = np.asarray(vertex_ids).reshape(B, -1)
+        return Occlusion.stack([self.caster.occlusion(P[b], n[b], shadows=False,
+                                                      vertex_ids=ids[b]) for b in range(B)])
 
 
 def draw_lanes(dec, batch: int, landmarks_uv=None, landmarks_conf=None):
@@ -52,9 +88,12 @@ def mofa_energy(dec, codes, images, lanes):
     """(B,) MoFA's energy of the codes (B, size) for images (B, H, W, 3), through dr.wrap;
     `dec` holds the integrator, camera, weights and layout (MoFA's decoder, or the
     multi-level decoder while its base level trains alone)."""
+    occlusion = None if dec.visibility is None else \
+        dec.visibility(dec.integ, dec.camera, codes, lanes.vertex_ids)
+
     @dr.wrap(source="torch", target="drjit")
     def wrapped(x, img):
-        r = dec.integ.render(x, dec.camera, lanes.vertex_ids)
+        r = dec.integ.render(x, dec.camera, lanes.vertex_ids, occlusion=occlusion)
         return energy(r, img, dec.w, code=(x, dec.layout),
                       landmark_targets=lanes.landmark_targets, off_frame=True)
 

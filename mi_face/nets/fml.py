@@ -37,12 +37,14 @@ from ..camera import Camera
 from ..energy import LaneSampler
 from ..integrators.point import PointIntegrator
 from ..losses import FMLWeights, fml_energy
-from .decoder import draw_lanes
+from .decoder import CameraVisibility, draw_lanes
 from .encoders import Encoder, ResidualBlock
 
 SKINNING_NODES = 4  # nodes per vertex (Sumner et al. 2007 use k = 4)
 # Initial RMS size of a learned mode: 1 mm of node displacement, 0.05 of reflectance.
 INITIAL_SCALE = {"identity": 1.0, "appearance": 0.05}
+# Learning-rate multipliers over the run's `lr` (config `fml_lr`).
+FML_LR = {"identity_branch": 1.0, "identity": 1.0, "appearance": 1.0}
 
 
 @dataclass(frozen=True)
@@ -186,15 +188,23 @@ class FMLNet(nn.Module):
             np.broadcast_to(tone, (N, 3)).astype(np.float32).copy()))
         self.layout = layout
 
-    def param_groups(self, lr: float, part_lr: dict | None = None) -> list[dict]:
+    def param_groups(self, lr: float, part_lr: dict | None = None,
+                     model_lr: dict | None = None) -> list[dict]:
         """The towers' groups (`Encoder.param_groups`), the identity branch with its heads,
-        and the learned identity and appearance models, all at `lr`."""
+        the learned identity basis and the learned appearance (mean and basis), the last three
+        at `lr` times their `model_lr` multipliers (`FML_LR`). Adam's steps are in the
+        parameters' own units, so the face model's rate is a step in mm (identity, per unit
+        coefficient) and in albedo (appearance), not a network weight's; the thesis trains
+        with AdaDelta, whose steps scale with the parameter, and gives no rate for FML."""
+        rates = {**FML_LR, **(model_lr or {})}
         groups = self.encoder.param_groups(lr, part_lr)
         groups.append({"params": [*self.identity_branch.parameters(),
                                   *self.identity_pool.parameters(), *self.heads.parameters()],
-                       "lr": lr, "name": "identity_branch"})
-        groups.append({"params": [self.identity_basis, self.appearance_basis,
-                                  self.appearance_mean], "lr": lr, "name": "face_model"})
+                       "lr": lr * rates["identity_branch"], "name": "identity_branch"})
+        groups.append({"params": [self.identity_basis], "lr": lr * rates["identity"],
+                       "name": "identity_basis"})
+        groups.append({"params": [self.appearance_basis, self.appearance_mean],
+                       "lr": lr * rates["appearance"], "name": "appearance"})
         return groups
 
     def forward(self, images: torch.Tensor, frames: int) -> FMLCode:
@@ -230,9 +240,11 @@ class FMLDecoder(torch.nn.Module):
     """Every frame rendered in Dr.Jit and the FML energy, as a torch module (dr.wrap)."""
 
     def __init__(self, model, graph: DeformationGraph, camera: Camera,
-                 weights: FMLWeights | None = None, samples: int | None = None, seed=0):
+                 weights: FMLWeights | None = None, samples: int | None = None, seed=0,
+                 visibility: bool = False):
         super().__init__()
         self.model = frame_model(model)
+        self.visibility = CameraVisibility(self.model) if visibility else None
         self.camera = camera
         self.w = weights or FMLWeights()
         self.integ = PointIntegrator(self.model)
@@ -267,11 +279,13 @@ class FMLDecoder(torch.nn.Module):
         graph_edges = tuple(mi.UInt32((ge[:, k][None] + off).ravel().astype(np.uint32))
                             for k in (0, 1))
         base_albedo = torch.from_numpy(np.array(self.model.albedo_mean.reshape(1, -1)))
+        occlusion = None if self.visibility is None else self.visibility(
+            self.integ, self.camera, code.frames, ids, code.vertex_offset)
 
         @dr.wrap(source="torch", target="drjit")
         def wrapped(x, offset, albedo_offset, t, img):
             r = self.integ.render(x, self.camera, ids, vertex_offset=offset.array,
-                                  albedo_offset=albedo_offset.array)
+                                  albedo_offset=albedo_offset.array, occlusion=occlusion)
             return fml_energy(r, img, self.w, code=(x, self.layout),
                               landmark_targets=lanes.landmark_targets,
                               nodes=dr.unravel(mi.Vector3f, t.array), n_nodes=self.n_nodes,

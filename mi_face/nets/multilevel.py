@@ -32,7 +32,7 @@ from ..energy import LaneSampler
 from ..geometry import edges as mesh_edges
 from ..integrators.point import PointIntegrator
 from ..losses import CorrectiveTerms, CorrectiveWeights, LossWeights, multilevel_energy
-from .decoder import draw_lanes, mofa_energy
+from .decoder import CameraVisibility, draw_lanes, mofa_energy
 from .encoders import PART_SCALE, Encoder
 
 # Initial RMS size of one corrective mode: 1 mm of displacement, 0.05 of reflectance.
@@ -158,9 +158,10 @@ class MultiLevelDecoder(torch.nn.Module):
 
     def __init__(self, model, camera: Camera, weights: LossWeights | None = None,
                  corrective_weights: CorrectiveWeights | None = None,
-                 samples: int | None = None, seed=0):
+                 samples: int | None = None, seed=0, visibility: bool = False):
         super().__init__()
         self.model, self.camera = model, camera
+        self.visibility = CameraVisibility(model) if visibility else None
         self.w = weights or LossWeights()
         self.cw = corrective_weights or CorrectiveWeights()
         self.render_final = True
@@ -234,12 +235,16 @@ def _u32(a) -> mi.UInt32:
 def _multilevel_energy(dec: MultiLevelDecoder, base, final, F_g, F_r, images, lanes, idx):
     B = base.shape[0]
     final_ids = np.broadcast_to(dec.final_lanes, (B, len(dec.final_lanes)))
+    occ_b = occ_f = None
+    if dec.visibility is not None:  # each level's own shape hides its own lanes
+        occ_b = dec.visibility(dec.integ, dec.camera, base, lanes.vertex_ids)
+        occ_f = dec.visibility(dec.integ, dec.camera, final, final_ids, F_g)
 
     @dr.wrap(source="torch", target="drjit")
     def wrapped(xb, xf, fg, fr, img):
-        rb = dec.integ.render(xb, dec.camera, lanes.vertex_ids)
+        rb = dec.integ.render(xb, dec.camera, lanes.vertex_ids, occlusion=occ_b)
         rf = dec.integ.render(xf, dec.camera, final_ids, vertex_offset=fg.array,
-                              albedo_offset=fr.array)
+                              albedo_offset=fr.array, occlusion=occ_f)
         terms = CorrectiveTerms(
             geometry=dr.unravel(mi.Vector3f, fg.array), n_vertices=dec.model.n_vertices,
             mesh_edges=tuple(map(_u32, idx["mesh"])),

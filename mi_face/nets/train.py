@@ -63,6 +63,7 @@ class TrainConfig:
     identity_dims: int = 64  # fml: g, the learned identity's size (thesis: 500)
     appearance_dims: int = 64  # fml: the learned appearance's size
     fml_weights: dict = field(default_factory=dict)  # fml: losses.FMLWeights fields
+    fml_lr: dict = field(default_factory=dict)  # fml: rate multipliers, fml.FML_LR's keys
     encoder: str = "resnet18"  # or "alexnet"
     width: int = 32  # backbone width (64 is ResNet-18 / AlexNet size)
     grid: int = 4  # the last feature map is pooled to grid x grid cells (1: global average)
@@ -79,6 +80,9 @@ class TrainConfig:
     gain: float = 0.0  # scale each image's channels by gains in [1 - gain, 1 + gain]
     samples: int = 2000  # vertices per image and step; 0: all
     landmarks: bool = False  # the surrogate landmark loss (eq. 4.9)
+    # Lanes the camera cannot see (hidden by the face) leave the photometric term: a ray cast
+    # per image and step (nets.decoder.CameraVisibility); the thesis culls back faces only.
+    visibility: bool = False
     weights: dict = field(default_factory=dict)  # LossWeights fields (thesis defaults)
     # A staged loss: weight -> [[step, value], ...], the weight is `value` from `step` on
     # (before the first step, `weights` holds), e.g. {"photo": [[8000, 0.15]]}.
@@ -113,6 +117,7 @@ class TrainConfig:
             raise ConfigError("config: supervised_identity needs the corpus' identity modes; "
                               "it cannot be used with identity_modes")
         from ..losses import CorrectiveWeights, FMLWeights
+        from .fml import FML_LR
         from .multilevel import CORRECTIVE_LR
 
         if self.network == "fml":
@@ -127,7 +132,8 @@ class TrainConfig:
                                   "appearance_dims >= 1")
         for name, allowed in (("corrective_weights", CorrectiveWeights.__dataclass_fields__),
                               ("corrective_lr", CORRECTIVE_LR),
-                              ("fml_weights", FMLWeights.__dataclass_fields__)):
+                              ("fml_weights", FMLWeights.__dataclass_fields__),
+                              ("fml_lr", FML_LR)):
             bad = set(getattr(self, name)) - set(allowed)
             if bad:
                 raise ConfigError(f"config: unknown {name} key(s) {', '.join(sorted(bad))}; "
@@ -233,17 +239,20 @@ def make_decoder(cfg: TrainConfig, model, camera):
         from .fml import FMLDecoder, deformation_graph
 
         return FMLDecoder(model, deformation_graph(model, cfg.graph_nodes), camera,
-                          FMLWeights(**cfg.fml_weights), cfg.samples or None, seed=cfg.seed)
+                          FMLWeights(**cfg.fml_weights), cfg.samples or None, seed=cfg.seed,
+                          visibility=cfg.visibility)
     if cfg.network == "multilevel":
         from ..losses import CorrectiveWeights
         from .multilevel import MultiLevelDecoder
 
         return MultiLevelDecoder(model, camera, loss_weights(cfg, 0),
                                  CorrectiveWeights(**cfg.corrective_weights),
-                                 cfg.samples or None, seed=cfg.seed)
+                                 cfg.samples or None, seed=cfg.seed,
+                                 visibility=cfg.visibility)
     from .decoder import MoFADecoder
 
-    return MoFADecoder(model, camera, loss_weights(cfg, 0), cfg.samples or None, seed=cfg.seed)
+    return MoFADecoder(model, camera, loss_weights(cfg, 0), cfg.samples or None, seed=cfg.seed,
+                       visibility=cfg.visibility)
 
 
 def corpus_model(cfg: TrainConfig, manifest: dict):
@@ -287,8 +296,9 @@ def _networks(cfg: TrainConfig, manifest: dict):
 
 def make_optimizer(cfg: TrainConfig, encoder) -> torch.optim.Optimizer:
     """Adam or AdaDelta over the encoder's per-part groups, as training builds it."""
-    groups = encoder.param_groups(cfg.lr, cfg.part_lr, cfg.corrective_lr) \
-        if cfg.network == "multilevel" else encoder.param_groups(cfg.lr, cfg.part_lr)
+    extra = {"multilevel": cfg.corrective_lr, "fml": cfg.fml_lr}
+    groups = encoder.param_groups(cfg.lr, cfg.part_lr, extra[cfg.network]) \
+        if cfg.network in extra else encoder.param_groups(cfg.lr, cfg.part_lr)
     for g in groups:
         g["initial_lr"] = g["lr"]
     if cfg.optimizer == "adam":

@@ -7,7 +7,7 @@ import torch
 
 from mi_face.camera import Camera
 from mi_face.losses import LossWeights
-from mi_face.nets.decoder import MoFADecoder
+from mi_face.nets.decoder import CameraVisibility, MoFADecoder
 from mi_face.nets.encoders import PART_LR, Encoder
 from mi_face.nets.torch_decoder import TorchDecoder
 
@@ -129,3 +129,57 @@ def test_inward_clamp_lets_gradients_back_into_range():
         ((InwardClamp.apply(w) - 0.5) ** 2).sum().backward()
         opt.step()
     assert w.item() > 0
+
+
+def turned(model, yaw: float) -> np.ndarray:
+    """One code of `codes` turned by `yaw` radians: the nose hides part of the far cheek."""
+    X = codes(model, 1, seed=5)
+    X[0, model.layout().slices()["rotation"]] = (0.0, yaw, 0.0)
+    return X
+
+
+def test_camera_visibility_agrees_with_the_raster_depth(small):
+    """The lanes it hides lie behind the surface the raster reference's z-buffer shows at
+    their pixel; the ones it keeps lie on it."""
+    from mi_face.backend import mi
+    from mi_face.integrators.point import PointIntegrator
+    from mi_face.integrators.raster import RasterIntegrator
+
+    cam = Camera.from_fov(160, 160, 25)
+    X = turned(small, 0.9)
+    integ = PointIntegrator(small)
+    ids = np.asarray(small.face_vertices)[None]
+    occ = CameraVisibility(small)(integ, cam, torch.from_numpy(X), ids)
+    r = integ.render(mi.TensorXf(X), cam, ids)
+    culled = np.array(r.visible)  # back faces culled only
+    hidden = culled & ~occ.camera_visible[0][ids[0]]
+    z_buffer = np.array(RasterIntegrator(small).render(mi.TensorXf(X), cam).depth)[0]
+    uv = np.array(r.uv).T
+    at = z_buffer[np.clip(uv[:, 1].astype(int), 0, 159), np.clip(uv[:, 0].astype(int), 0, 159)]
+    z = np.array(r.depth)
+    assert hidden.sum() > 0.01 * culled.sum()
+    assert np.mean(z[hidden] > at[hidden] + 2.0) > 0.85  # the rest: at silhouettes
+    kept = culled & ~hidden
+    assert np.mean(np.abs(z[kept] - at[kept]) < 2.0) > 0.9
+
+
+def test_visibility_leaves_the_gradient_exact(small):
+    """With the mask held, albedo and light gradients match finite differences; a turned
+    face's energy changes once its hidden lanes leave the photometric term."""
+    X = turned(small, 0.9).astype(np.float64)
+    img = torch.from_numpy(np.random.default_rng(2).uniform(0, 1, (1, 64, 64, 3)).astype(
+        np.float32))
+    dec = MoFADecoder(small, CAM, LossWeights(reg=1e-2), visibility=True)
+    x = torch.from_numpy(X.astype(np.float32)).requires_grad_(True)
+    e = dec(x, img)
+    e.sum().backward()
+    assert float(e.detach()) != pytest.approx(float(MoFADecoder(small, CAM, LossWeights(reg=1e-2))(
+        torch.from_numpy(X.astype(np.float32)), img)), rel=1e-3)
+    s = small.layout().slices()
+    d = np.zeros(X.shape)
+    for part in ("beta", "gamma"):
+        d[:, s[part]] = np.random.default_rng(4).normal(size=(1, s[part].stop - s[part].start))
+    h = 1e-2
+    fp = float(dec(torch.from_numpy((X + h * d).astype(np.float32)), img).sum())
+    fm = float(dec(torch.from_numpy((X - h * d).astype(np.float32)), img).sum())
+    assert float((x.grad.numpy() * d).sum()) == pytest.approx((fp - fm) / (2 * h), rel=3e-2)

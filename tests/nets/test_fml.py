@@ -104,10 +104,12 @@ def test_the_network_pools_identity_over_any_number_of_frames(small, net):
                           atol=1e-5)
 
 
-def test_decoder_gradient_matches_finite_differences(small, graph, net):
+@pytest.mark.parametrize("visibility", [False, True])
+def test_decoder_gradient_matches_finite_differences(small, graph, net, visibility):
     rng = np.random.default_rng(2)
     img = torch.from_numpy(rng.uniform(0, 1, (2, 48, 48, 3)).astype(np.float32))
-    dec = FMLDecoder(small, graph, CAM, FMLWeights(sparsity=1e-2), samples=300)
+    dec = FMLDecoder(small, graph, CAM, FMLWeights(sparsity=1e-2), samples=300,
+                     visibility=visibility)
     with torch.no_grad():
         code = net.eval()(img.permute(0, 3, 1, 2).contiguous(), 2)  # one person: no batch stats
     net.train()
