@@ -104,6 +104,13 @@ def test_the_network_pools_identity_over_any_number_of_frames(small, net):
                           atol=1e-5)
 
 
+def test_the_face_model_has_its_own_rates(net):
+    groups = {g["name"]: g["lr"] for g in net.param_groups(1e-3, model_lr={"identity": 100})}
+    assert groups["identity_basis"] == pytest.approx(0.1)
+    assert groups["appearance"] == groups["identity_branch"] == pytest.approx(1e-3)
+    assert sum(len(g["params"]) for g in net.param_groups(1e-3)) == len(list(net.parameters()))
+
+
 @pytest.mark.parametrize("visibility", [False, True])
 def test_decoder_gradient_matches_finite_differences(small, graph, net, visibility):
     rng = np.random.default_rng(2)
