@@ -1,7 +1,8 @@
 """Can learned correctives (thesis ch. 5) recover shape a deficient base model lacks?
 
     python benchmarks/correctives.py [--train 1000] [--val 80] [--steps 3000]
-                                     [--identity-modes 10] [-o benchmarks/results/mofa]
+                                     [--identity-modes 10] [--visibility] [--tag NAME]
+                                     [-o benchmarks/results/mofa]
 
 The corpus is rendered from the full ICT model (100 identity modes, mi_face's albedo model)
 by mi_face's own image formation (`--renderer raster`: the thesis' synthetic setting, no model
@@ -18,9 +19,10 @@ with the committed encoder's landmark weight and augmentation), three runs fine-
 - `full`: the full model (the reference the correctives aim at).
 
 All are evaluated on the held-out images next to the mean face and the committed full-model
-encoder without fine-tuning. Every run resumes after an interruption. Writes
-`benchmarks/results/correctives_ict.json` and `correctives_ict_modes_<run>.png` (the learned
-modes of each multi-level run).
+encoder without fine-tuning. Every run resumes after an interruption. `--visibility` trains
+with camera visibility (`TrainConfig.visibility`). Writes
+`benchmarks/results/correctives_ict<TAG>.json` and `correctives_ict<TAG>_modes_<run>.png` (the
+learned modes of each multi-level run); the runs go to `<output>/correctives<TAG>/`.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ def run_config(args, out: Path, name: str, data: Path, val: Path):
                        part_lr={"translation_z": 1.0},
                        weights={"land": 10.0, "photo": 0.2, "reg": 0.003, "beta": 0.002},
                        checkpoint_every=250, validate_every=max(250, args.steps // 4),
-                       val_images=args.val)
+                       val_images=args.val, visibility=args.visibility)
 
 
 def untrained(cfg):
@@ -150,11 +152,15 @@ def main() -> int:
     ap.add_argument("--runs", nargs="+", default=["base", "multilevel", "multilevel_free",
                                                   "full"],
                     choices=("base", "multilevel", "multilevel_free", "full"))
+    ap.add_argument("--visibility", action="store_true",
+                    help="mask the lanes the camera cannot see (TrainConfig.visibility)")
+    ap.add_argument("--tag", default="", help="a name for this run: its folder and "
+                    "correctives_ict<TAG>.json (e.g. _s1000 beside the default)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mofa"))
     args = ap.parse_args()
 
-    out = args.output / "correctives"
+    out = args.output / f"correctives{args.tag}"
     data, val = args.output / "train_raster", args.output / "val_raster"
     # The folders and seeds of `mofa_synthetic.py --renderer raster`: the same faces.
     generate(data, args.train, "ict", 240, 64, seed=1, workers=args.workers, renderer="raster")
@@ -188,13 +194,14 @@ def main() -> int:
                 code = net(torch.from_numpy(b["images"]).permute(0, 3, 1, 2).contiguous())
             modes_figure(net, model, {"geometry": code.geometry.numpy(),
                                       "reflectance": code.reflectance.numpy()},
-                         Path(f"benchmarks/results/correctives_ict_modes_{name}.png"))
+                         Path(f"benchmarks/results/correctives_ict{args.tag}_modes_{name}.png"))
     mean_face = next(iter(rows.values()))["baseline_mm"]
     result = {"model": "ict", "renderer": "raster", "train_images": args.train,
               "val_images": args.val, "steps": args.steps, "lr": args.lr,
               "identity_modes": args.identity_modes, "correctives": args.correctives,
+              "visibility": args.visibility,
               "mean_face_mm": mean_face, "rows": rows, "runs": curves}
-    atomic_write_text(Path("benchmarks/results/correctives_ict.json"),
+    atomic_write_text(Path(f"benchmarks/results/correctives_ict{args.tag}.json"),
                       json.dumps(result, indent=1))
     print(table(result))
     return 0

@@ -1,7 +1,8 @@
 """Can FML (thesis ch. 6) learn an identity model from scratch, and do more frames help?
 
     python benchmarks/fml.py [--people 200] [--val-people 20] [--frames 4] [--steps 2000]
-                             [--weights JSON] [--tag NAME]
+                             [--weights JSON] [--fml-lr JSON] [--visibility]
+                             [--tag NAME]
                              [-o benchmarks/results/mofa]
 
 A multi-frame corpus of the full ICT model (`mi-face corpus --frames 4 --renderer raster`:
@@ -116,6 +117,11 @@ def main() -> int:
     ap.add_argument("--weights", type=json.loads, default={},
                     help='FML loss weights that differ from the thesis\' (losses.FMLWeights), '
                     'as JSON, e.g. \'{"smooth": 1e-5}\'')
+    ap.add_argument("--fml-lr", type=json.loads, default={},
+                    help="learning-rate multipliers of the identity branch and the learned "
+                    "face model (nets.fml.FML_LR), as JSON, e.g. '{\"identity\": 100}'")
+    ap.add_argument("--visibility", action="store_true",
+                    help="mask the lanes the camera cannot see (TrainConfig.visibility)")
     ap.add_argument("--tag", default="", help="a name for this run: its folder and "
                     "fml_ict<TAG>.json (e.g. _s1500 for a longer run beside the default)")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mofa"))
@@ -134,7 +140,8 @@ def main() -> int:
                       batch_size=args.batch_people, steps=args.steps, lr=args.lr,
                       lr_schedule="cosine", landmarks=True, shift=8, gain=0.15, samples=2000,
                       part_lr={"translation_z": 1.0}, identity_dims=args.identity_dims,
-                      fml_weights=args.weights,
+                      fml_weights=args.weights, fml_lr=args.fml_lr,
+                      visibility=args.visibility,
                       appearance_dims=args.identity_dims, checkpoint_every=250,
                       validate_every=max(250, args.steps // 2),
                       val_images=min(40, args.val_people * M))
@@ -183,6 +190,7 @@ def main() -> int:
               "val_images": len(val_corpus), "frames": M, "steps": args.steps,
               "batch_people": args.batch_people, "lr": args.lr,
               "identity_dims": args.identity_dims, "weights": args.weights,
+              "fml_lr": args.fml_lr, "visibility": args.visibility,
               "mean_face_mm": fml["baseline_mm"],
               "identity_baseline_mm": fml["identity_baseline_mm"], "rows": rows, "fml": fml,
               "validation": [json.loads(x) for x in

@@ -342,6 +342,28 @@ def mofa_signal() -> str:
                "training batches, first 30 -> last 30 steps"], out)
 
 
+def fml_levers(files: list[str]) -> str:
+    """FML's learned identity per run (one JSON of benchmarks/fml.py each): its settings
+    against the thesis', single-frame and 4-frame identity and geometry."""
+    out = []
+    for name in files:
+        r = load(name)
+        rows = {x["name"].split(",")[1].strip(): x for x in r["rows"]
+                if x["name"].startswith("FML")}
+        one, many = rows["one frame"], rows[f"{r['frames']} frames"]
+        rates = ", ".join(f"{k} x{v:g}" for k, v in r.get("fml_lr", {}).items()) or "-"
+        out.append([f"{r.get('weights', {}).get('smooth', 1e-3):g}", rates,
+                    "ray cast" if r.get("visibility") else "back faces", r["steps"],
+                    f"{r['identity_baseline_mm']:.3f}", f"{one['identity_mm']:.3f}",
+                    f"{many['identity_mm']:.3f}", f"{one['geometric_mm']:.3f}",
+                    f"{many['geometric_mm']:.3f}", f"{many['photometric']:.3f}",
+                    f"`fml_ict{name[len('fml_ict'):-len('.json')]}`"])
+    return md(["graph smoothness", "rate multipliers", "camera visibility", "steps",
+               "mean identity (mm)", "identity, 1 frame (mm)", "identity, 4 frames (mm)",
+               "geometric, 1 frame (mm)", "geometric, 4 frames (mm)", "photometric", "run"],
+              out)
+
+
 def mofa_throughput() -> str:
     d = load("mofa_throughput.json")
     return md(["vertices per image", "grid", "input (px)", "data (ms)", "encoder fwd+bwd (ms)",
@@ -425,6 +447,11 @@ TABLES = {
     "fml_s2000": lambda: benchmark("fml").table(load("fml_ict_s2000.json")),
     "fml_smooth": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5.json")),
     "fml_smooth_s2000": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5_s2000.json")),
+    "fml_levers": lambda: fml_levers([
+        "fml_ict.json", "fml_ict_smooth1e-5.json", "fml_ict_lr100.json",
+        "fml_ict_vis_smooth1e-5.json", "fml_ict_vis_smooth1e-5_lr.json"]),
+    "decoder_visibility": lambda: benchmark("decoder_visibility").table(
+        load("decoder_visibility.json")),
     "fml_identity_signal": lambda: benchmark("fml_identity_signal").table(
         load("fml_identity_signal.json")),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
