@@ -6,7 +6,8 @@ Forward and backward run the Dr.Jit point integrator and losses (`integrators.po
 `losses`) on the CPU tensors zero-copy (DLPack); torch autograd receives the gradient with
 respect to the codes. A fresh random vertex subset is drawn per image and call when `samples`
 is set (thesis eq. 4.13-4.14). Checked against finite differences and against the pure-torch
-reference `nets.torch_decoder.TorchDecoder` in tests/nets.
+reference `nets.torch_decoder.TorchDecoder` in tests/nets. With `visibility`, the lanes the
+camera cannot see leave the loss (`CameraVisibility`, shared by every network's decoder).
 """
 
 from __future__ import annotations
@@ -46,10 +47,11 @@ class CameraVisibility:
     image's own face (`integrators.transfer`), detached and held for the evaluation.
 
     The point integrator alone culls back faces only, so a front-facing vertex behind the
-    nose or inside the mouth corner samples the pixel of the surface in front of it. On the
-    raster corpus at the true codes those lanes are 12-19 % of the visible ones and carry
-    40-80 % of the squared photometric residual: a decoder without this mask trains the
-    networks to explain an occluder's colour with a wrong shape (docs/model_learning.md)."""
+    nose, an ear's fold or a lip samples the pixel of the surface in front of it. On raster
+    corpus images at the true codes those lanes are 15 % of the culled-visible ones and carry
+    58 % of the squared photometric residual: a decoder without this mask trains the
+    networks to explain an occluder's colour with shape (docs/model_learning.md, "What the
+    decoders saw"). Only camera visibility: no shadows (the correction stays zero)."""
 
     def __init__(self, model):
         from ..integrators.transfer import OcclusionCaster
@@ -63,11 +65,10 @@ class CameraVisibility:
         from ..integrators.transfer import Occlusion
 
         B, N = x.shape[0], integ.model.n_vertices
-        with torch.no_grad():
-            xt = mi.TensorXf(x.detach().float().contiguous().numpy())
-            off = None if vertex_offset is None else \
-                mi.Float(vertex_offset.detach().float().contiguous().numpy().ravel())
-        r = integ.render(xt, camera, vertex_offset=off)
+        xt = mi.TensorXf(x.detach().float().cpu().contiguous().numpy())
+        off = None if vertex_offset is None else \
+            mi.Float(vertex_offset.detach().float().cpu().contiguous().numpy().ravel())
+        r = integ.render(xt, camera, vertex_offset=off)  # every vertex: the occluder
         P = np.array(r.position).T.reshape(B, N, 3)
         n = np.array(r.normal).T.reshape(B, N, 3)
         ids = np.asarray(vertex_ids).reshape(B, -1)
