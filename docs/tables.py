@@ -443,6 +443,10 @@ TABLES = {
     "mofa_signal": mofa_signal,
     "mofa_throughput": mofa_throughput,
     "correctives": lambda: benchmark("correctives").table(load("correctives_ict.json")),
+    "correctives_s1000": lambda: benchmark("correctives").table(
+        load("correctives_ict_s1000.json")),
+    "correctives_vis_s1000": lambda: benchmark("correctives").table(
+        load("correctives_ict_vis_s1000.json")),
     "fml": lambda: benchmark("fml").table(load("fml_ict.json")),
     "fml_s2000": lambda: benchmark("fml").table(load("fml_ict_s2000.json")),
     "fml_smooth": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5.json")),
