@@ -25,6 +25,13 @@ def codes(model, B, seed=0):
     return X
 
 
+def turned(model, yaw: float) -> np.ndarray:
+    """One code of `codes` turned by `yaw` radians: the nose hides part of the far cheek."""
+    X = codes(model, 1, seed=5)
+    X[0, model.layout().slices()["rotation"]] = (0.0, yaw, 0.0)
+    return X
+
+
 def test_matches_the_pure_torch_reference(small):
     X = codes(small, 2)
     X[1, small.layout().slices()["translation"].start] = 40.0  # partly outside the frame
@@ -43,13 +50,21 @@ def test_matches_the_pure_torch_reference(small):
     assert torch.allclose(x.grad, x2.grad, rtol=1e-3, atol=1e-5 * float(x2.grad.abs().max()))
 
 
-def test_gradient_matches_finite_differences(small):
-    X = codes(small, 1, seed=3).astype(np.float64)
+@pytest.mark.parametrize("visibility", [False, True])
+def test_gradient_matches_finite_differences(small, visibility):
+    """Albedo and light gradients against central differences; with camera visibility (held
+    constant) on a turned face, whose energy changes once its hidden lanes leave the
+    photometric term."""
+    X = (turned(small, 0.9) if visibility else codes(small, 1, seed=3)).astype(np.float64)
     img = torch.from_numpy(np.random.default_rng(2).uniform(0, 1, (1, 64, 64, 3)).astype(
         np.float32))
-    dec = MoFADecoder(small, CAM, LossWeights(reg=1e-2))
+    dec = MoFADecoder(small, CAM, LossWeights(reg=1e-2), visibility=visibility)
     x = torch.from_numpy(X.astype(np.float32)).requires_grad_(True)
-    dec(x, img).sum().backward()
+    e = dec(x, img)
+    e.sum().backward()
+    if visibility:
+        culled_only = MoFADecoder(small, CAM, LossWeights(reg=1e-2))
+        assert float(e.detach()) != pytest.approx(float(culled_only(x.detach(), img)), rel=1e-3)
     # Albedo and light: geometry steps change the visible set (and |V|), a discontinuity for
     # finite differences; the geometric gradients are checked in tests/integrators.
     s = small.layout().slices()
@@ -131,13 +146,6 @@ def test_inward_clamp_lets_gradients_back_into_range():
     assert w.item() > 0
 
 
-def turned(model, yaw: float) -> np.ndarray:
-    """One code of `codes` turned by `yaw` radians: the nose hides part of the far cheek."""
-    X = codes(model, 1, seed=5)
-    X[0, model.layout().slices()["rotation"]] = (0.0, yaw, 0.0)
-    return X
-
-
 def test_camera_visibility_agrees_with_the_raster_depth(small):
     """The lanes it hides lie behind the surface the raster reference's z-buffer shows at
     their pixel; the ones it keeps lie on it."""
@@ -161,25 +169,3 @@ def test_camera_visibility_agrees_with_the_raster_depth(small):
     assert np.mean(z[hidden] > at[hidden] + 2.0) > 0.85  # the rest: at silhouettes
     kept = culled & ~hidden
     assert np.mean(np.abs(z[kept] - at[kept]) < 2.0) > 0.9
-
-
-def test_visibility_leaves_the_gradient_exact(small):
-    """With the mask held, albedo and light gradients match finite differences; a turned
-    face's energy changes once its hidden lanes leave the photometric term."""
-    X = turned(small, 0.9).astype(np.float64)
-    img = torch.from_numpy(np.random.default_rng(2).uniform(0, 1, (1, 64, 64, 3)).astype(
-        np.float32))
-    dec = MoFADecoder(small, CAM, LossWeights(reg=1e-2), visibility=True)
-    x = torch.from_numpy(X.astype(np.float32)).requires_grad_(True)
-    e = dec(x, img)
-    e.sum().backward()
-    assert float(e.detach()) != pytest.approx(float(MoFADecoder(small, CAM, LossWeights(reg=1e-2))(
-        torch.from_numpy(X.astype(np.float32)), img)), rel=1e-3)
-    s = small.layout().slices()
-    d = np.zeros(X.shape)
-    for part in ("beta", "gamma"):
-        d[:, s[part]] = np.random.default_rng(4).normal(size=(1, s[part].stop - s[part].start))
-    h = 1e-2
-    fp = float(dec(torch.from_numpy((X + h * d).astype(np.float32)), img).sum())
-    fm = float(dec(torch.from_numpy((X - h * d).astype(np.float32)), img).sum())
-    assert float((x.grad.numpy() * d).sum()) == pytest.approx((fp - fm) / (2 * h), rel=3e-2)
