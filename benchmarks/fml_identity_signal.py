@@ -13,12 +13,14 @@ optimised together under the FML loss (`nets.fml.FMLDecoder`, Adam, 300 steps) w
 learned bases held, for each graph-smoothness weight in `--smooth` and each appearance in
 `--appearance`: the network's (`learned`), its appearance code beta fitted as well (`free`), or
 the person's true albedo (`true`, an oracle: what the loss carries once the appearance is
-right). If the loss carried the
-identity, the fitted identity would approach the best the learned basis can express (the
-least-squares fit of the true identity offset, "basis"); the mean identity is the do-nothing
-baseline. Identity error: the identity under the true expression against the truth, mm per
-vertex over the face area after similarity alignment (as `mi-face eval`). Writes
-benchmarks/results/fml_identity_signal.json and prints the table.
+right). `--start truth` starts from the true per-frame codes and the basis' best identity
+instead (does the loss keep it there?); `--visibility` masks the lanes the camera cannot see
+(`nets.decoder.CameraVisibility`); `--append` adds the rows to the output's. If the loss
+carried the identity, the fitted identity would approach the best the learned basis can
+express (the least-squares fit of the true identity offset, "basis"); the mean identity is
+the do-nothing baseline. Identity error: the identity under the true expression against the
+truth, mm per vertex over the face area after similarity alignment (as `mi-face eval`).
+Writes benchmarks/results/fml_identity_signal.json and prints the table.
 """
 
 from __future__ import annotations
@@ -110,9 +112,8 @@ def table(result: dict) -> str:
              "|" + "---|" * 10]
     for r in result["rows"]:
         m = {k: np.mean([p[k] for p in r["people"]]) for k in r["people"][0]}
-        lines.append(f"| {r.get('start', 'network')} | "
-                     f"{'ray cast' if r.get('visibility') else 'back faces'} | "
-                     f"{r.get('appearance', 'learned')} | "
+        lines.append(f"| {r['start']} | {'ray cast' if r['visibility'] else 'back faces'} | "
+                     f"{r['appearance']} | "
                      f"{r['smooth']:g} | "
                      f"{m['mean_identity_mm']:.3f} | {m['network_mm']:.3f} | "
                      f"{m['basis_best_mm']:.3f} | {m['fitted_mm']:.3f} | "
