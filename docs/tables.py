@@ -453,7 +453,8 @@ TABLES = {
     "fml_smooth_s2000": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5_s2000.json")),
     "fml_levers": lambda: fml_levers([
         "fml_ict.json", "fml_ict_smooth1e-5.json", "fml_ict_lr100.json",
-        "fml_ict_vis_smooth1e-5.json", "fml_ict_vis_smooth1e-5_lr.json"]),
+        "fml_ict_vis_smooth1e-5.json", "fml_ict_vis_smooth1e-5_lr.json",
+        "fml_ict_smooth1e-5_s2000.json", "fml_ict_vis_smooth1e-5_s2000.json"]),
     "decoder_visibility": lambda: benchmark("decoder_visibility").table(
         load("decoder_visibility.json")),
     "fml_identity_signal": lambda: benchmark("fml_identity_signal").table(
