@@ -2,6 +2,7 @@
 
     python benchmarks/correctives.py [--train 1000] [--val 80] [--steps 3000]
                                      [--identity-modes 10] [--visibility] [--tag NAME]
+                                     [--corrective-lr JSON]
                                      [-o benchmarks/results/mofa]
 
 The corpus is rendered from the full ICT model (100 identity modes, mi_face's albedo model)
@@ -39,7 +40,8 @@ def run_config(args, out: Path, name: str, data: Path, val: Path):
 
     multilevel = {"identity_modes": args.identity_modes, "network": "multilevel",
                   "geometry_correctives": args.correctives,
-                  "reflectance_correctives": args.correctives}
+                  "reflectance_correctives": args.correctives,
+                  "corrective_lr": args.corrective_lr}
     kind = {"base": {"identity_modes": args.identity_modes},
             "multilevel": multilevel,
             "multilevel_free": {**multilevel,
@@ -154,6 +156,10 @@ def main() -> int:
                     choices=("base", "multilevel", "multilevel_free", "full"))
     ap.add_argument("--visibility", action="store_true",
                     help="mask the lanes the camera cannot see (TrainConfig.visibility)")
+    ap.add_argument("--corrective-lr", type=json.loads, default={},
+                    help="the correctives' rate multipliers over --lr (multilevel.CORRECTIVE_LR, "
+                    "the thesis' 5x and 10x), as JSON, e.g. '{\"geometry\": 1, "
+                    "\"reflectance\": 1}'")
     ap.add_argument("--tag", default="", help="a name for this run: its folder and "
                     "correctives_ict<TAG>.json (e.g. _s1000 beside the default)")
     ap.add_argument("--workers", type=int, default=2)
@@ -199,7 +205,7 @@ def main() -> int:
     result = {"model": "ict", "renderer": "raster", "train_images": args.train,
               "val_images": args.val, "steps": args.steps, "lr": args.lr,
               "identity_modes": args.identity_modes, "correctives": args.correctives,
-              "visibility": args.visibility,
+              "visibility": args.visibility, "corrective_lr": args.corrective_lr,
               "mean_face_mm": mean_face, "rows": rows, "runs": curves}
     atomic_write_text(Path(f"benchmarks/results/correctives_ict{args.tag}.json"),
                       json.dumps(result, indent=1))

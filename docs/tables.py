@@ -447,6 +447,8 @@ TABLES = {
         load("correctives_ict_s1000.json")),
     "correctives_vis_s1000": lambda: benchmark("correctives").table(
         load("correctives_ict_vis_s1000.json")),
+    "correctives_lr1_s1000": lambda: benchmark("correctives").table(
+        load("correctives_ict_lr1_s1000.json")),
     "fml": lambda: benchmark("fml").table(load("fml_ict.json")),
     "fml_s2000": lambda: benchmark("fml").table(load("fml_ict_s2000.json")),
     "fml_smooth": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5.json")),
