@@ -28,22 +28,21 @@ import numpy as np
 GRAZING = 0.2  # cosine between the normal and the ray to the camera
 
 
-def per_image(model, camera, batch: dict) -> list[dict]:
-    """The measurements of each image of a corpus batch at its true codes."""
+def per_image(integ, visibility, camera, batch: dict) -> list[dict]:
+    """The measurements of each image of a corpus batch at its true codes (`integ` the point
+    integrator of the corpus' model, `visibility` its `nets.decoder.CameraVisibility`)."""
     import torch
 
     from mi_face.backend import dr, mi
-    from mi_face.integrators.point import PointIntegrator
     from mi_face.losses import image_tensor, photometric_residuals
-    from mi_face.nets.decoder import CameraVisibility
 
-    integ = PointIntegrator(model)
+    model = integ.model
     codes = batch["codes"].astype(np.float32)
     B = len(codes)
     ids = np.broadcast_to(np.asarray(model.face_vertices), (B, len(model.face_vertices)))
     r = integ.render(mi.TensorXf(codes), camera, ids)
     residual = np.array(dr.norm(photometric_residuals(r, image_tensor(batch["images"]))))
-    seen = CameraVisibility(model)(integ, camera, torch.from_numpy(codes), ids)
+    seen = visibility(integ, camera, torch.from_numpy(codes), ids)
     culled = np.array(r.visible).reshape(B, -1)
     P = np.array(r.position).T.reshape(B, -1, 3)
     n = np.array(r.normal).T.reshape(B, -1, 3)
@@ -108,16 +107,20 @@ def main() -> int:
     from mi_face.camera import Camera
     from mi_face.data.corpus import Corpus
     from mi_face.fileio import atomic_write_text
+    from mi_face.integrators.point import PointIntegrator
     from mi_face.model.importers import load_model
+    from mi_face.nets.decoder import CameraVisibility
 
     corpus = Corpus(args.data)
     m = corpus.manifest
     model = load_model(m["model"])
     camera = Camera.from_fov(m["size"], m["size"], m["fov_y_deg"])
+    integ, visibility = PointIntegrator(model), CameraVisibility(model)
     n = min(args.images, len(corpus))
     rows = []
     for start in range(0, n, 8):
-        rows += per_image(model, camera, corpus.get(list(range(start, min(start + 8, n)))))
+        rows += per_image(integ, visibility, camera,
+                          corpus.get(list(range(start, min(start + 8, n)))))
     result = {"data": str(args.data), "model": corpus.manifest["model"],
               "renderer": corpus.manifest.get("renderer", "path"), "images": rows}
     atomic_write_text(args.output, json.dumps(result, indent=1))

@@ -42,6 +42,12 @@ def benchmark(script: str):
     return module
 
 
+def script_table(script: str, name: str):
+    """The registry entry of a table that a benchmarks/ script's `table` makes from one of
+    its JSON files."""
+    return lambda: benchmark(script).table(load(name))
+
+
 def md(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -395,11 +401,9 @@ TABLES = {
     "fit_builtin_envbg_detail": lambda: fit_table("fit_builtin_envbg_detail.json"),
     "fit_ict_envbg_detail": lambda: fit_table("fit_ict_envbg_detail.json"),
     "opt_before_after": opt_before_after,
-    "opt_effects": lambda: benchmark("opt_effects").table(load("opt_effects_ict.json")),
-    "opt_image_gap": lambda: benchmark("opt_image_gap").table(
-        load("opt_image_gap_builtin.json")),
-    "opt_effects_weights": lambda: benchmark("opt_effects").table(
-        load("opt_effects_ict_weights.json")),
+    "opt_effects": script_table("opt_effects", "opt_effects_ict.json"),
+    "opt_image_gap": script_table("opt_image_gap", "opt_image_gap_builtin.json"),
+    "opt_effects_weights": script_table("opt_effects", "opt_effects_ict_weights.json"),
     "opt_visibility": lambda: benchmark("opt_step").visibility_table(
         load("opt_visibility.json")),
     "opt_occlusion": lambda: benchmark("opt_step").occlusion_table(load("opt_occlusion.json")),
@@ -442,25 +446,20 @@ TABLES = {
     "mofa_identity_steps": mofa_identity_steps,
     "mofa_signal": mofa_signal,
     "mofa_throughput": mofa_throughput,
-    "correctives": lambda: benchmark("correctives").table(load("correctives_ict.json")),
-    "correctives_s1000": lambda: benchmark("correctives").table(
-        load("correctives_ict_s1000.json")),
-    "correctives_vis_s1000": lambda: benchmark("correctives").table(
-        load("correctives_ict_vis_s1000.json")),
-    "correctives_lr1_s1000": lambda: benchmark("correctives").table(
-        load("correctives_ict_lr1_s1000.json")),
-    "fml": lambda: benchmark("fml").table(load("fml_ict.json")),
-    "fml_s2000": lambda: benchmark("fml").table(load("fml_ict_s2000.json")),
-    "fml_smooth": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5.json")),
-    "fml_smooth_s2000": lambda: benchmark("fml").table(load("fml_ict_smooth1e-5_s2000.json")),
+    "correctives": script_table("correctives", "correctives_ict.json"),
+    "correctives_s1000": script_table("correctives", "correctives_ict_s1000.json"),
+    "correctives_vis_s1000": script_table("correctives", "correctives_ict_vis_s1000.json"),
+    "correctives_lr1_s1000": script_table("correctives", "correctives_ict_lr1_s1000.json"),
+    "fml": script_table("fml", "fml_ict.json"),
+    "fml_s2000": script_table("fml", "fml_ict_s2000.json"),
+    "fml_smooth": script_table("fml", "fml_ict_smooth1e-5.json"),
+    "fml_smooth_s2000": script_table("fml", "fml_ict_smooth1e-5_s2000.json"),
     "fml_levers": lambda: fml_levers([
         "fml_ict.json", "fml_ict_smooth1e-5.json", "fml_ict_lr100.json",
         "fml_ict_vis_smooth1e-5.json", "fml_ict_vis_smooth1e-5_lr.json",
         "fml_ict_smooth1e-5_s2000.json", "fml_ict_vis_smooth1e-5_s2000.json"]),
-    "decoder_visibility": lambda: benchmark("decoder_visibility").table(
-        load("decoder_visibility.json")),
-    "fml_identity_signal": lambda: benchmark("fml_identity_signal").table(
-        load("fml_identity_signal.json")),
+    "decoder_visibility": script_table("decoder_visibility", "decoder_visibility.json"),
+    "fml_identity_signal": script_table("fml_identity_signal", "fml_identity_signal.json"),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
     "mesh_ae_ict": lambda: mesh_ae("ict"),
     "mesh_ae_fitting": mesh_ae_fitting,
