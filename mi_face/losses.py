@@ -154,6 +154,25 @@ def per_image_mean(values: mi.Float, render: PointRender, mask: mi.Bool) -> mi.F
     return total / dr.maximum(count, 1.0)
 
 
+def foreshortening(render: PointRender, off_frame: bool = False) -> mi.Float:
+    """(B * S,) lane weights cos(theta_i) / its image's mean over the scored lanes, detached:
+    theta_i between lane i's normal and its view ray, so that the point-sampled photometric
+    term weighs each vertex by the share of the image it covers (its projected area, on a mesh
+    of even density) rather than equally; the weights' mean is 1, so the term keeps its scale.
+
+    Unweighted, a lane at a grazing angle counts as much as a frontal one although it covers
+    almost no pixels, and its bilinear sample straddles the face's outline: moving it along
+    its normal slides the sample across the outline, which lowers the point term while the
+    image of the face gets worse there. Learned correctives did exactly that
+    (docs/model_learning.md, "Correctives that fit the point samples"). Detached and held,
+    as the camera visibility is: a weight that followed the shape would pay the network to
+    turn the surface away from the camera."""
+    p, n = dr.detach(render.position), dr.detach(render.normal)
+    cos = dr.maximum(-dr.dot(n, dr.normalize(p)), 0.0)
+    mean = per_image_mean(cos, render, render.front if off_frame else render.visible)
+    return cos / dr.maximum(dr.gather(mi.Float, mean, _lane_image(render)), 1e-6)
+
+
 def photometric(render: PointRender, target: mi.TensorXf, eps: float = 1e-4,
                 weights: mi.Float | None = None, off_frame: bool = False,
                 lane_weights: mi.Float | None = None, power: float = 1.0) -> mi.Float:
@@ -416,12 +435,15 @@ def fml_energy(render: PointRender, target: mi.TensorXf, w: FMLWeights, *,
                code: tuple[mi.TensorXf, CodeLayout], nodes: mi.Vector3f, n_nodes: int,
                graph_edges: tuple[mi.UInt32, mi.UInt32],
                lane_edges: tuple[mi.UInt32, mi.UInt32], frames: int,
-               landmark_targets: LandmarkTargets | None = None) -> mi.Float:
+               landmark_targets: LandmarkTargets | None = None,
+               lane_weights: mi.Float | None = None) -> mi.Float:
     """(P * M,) FML's energy per frame (eq. 6.8-6.12): the frame's photometric consistency,
     landmarks and expression prior; the person's graph smoothness and appearance sparsity
     (on the frame's render, weighed by its rendered chromaticity) shared out over its M
-    frames, so that the frames of a person sum to eq. 6.8's value for it."""
-    e = w.photo * photometric(render, target, w.eps, off_frame=True, power=2.0)
+    frames, so that the frames of a person sum to eq. 6.8's value for it. `lane_weights`:
+    the photometric term's (`foreshortening`)."""
+    e = w.photo * photometric(render, target, w.eps, off_frame=True, power=2.0,
+                              lane_weights=lane_weights)
     if landmark_targets is not None and w.land:
         e = e + w.land * landmarks(render, landmark_targets, target.shape[2])
     e = e + w.expression * regulariser(code[0], code[1], LossWeights(beta=0.0, delta=1.0))
@@ -437,14 +459,17 @@ def multilevel_energy(base: PointRender, final: PointRender, target: mi.TensorXf
                       w: LossWeights, cw: CorrectiveWeights, terms: CorrectiveTerms, *,
                       code: tuple[mi.TensorXf, CodeLayout],
                       landmark_targets: LandmarkTargets | None = None,
-                      off_frame: bool = False) -> mi.Float:
+                      off_frame: bool = False,
+                      lane_weights: tuple[mi.Float, mi.Float] | None = None) -> mi.Float:
     """(B,) the multi-level model's energy (thesis eq. 5.6-5.15): `energy` of the base level
     (photometric, prior, landmarks: eq. 5.10 reads the base level), the final level's
     photometric term (eq. 5.9 sums both levels), and the correctives' regularisers inside
-    w_reg (eq. 5.8)."""
+    w_reg (eq. 5.8). `lane_weights`: the two levels' photometric weights (`foreshortening`)."""
+    base_weights, final_weights = lane_weights or (None, None)
     e = energy(base, target, w, code=code, landmark_targets=landmark_targets,
-               off_frame=off_frame)
-    e = e + w.photo * photometric(final, target, w.eps, off_frame=off_frame)
+               off_frame=off_frame, lane_weights=base_weights)
+    e = e + w.photo * photometric(final, target, w.eps, off_frame=off_frame,
+                                  lane_weights=final_weights)
     N = terms.n_vertices
     reg = cw.smooth * laplacian(terms.geometry, terms.mesh_edges, N, terms.inverse_degree) + \
         cw.stabilisation * stabilisation(terms.geometry, N) + \

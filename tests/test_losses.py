@@ -75,6 +75,31 @@ def test_irls_form_equals_l21_at_the_old_estimate(small):
     assert a == pytest.approx(b, rel=1e-3)
 
 
+def test_foreshortening_weighs_lanes_by_their_view_cosine_and_is_held(small):
+    """cos(theta) / its mean over the scored lanes, larger where the surface faces the camera;
+    no gradient flows through the weights (the weighted term's gradient equals that of the
+    same term with the weights as constants)."""
+    layout = small.layout()
+    x = code_tensor(layout, layout.join(layout.default()), requires_grad=True)
+    r = PointIntegrator(small).render(x, CAM)
+    w = np.array(losses.foreshortening(r))
+    P, n = np.array(r.position).T, np.array(r.normal).T
+    cos = np.maximum(-(n * P).sum(1) / np.linalg.norm(P, axis=1), 0)
+    vis = np.array(r.visible)
+    assert np.allclose(w, cos / cos[vis].mean(), rtol=1e-4, atol=1e-6)
+    assert w[vis].mean() == pytest.approx(1.0, rel=1e-5)
+    assert w[vis].min() < 0.5 < 1.5 < w[vis].max()
+    target = losses.image_tensor(np.random.default_rng(0).uniform(size=(64, 64, 3)))
+    grads = []
+    for weights in (losses.foreshortening(r), mi.Float(w)):
+        dr.clear_grad(x)
+        dr.backward(dr.sum(losses.photometric(r, target, lane_weights=weights)))
+        grads.append(np.array(dr.grad(x)))
+        r = PointIntegrator(small).render(x, CAM)
+    assert np.abs(grads[0]).max() > 0
+    assert np.allclose(grads[0], grads[1], rtol=1e-5, atol=1e-9)
+
+
 def test_landmark_term(small):
     layout = small.layout()
     r = PointIntegrator(small).render(code_tensor(layout, layout.join(layout.default())), CAM)

@@ -7,7 +7,9 @@ Forward and backward run the Dr.Jit point integrator and losses (`integrators.po
 respect to the codes. A fresh random vertex subset is drawn per image and call when `samples`
 is set (thesis eq. 4.13-4.14). Checked against finite differences and against the pure-torch
 reference `nets.torch_decoder.TorchDecoder` in tests/nets. With `visibility`, the lanes the
-camera cannot see leave the loss (`CameraVisibility`, shared by every network's decoder).
+camera cannot see leave the loss (`CameraVisibility`, shared by every network's decoder);
+with `foreshortening`, each lane's photometric residual is weighed by its view cosine
+(`losses.foreshortening`, every network too).
 """
 
 from __future__ import annotations
@@ -19,15 +21,17 @@ from ..backend import dr, mi
 from ..camera import Camera
 from ..energy import LaneSampler
 from ..integrators.point import PointIntegrator
-from ..losses import LossWeights, energy
+from ..losses import LossWeights, energy, foreshortening
 
 
 class MoFADecoder(torch.nn.Module):
     def __init__(self, model, camera: Camera, weights: LossWeights | None = None,
-                 samples: int | None = None, seed: int = 0, visibility: bool = False):
+                 samples: int | None = None, seed: int = 0, visibility: bool = False,
+                 foreshortening: bool = False):
         super().__init__()
         self.model, self.camera = model, camera
         self.visibility = CameraVisibility(model) if visibility else None
+        self.foreshortening = foreshortening
         self.w = weights or LossWeights()
         self.integ = PointIntegrator(model)
         self.layout = model.layout()
@@ -85,6 +89,12 @@ def draw_lanes(dec, batch: int, landmarks_uv=None, landmarks_conf=None):
                             landmarks_conf.detach().numpy())
 
 
+def lane_weights(dec, render) -> mi.Float | None:
+    """The photometric term's lane weights of a decoder's render: its foreshortening when
+    the decoder has it on, else none."""
+    return foreshortening(render, off_frame=True) if dec.foreshortening else None
+
+
 def mofa_energy(dec, codes, images, lanes):
     """(B,) MoFA's energy of the codes (B, size) for images (B, H, W, 3), through dr.wrap;
     `dec` holds the integrator, camera, weights and layout (MoFA's decoder, or the
@@ -96,6 +106,7 @@ def mofa_energy(dec, codes, images, lanes):
     def wrapped(x, img):
         r = dec.integ.render(x, dec.camera, lanes.vertex_ids, occlusion=occlusion)
         return energy(r, img, dec.w, code=(x, dec.layout),
-                      landmark_targets=lanes.landmark_targets, off_frame=True)
+                      landmark_targets=lanes.landmark_targets, off_frame=True,
+                      lane_weights=lane_weights(dec, r))
 
     return wrapped(codes, images)

@@ -37,7 +37,7 @@ from ..camera import Camera
 from ..energy import LaneSampler
 from ..integrators.point import PointIntegrator
 from ..losses import FMLWeights, fml_energy
-from .decoder import CameraVisibility, draw_lanes
+from .decoder import CameraVisibility, draw_lanes, lane_weights
 from .encoders import Encoder, ResidualBlock
 
 SKINNING_NODES = 4  # nodes per vertex (Sumner et al. 2007 use k = 4)
@@ -241,10 +241,11 @@ class FMLDecoder(torch.nn.Module):
 
     def __init__(self, model, graph: DeformationGraph, camera: Camera,
                  weights: FMLWeights | None = None, samples: int | None = None, seed=0,
-                 visibility: bool = False):
+                 visibility: bool = False, foreshortening: bool = False):
         super().__init__()
         self.model = frame_model(model)
         self.visibility = CameraVisibility(self.model) if visibility else None
+        self.foreshortening = foreshortening
         self.camera = camera
         self.w = weights or FMLWeights()
         self.integ = PointIntegrator(self.model)
@@ -289,7 +290,8 @@ class FMLDecoder(torch.nn.Module):
             return fml_energy(r, img, self.w, code=(x, self.layout),
                               landmark_targets=lanes.landmark_targets,
                               nodes=dr.unravel(mi.Vector3f, t.array), n_nodes=self.n_nodes,
-                              graph_edges=graph_edges, lane_edges=lane_edges, frames=frames)
+                              graph_edges=graph_edges, lane_edges=lane_edges, frames=frames,
+                              lane_weights=lane_weights(self, r))
 
         return wrapped(code.frames.float().contiguous(),
                        code.vertex_offset.float().contiguous(),

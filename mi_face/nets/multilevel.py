@@ -32,7 +32,7 @@ from ..energy import LaneSampler
 from ..geometry import edges as mesh_edges
 from ..integrators.point import PointIntegrator
 from ..losses import CorrectiveTerms, CorrectiveWeights, LossWeights, multilevel_energy
-from .decoder import CameraVisibility, draw_lanes, mofa_energy
+from .decoder import CameraVisibility, draw_lanes, lane_weights, mofa_energy
 from .encoders import PART_SCALE, Encoder
 
 # Initial RMS size of one corrective mode: 1 mm of displacement, 0.05 of reflectance.
@@ -158,10 +158,12 @@ class MultiLevelDecoder(torch.nn.Module):
 
     def __init__(self, model, camera: Camera, weights: LossWeights | None = None,
                  corrective_weights: CorrectiveWeights | None = None,
-                 samples: int | None = None, seed=0, visibility: bool = False):
+                 samples: int | None = None, seed=0, visibility: bool = False,
+                 foreshortening: bool = False):
         super().__init__()
         self.model, self.camera = model, camera
         self.visibility = CameraVisibility(model) if visibility else None
+        self.foreshortening = foreshortening
         self.w = weights or LossWeights()
         self.cw = corrective_weights or CorrectiveWeights()
         self.render_final = True
@@ -251,7 +253,10 @@ def _multilevel_energy(dec: MultiLevelDecoder, base, final, F_g, F_r, images, la
             inverse_degree=mi.Float(idx["inverse_degree"].astype(np.float32)),
             lane_edges=tuple(map(_u32, idx["lane"])),
             skin_pairs=tuple(map(_u32, idx["skin"])), skin_lanes=idx["skin_lanes"])
+        weights = (lane_weights(dec, rb), lane_weights(dec, rf)) if dec.foreshortening \
+            else None
         return multilevel_energy(rb, rf, img, dec.w, dec.cw, terms, code=(xb, dec.layout),
-                                 landmark_targets=lanes.landmark_targets, off_frame=True)
+                                 landmark_targets=lanes.landmark_targets, off_frame=True,
+                                 lane_weights=weights)
 
     return wrapped(base, final, F_g, F_r, images)

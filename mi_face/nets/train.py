@@ -83,6 +83,9 @@ class TrainConfig:
     # Lanes the camera cannot see (hidden by the face) leave the photometric term: a ray cast
     # per image and step (nets.decoder.CameraVisibility); the thesis culls back faces only.
     visibility: bool = False
+    # Each lane's photometric residual weighed by its view cosine (losses.foreshortening):
+    # grazing lanes cover few pixels and straddle the outline; the thesis weighs all equally.
+    foreshortening: bool = False
     weights: dict = field(default_factory=dict)  # LossWeights fields (thesis defaults)
     # A staged loss: weight -> [[step, value], ...], the weight is `value` from `step` on
     # (before the first step, `weights` holds), e.g. {"photo": [[8000, 0.15]]}.
@@ -240,7 +243,7 @@ def make_decoder(cfg: TrainConfig, model, camera):
 
         return FMLDecoder(model, deformation_graph(model, cfg.graph_nodes), camera,
                           FMLWeights(**cfg.fml_weights), cfg.samples or None, seed=cfg.seed,
-                          visibility=cfg.visibility)
+                          visibility=cfg.visibility, foreshortening=cfg.foreshortening)
     if cfg.network == "multilevel":
         from ..losses import CorrectiveWeights
         from .multilevel import MultiLevelDecoder
@@ -248,11 +251,11 @@ def make_decoder(cfg: TrainConfig, model, camera):
         return MultiLevelDecoder(model, camera, loss_weights(cfg, 0),
                                  CorrectiveWeights(**cfg.corrective_weights),
                                  cfg.samples or None, seed=cfg.seed,
-                                 visibility=cfg.visibility)
+                                 visibility=cfg.visibility, foreshortening=cfg.foreshortening)
     from .decoder import MoFADecoder
 
     return MoFADecoder(model, camera, loss_weights(cfg, 0), cfg.samples or None, seed=cfg.seed,
-                       visibility=cfg.visibility)
+                       visibility=cfg.visibility, foreshortening=cfg.foreshortening)
 
 
 def corpus_model(cfg: TrainConfig, manifest: dict):

@@ -50,21 +50,24 @@ def test_matches_the_pure_torch_reference(small):
     assert torch.allclose(x.grad, x2.grad, rtol=1e-3, atol=1e-5 * float(x2.grad.abs().max()))
 
 
-@pytest.mark.parametrize("visibility", [False, True])
-def test_gradient_matches_finite_differences(small, visibility):
+@pytest.mark.parametrize("visibility, foreshortening", [(False, False), (True, False),
+                                                        (False, True)])
+def test_gradient_matches_finite_differences(small, visibility, foreshortening):
     """Albedo and light gradients against central differences; with camera visibility (held
     constant) on a turned face, whose energy changes once its hidden lanes leave the
-    photometric term."""
+    photometric term; with the foreshortening weights (held: albedo and light do not move
+    them)."""
     X = (turned(small, 0.9) if visibility else codes(small, 1, seed=3)).astype(np.float64)
     img = torch.from_numpy(np.random.default_rng(2).uniform(0, 1, (1, 64, 64, 3)).astype(
         np.float32))
-    dec = MoFADecoder(small, CAM, LossWeights(reg=1e-2), visibility=visibility)
+    dec = MoFADecoder(small, CAM, LossWeights(reg=1e-2), visibility=visibility,
+                      foreshortening=foreshortening)
     x = torch.from_numpy(X.astype(np.float32)).requires_grad_(True)
     e = dec(x, img)
     e.sum().backward()
-    if visibility:
-        culled_only = MoFADecoder(small, CAM, LossWeights(reg=1e-2))
-        assert float(e.detach()) != pytest.approx(float(culled_only(x.detach(), img)), rel=1e-3)
+    if visibility or foreshortening:
+        plain = MoFADecoder(small, CAM, LossWeights(reg=1e-2))
+        assert float(e.detach()) != pytest.approx(float(plain(x.detach(), img)), rel=1e-3)
     # Albedo and light: geometry steps change the visible set (and |V|), a discontinuity for
     # finite differences; the geometric gradients are checked in tests/integrators.
     s = small.layout().slices()

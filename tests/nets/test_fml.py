@@ -111,12 +111,14 @@ def test_the_face_model_has_its_own_rates(net):
     assert sum(len(g["params"]) for g in net.param_groups(1e-3)) == len(list(net.parameters()))
 
 
-@pytest.mark.parametrize("visibility", [False, True])
-def test_decoder_gradient_matches_finite_differences(small, graph, net, visibility):
+@pytest.mark.parametrize("visibility, foreshortening", [(False, False), (True, False),
+                                                        (False, True)])
+def test_decoder_gradient_matches_finite_differences(small, graph, net, visibility,
+                                                     foreshortening):
     rng = np.random.default_rng(2)
     img = torch.from_numpy(rng.uniform(0, 1, (2, 48, 48, 3)).astype(np.float32))
     dec = FMLDecoder(small, graph, CAM, FMLWeights(sparsity=1e-2), samples=300,
-                     visibility=visibility)
+                     visibility=visibility, foreshortening=foreshortening)
     with torch.no_grad():
         code = net.eval()(img.permute(0, 3, 1, 2).contiguous(), 2)  # one person: no batch stats
     net.train()

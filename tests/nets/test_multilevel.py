@@ -165,8 +165,9 @@ def test_skin_constancy_mask_leaves_out_eyes_and_beard(builtin):
     assert not m[chin]
 
 
-@pytest.mark.parametrize("visibility", [False, True])
-def test_decoder_gradient_matches_finite_differences(small, net, visibility):
+@pytest.mark.parametrize("visibility, foreshortening", [(False, False), (True, False),
+                                                        (False, True)])
+def test_decoder_gradient_matches_finite_differences(small, net, visibility, foreshortening):
     rng = np.random.default_rng(3)
     img = torch.from_numpy(rng.uniform(0, 1, (1, 48, 48, 3)).astype(np.float32))
     code = net(img.permute(0, 3, 1, 2).contiguous()).detach()
@@ -183,7 +184,8 @@ def test_decoder_gradient_matches_finite_differences(small, net, visibility):
         if field == "vertex_offset":
             code.vertex_offset += 0.5 * torch.from_numpy(rng.normal(
                 size=code.vertex_offset.shape).astype(np.float32))
-        dec = MultiLevelDecoder(small, CAM, weights, cw, samples=200, visibility=visibility)
+        dec = MultiLevelDecoder(small, CAM, weights, cw, samples=200, visibility=visibility,
+                                foreshortening=foreshortening)
         x = getattr(code, field).clone().requires_grad_(True)
 
         def energy(value, dec=dec, field=field):

@@ -304,6 +304,7 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\nfml_lr = { graph = 2 }\n', "unknown fml_lr"),
     ('[train]\ndata = "x"\nfml_lr = { identity = -1 }\n', "fml_lr values"),
     ('[train]\ndata = "x"\nvisibility = "yes"\n', "visibility must be bool"),
+    ('[train]\ndata = "x"\nforeshortening = 1\n', "foreshortening must be bool"),
     ('[train]\ndata = "x"\ncorrective_weights = { smooth = -1 }\n', "corrective_weights"),
     ('[train]\ndata = "x"\nidentity_modes = 5\nsupervised_identity = 1.0\n',
      "supervised_identity"),
