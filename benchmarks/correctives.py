@@ -1,7 +1,8 @@
 """Can learned correctives (thesis ch. 5) recover shape a deficient base model lacks?
 
     python benchmarks/correctives.py [--train 1000] [--val 80] [--steps 3000]
-                                     [--identity-modes 10] [--visibility] [--tag NAME]
+                                     [--identity-modes 10] [--visibility] [--foreshortening]
+                                     [--tag NAME]
                                      [--corrective-lr JSON]
                                      [-o benchmarks/results/mofa]
 
@@ -21,7 +22,8 @@ with the committed encoder's landmark weight and augmentation), three runs fine-
 
 All are evaluated on the held-out images next to the mean face and the committed full-model
 encoder without fine-tuning. Every run resumes after an interruption. `--visibility` trains
-with camera visibility (`TrainConfig.visibility`). Writes
+with camera visibility (`TrainConfig.visibility`), `--foreshortening` with each lane's
+photometric residual weighed by its view cosine (`TrainConfig.foreshortening`). Writes
 `benchmarks/results/correctives_ict<TAG>.json` and `correctives_ict<TAG>_modes_<run>.png` (the
 learned modes of each multi-level run); the runs go to `<output>/correctives<TAG>/`.
 """
@@ -54,7 +56,8 @@ def run_config(args, out: Path, name: str, data: Path, val: Path):
                        part_lr={"translation_z": 1.0},
                        weights={"land": 10.0, "photo": 0.2, "reg": 0.003, "beta": 0.002},
                        checkpoint_every=250, validate_every=max(250, args.steps // 4),
-                       val_images=args.val, visibility=args.visibility)
+                       val_images=args.val, visibility=args.visibility,
+                       foreshortening=args.foreshortening)
 
 
 def untrained(cfg):
@@ -156,6 +159,9 @@ def main() -> int:
                     choices=("base", "multilevel", "multilevel_free", "full"))
     ap.add_argument("--visibility", action="store_true",
                     help="mask the lanes the camera cannot see (TrainConfig.visibility)")
+    ap.add_argument("--foreshortening", action="store_true",
+                    help="weigh each lane's photometric residual by its view cosine "
+                    "(TrainConfig.foreshortening)")
     ap.add_argument("--corrective-lr", type=json.loads, default={},
                     help="the correctives' rate multipliers over --lr (multilevel.CORRECTIVE_LR, "
                     "the thesis' 5x and 10x), as JSON, e.g. '{\"geometry\": 1, "
@@ -205,7 +211,8 @@ def main() -> int:
     result = {"model": "ict", "renderer": "raster", "train_images": args.train,
               "val_images": args.val, "steps": args.steps, "lr": args.lr,
               "identity_modes": args.identity_modes, "correctives": args.correctives,
-              "visibility": args.visibility, "corrective_lr": args.corrective_lr,
+              "visibility": args.visibility,
+              "foreshortening": args.foreshortening, "corrective_lr": args.corrective_lr,
               "mean_face_mm": mean_face, "rows": rows, "runs": curves}
     atomic_write_text(Path(f"benchmarks/results/correctives_ict{args.tag}.json"),
                       json.dumps(result, indent=1))

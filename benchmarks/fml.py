@@ -2,7 +2,7 @@
 
     python benchmarks/fml.py [--people 200] [--val-people 20] [--frames 4] [--steps 2000]
                              [--weights JSON] [--fml-lr JSON] [--visibility]
-                             [--tag NAME]
+                             [--foreshortening] [--tag NAME]
                              [-o benchmarks/results/mofa]
 
 A multi-frame corpus of the full ICT model (`mi-face corpus --frames 4 --renderer raster`:
@@ -122,6 +122,9 @@ def main() -> int:
                     "face model (nets.fml.FML_LR), as JSON, e.g. '{\"identity\": 100}'")
     ap.add_argument("--visibility", action="store_true",
                     help="mask the lanes the camera cannot see (TrainConfig.visibility)")
+    ap.add_argument("--foreshortening", action="store_true",
+                    help="weigh each lane's photometric residual by its view cosine "
+                    "(TrainConfig.foreshortening)")
     ap.add_argument("--tag", default="", help="a name for this run: its folder and "
                     "fml_ict<TAG>.json (e.g. _s1500 for a longer run beside the default)")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mofa"))
@@ -141,7 +144,7 @@ def main() -> int:
                       lr_schedule="cosine", landmarks=True, shift=8, gain=0.15, samples=2000,
                       part_lr={"translation_z": 1.0}, identity_dims=args.identity_dims,
                       fml_weights=args.weights, fml_lr=args.fml_lr,
-                      visibility=args.visibility,
+                      visibility=args.visibility, foreshortening=args.foreshortening,
                       appearance_dims=args.identity_dims, checkpoint_every=250,
                       validate_every=max(250, args.steps // 2),
                       val_images=min(40, args.val_people * M))
@@ -191,6 +194,7 @@ def main() -> int:
               "batch_people": args.batch_people, "lr": args.lr,
               "identity_dims": args.identity_dims, "weights": args.weights,
               "fml_lr": args.fml_lr, "visibility": args.visibility,
+              "foreshortening": args.foreshortening,
               "mean_face_mm": fml["baseline_mm"],
               "identity_baseline_mm": fml["identity_baseline_mm"], "rows": rows, "fml": fml,
               "validation": [json.loads(x) for x in

@@ -31,6 +31,7 @@ def test_help(script):
     ("mofa_opt.py", ["--checkpoint", "{missing}"]),
     ("landmark_precision.py", ["--val", "{missing}"]),
     ("fml_identity_signal.py", ["--run", "{missing}"]),
+    ("corrective_sampling.py", ["{missing}"]),
 ])
 def test_missing_input_is_one_line(tmp_path, script, args):
     missing = tmp_path / "missing"
