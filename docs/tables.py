@@ -124,6 +124,31 @@ def albedo_detail_choice() -> str:
 ALBEDO_DETAIL_COUNTS = (0, 24, 64)
 
 
+def opt_foreshortening() -> str:
+    """Opt with its photometric residuals weighed by view cosine (`--foreshortening on`)
+    against the default, on both backgrounds: full / inner error and the share of cases
+    where Opt ends worse than the landmark stage."""
+    from mi_face.fitting.benchmark import worse_shares
+
+    def cell(result: dict, variant: str, stage: str) -> str:
+        v = result["summary"][variant][stage]
+        removed = f", {100 * v['removed_share']:.0f} %"
+        w = worse_shares(result["rows"], variant, ["landmarks", "opt"])[stage]
+        worse = f", {100 * w:.0f} % worse" if stage == "opt" else ""
+        return f"{v['geometric_mm'][0]:.2f} / {v['inner_mm']:.2f}{removed}{worse}"
+
+    rows = []
+    for model in ("builtin", "ict"):
+        for bg, tag in (("noise", ""), ("environment", "_envbg")):
+            now, weighted = load(f"fit_{model}{tag}.json"), \
+                load(f"fit_{model}{tag}_foreshortening-on.json")
+            for variant in ("exact", "noisy"):
+                rows.append([now["model"], bg, variant, cell(now, variant, "landmarks"),
+                             cell(now, variant, "opt"), cell(weighted, variant, "opt")])
+    return md(["model", "background", "landmarks", "landmark stage (mm, full / inner, removed)",
+               "Opt, default", "Opt, foreshortening on"], rows)
+
+
 def albedo_detail_effects() -> str:
     return benchmark("albedo_detail_effects").table(
         *(load(f"albedo_detail_effects_ict{tag}.json") for tag in ("", "_k24", "_k64")))
@@ -359,12 +384,14 @@ def fml_levers(files: list[str]) -> str:
         one, many = rows["one frame"], rows[f"{r['frames']} frames"]
         rates = ", ".join(f"{k} x{v:g}" for k, v in r.get("fml_lr", {}).items()) or "-"
         out.append([f"{r.get('weights', {}).get('smooth', 1e-3):g}", rates,
-                    "ray cast" if r.get("visibility") else "back faces", r["steps"],
+                    "ray cast" if r.get("visibility") else "back faces",
+                    "view cosine" if r.get("foreshortening") else "-", r["steps"],
                     f"{r['identity_baseline_mm']:.3f}", f"{one['identity_mm']:.3f}",
                     f"{many['identity_mm']:.3f}", f"{one['geometric_mm']:.3f}",
                     f"{many['geometric_mm']:.3f}", f"{many['photometric']:.3f}",
                     f"`fml_ict{name[len('fml_ict'):-len('.json')]}`"])
-    return md(["graph smoothness", "rate multipliers", "camera visibility", "steps",
+    return md(["graph smoothness", "rate multipliers", "camera visibility", "lane weights",
+               "steps",
                "mean identity (mm)", "identity, 1 frame (mm)", "identity, 4 frames (mm)",
                "geometric, 1 frame (mm)", "geometric, 4 frames (mm)", "photometric", "run"],
               out)
@@ -434,6 +461,7 @@ TABLES = {
     "fit_builtin_path": lambda: fit_table("fit_builtin_stages-landmarks+opt+path.json"),
     "path_stage": lambda: benchmark("path_stage").table(load("path_stage_ict.json")["rows"]),
     "fit_ict_envbg": lambda: fit_table("fit_ict_envbg.json"),
+    "opt_foreshortening": opt_foreshortening,
     "fit_builtin_opt_parts": lambda: fit_table(
         "fit_builtin_opt-albedo+pose+light_vis-off_robust-off.json"),
     "fit_ict_opt_parts": lambda: fit_table(
@@ -459,7 +487,8 @@ TABLES = {
     "fml_levers": lambda: fml_levers([
         "fml_ict.json", "fml_ict_smooth1e-5.json", "fml_ict_lr100.json",
         "fml_ict_vis_smooth1e-5.json", "fml_ict_vis_smooth1e-5_lr.json",
-        "fml_ict_smooth1e-5_s2000.json", "fml_ict_vis_smooth1e-5_s2000.json"]),
+        "fml_ict_smooth1e-5_s2000.json", "fml_ict_vis_smooth1e-5_s2000.json",
+        "fml_ict_vis_fs_smooth1e-5.json"]),
     "decoder_visibility": script_table("decoder_visibility", "decoder_visibility.json"),
     "fml_identity_signal": script_table("fml_identity_signal", "fml_identity_signal.json"),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),

@@ -173,10 +173,11 @@ def fit_inputs(tmp_path_factory, builtin):
 def test_fit_end_to_end(tmp_path, fit_inputs):
     r = run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts",
             "--iterations", 2, "--stages", "landmarks,opt,path,refine", "--refine-iterations", 10,
-            "--path-seconds", 1, "--path-spp", 2, "--samples", 500, "-o", tmp_path / "out",
-            "--json")
+            "--path-seconds", 1, "--path-spp", 2, "--samples", 500, "--foreshortening", "on",
+            "-o", tmp_path / "out", "--json")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
+    assert summary["foreshortening"] is True
     assert [e["stage"] for e in summary["log"]] == ["landmarks", "opt", "path", "refine",
                                                     "total"]
     assert summary["path"]["seconds"] == 1.0 and summary["log"][2]["iterations"] >= 1
@@ -246,14 +247,16 @@ def test_fit_landmark_file_errors(tmp_path, fit_inputs):
 def test_bench_fit_tiny(tmp_path):
     r = run("bench", "fit", "--cases", 1, "--size", 96, "--spp", 8, "--iterations", 1,
             "--samples", 300, "--sh-only", "--appearance", "detailed", "--albedo-detail", 4,
-            "--stages", "landmarks,opt,refine", "-o", tmp_path, "--json")
+            "--foreshortening", "on", "--stages", "landmarks,opt,refine", "-o", tmp_path,
+            "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)[0]
     s = res["summary"]["exact"]
     assert s["baseline_mm"][0] > 0 and set(s) >= {"landmarks", "opt", "refine"}
     assert res["appearance"] == "detailed" and res["settings"]["albedo_detail"] == 4
-    assert (tmp_path / "fit_builtin_detail_albedo-detail-4_stages-landmarks+opt+refine.json"
-            ).is_file()
+    assert res["settings"]["foreshortening"] is True
+    assert (tmp_path / "fit_builtin_detail_foreshortening-on_albedo-detail-4_stages-landmarks"
+            "+opt+refine.json").is_file()
 
 
 def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):

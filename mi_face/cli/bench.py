@@ -27,6 +27,9 @@ def register(sub) -> None:
     bf.add_argument("--robust", choices=["on", "off"], help="robust weights on Opt's "
                     "photometric residuals (as for mi-face fit); the JSON's name gains "
                     "_robust-on|off")
+    bf.add_argument("--foreshortening", choices=["on", "off"], help="Opt's photometric "
+                    "residuals weighed by view cosine (as for mi-face fit); the JSON's name "
+                    "gains _foreshortening-on|off")
     bf.add_argument("--albedo-detail", type=int, metavar="K", help="Opt's skin-colour detail "
                     "harmonics (as for mi-face fit); the JSON's name gains _albedo-detail-K")
     bf.add_argument("--gradient-sigma", type=float, metavar="PX", help="the image gradient's "
@@ -76,6 +79,8 @@ def cmd_bench_fit(args) -> int:
         parts["visibility"] = args.visibility
     if args.robust:
         parts["robust"] = args.robust == "on"
+    if args.foreshortening:
+        parts["foreshortening"] = args.foreshortening == "on"
     if args.albedo_detail is not None:
         parts["albedo_detail"] = args.albedo_detail
     if args.gradient_sigma is not None:
@@ -111,6 +116,7 @@ def cmd_bench_fit(args) -> int:
             (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "") + \
             (f"_vis-{args.visibility}" if args.visibility else "") + \
             (f"_robust-{args.robust}" if args.robust else "") + \
+            (f"_foreshortening-{args.foreshortening}" if args.foreshortening else "") + \
             (f"_albedo-detail-{args.albedo_detail}" if args.albedo_detail is not None else "") + \
             (f"_grad-sigma-{args.gradient_sigma:g}" if args.gradient_sigma is not None
              else "") + \

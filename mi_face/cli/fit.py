@@ -47,6 +47,9 @@ def register(sub) -> None:
                    "photometric residuals, so that what the model cannot explain (eyes, hair, "
                    "highlights, the background at the silhouette) does not pull the shape "
                    "(default on)")
+    f.add_argument("--foreshortening", choices=["on", "off"], help="weigh Opt's photometric "
+                   "residuals by each vertex's view cosine, so that grazing vertices at the "
+                   "outline count by the pixels they cover (default off; docs/fitting.md)")
     f.add_argument("--gradient-sigma", type=float, metavar="PX", help="the scale of the image "
                    "gradient in Opt's Jacobian: a Gaussian of PX pixels keeps the pixel noise "
                    "out of the shape's steps (default 1; 0 = the exact Jacobian)")
@@ -112,6 +115,8 @@ def cmd_fit(args) -> int:
                            sigma_px=args.landmark_noise,
                            **({"visibility": args.visibility} if args.visibility else {}),
                            **({"robust": args.robust == "on"} if args.robust else {}),
+                           **({"foreshortening": args.foreshortening == "on"}
+                              if args.foreshortening else {}),
                            **({"albedo_detail": args.albedo_detail}
                               if args.albedo_detail is not None else {}),
                            **({"gradient_sigma_px": args.gradient_sigma}

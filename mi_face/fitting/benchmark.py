@@ -129,6 +129,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
                            "opt_iterations": settings.opt_iterations,
                            "opt_parts": list(settings.opt_parts),
                            "visibility": settings.visibility, "robust": settings.robust,
+                           "foreshortening": settings.foreshortening,
                            "albedo_detail": settings.albedo_detail,
                            "gradient_sigma_px": settings.gradient_sigma_px,
                            "samples": settings.samples},

@@ -43,7 +43,7 @@ from ..energy import Energy, Lanes, LaneSampler
 from ..geometry import MODEL_TO_OPENCV, one_ring_slots
 from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, vertex_geometry
 from ..integrators.transfer import Occlusion, OcclusionCaster
-from ..losses import LossWeights, bilinear, image_tensor
+from ..losses import LossWeights, bilinear, foreshortening, image_tensor
 from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
 from .robust import robust_lane_weights
 
@@ -57,8 +57,10 @@ class GaussNewton:
 
     def __init__(self, model, camera: Camera, weights: LossWeights = OPT_WEIGHTS,
                  samples: int | None = 2000, seed: int = 0, visibility: str = "off",
-                 robust: bool = False, gradient_sigma: float = 0.0):
+                 robust: bool = False, gradient_sigma: float = 0.0,
+                 foreshortening: bool = False):
         self.robust = robust  # Cauchy lane weights on the photometric term (fitting/robust.py)
+        self.foreshortening = foreshortening  # lane weights by view cosine (losses)
         self.gradient_sigma = gradient_sigma  # px, the image gradient's scale in J (above)
         self._gradient_images = []  # the last run's (image, its gradient image)
         self.model, self.camera, self.w = model, camera, weights
@@ -130,16 +132,20 @@ class GaussNewton:
 
     def lane_weights(self, x: np.ndarray, target, lanes: Lanes,
                      occlusion: Occlusion | None = None) -> np.ndarray | None:
-        """(1, S) robust weights of the photometric term at x on these lanes (None when not
-        robust)."""
-        if not self.robust:
+        """(1, S) data weights of the photometric term at x on these lanes: the robust ones
+        times the foreshortening (`losses.foreshortening`), each when on; None when neither."""
+        if not (self.robust or self.foreshortening):
             return None
         ids = lanes.vertex_ids[0]
         r = self.integ.render(code_tensor(self.layout, x), self.camera, ids[None],
                               occlusion=occlusion)
-        observed = bilinear(target, r.uv, dr.zeros(mi.UInt32, len(ids)))
-        d = np.array(observed - r.color).T
-        return robust_lane_weights(d, np.array(r.visible))[None]
+        w = np.ones(len(ids))
+        if self.robust:
+            observed = bilinear(target, r.uv, dr.zeros(mi.UInt32, len(ids)))
+            w = robust_lane_weights(np.array(observed - r.color).T, np.array(r.visible))
+        if self.foreshortening:
+            w = w * np.array(foreshortening(r))
+        return w[None]
 
     def energy_of(self, x: np.ndarray, target, lanes: Lanes,
                   occlusion: Occlusion | None = None,
@@ -190,7 +196,7 @@ class GaussNewton:
         from ..lighting import sh_basis_np
 
         Y = np.repeat(sh_basis_np(n)[:, None], 3, 1)  # (S, 3, 9) the transfer per channel
-        if occlusion is not None:
+        if occlusion is not None and occlusion.correction is not None:
             Y = Y + occlusion.correction[0][ids]
         for c in range(3):
             for b in range(9):

@@ -59,6 +59,8 @@ class FitSettings:
     visibility: str = "shadows"
     # Cauchy weights on Opt's photometric residuals, scale estimated per image (fitting/robust.py)
     robust: bool = True
+    # Opt's photometric residuals weighed by each lane's view cosine (losses.foreshortening)
+    foreshortening: bool = False
     # Smooth skin-colour detail Opt may add to the albedo: K manifold harmonics of the face
     # area as melanin and blood changes (model.albedo.detail_basis); 0 = the albedo modes only.
     # 24: the best balance measured between faces with skin detail and without (docs/fitting.md)
@@ -173,11 +175,12 @@ class Fitter:
         from .gauss_newton import GaussNewton
 
         key = (settings.weights, settings.samples, settings.visibility, settings.robust,
-               settings.albedo_detail, settings.gradient_sigma_px)
+               settings.foreshortening, settings.albedo_detail, settings.gradient_sigma_px)
         if key not in self._solvers:
             self._solvers[key] = GaussNewton(
                 self.opt_model(settings.albedo_detail), self.camera, settings.weights,
                 settings.samples, visibility=settings.visibility, robust=settings.robust,
+                foreshortening=settings.foreshortening,
                 gradient_sigma=settings.gradient_sigma_px)
         gn = self._solvers[key]
         gn.sampler.reseed(0)
@@ -376,6 +379,7 @@ def write_outputs(out_dir, model, camera: Camera, observations: list[Observation
                "camera": dataclasses.asdict(camera), "stages": list(settings.stages),
                "landmark_noise_px": settings.sigma_px, "optimizer": settings.optimizer,
                "visibility": settings.visibility, "robust": settings.robust,
+               "foreshortening": settings.foreshortening,
                "albedo_detail": settings.albedo_detail,
                "gradient_sigma_px": settings.gradient_sigma_px,
                "fit_focal": settings.fit_focal,

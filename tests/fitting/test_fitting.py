@@ -12,6 +12,7 @@ from mi_face.errors import ConfigError, LandmarkError
 from mi_face.fitting import FitSettings, GaussNewton, Observation, RefineSettings, fit, refine
 from mi_face.fitting.adam import adam
 from mi_face.fitting.landmark_init import fit_landmarks
+from mi_face.integrators.point import code_tensor
 from mi_face.losses import image_tensor
 from mi_face.metrics import geometric_error
 
@@ -92,11 +93,15 @@ def test_a_warm_start_in_the_wrong_basin_falls_back_to_the_cold_fit(small, case,
     assert f.rms_px == pytest.approx(cold.rms_px, rel=1e-6)
 
 
-@pytest.mark.parametrize("visibility,robust", [("off", False), ("bounce", True)])
-def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility, robust):
+@pytest.mark.parametrize("visibility,robust,foreshortening", [
+    ("off", False, False), ("bounce", True, False), ("camera", True, True)])
+def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility, robust,
+                                                         foreshortening):
     """2 J^T F of the IRLS sum of squares equals the AD gradient of the l2,1 energy at x
-    (with the occlusion and the robust weights of x held constant in both)."""
-    gn = GaussNewton(small, CAM, samples=None, visibility=visibility, robust=robust)
+    (with the occlusion and the robust and foreshortening weights of x held constant in
+    both)."""
+    gn = GaussNewton(small, CAM, samples=None, visibility=visibility, robust=robust,
+                     foreshortening=foreshortening)
     f = fit_landmarks(small, CAM, case.landmarks, case.confidence)
     obs = Observation(case.image, case.landmarks, case.confidence, f.vertices)
     lay = small.layout()
@@ -108,8 +113,17 @@ def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility
     assert (occ is None) == (visibility == "off")
     lw = gn.lane_weights(x, target, lanes, occ)
     assert (lw is None) == (not robust)
-    if robust:
+    if robust and not foreshortening:
         assert 0 < lw.min() and lw.max() <= 1 and lw.min() < 0.9
+    if foreshortening:  # the robust weights times the view cosine over its mean
+        gn.foreshortening = False
+        robust_only = gn.lane_weights(x, target, lanes, occ)
+        gn.foreshortening = True
+        r = gn.integ.render(code_tensor(lay, x), CAM, lanes.vertex_ids, occlusion=occ)
+        P, n, vis = np.array(r.position).T, np.array(r.normal).T, np.array(r.visible)
+        cos = np.maximum(-(P * n).sum(1) / np.linalg.norm(P, axis=1), 0)
+        assert np.allclose(lw[0][vis], (robust_only[0] * cos / cos[vis].mean())[vis],
+                           rtol=1e-4)
     F, J = gn.linearise(x, target, lanes, np.arange(lay.size), occlusion=occ,
                         lane_weights=lw)
     e, g = gn.energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets,
