@@ -279,8 +279,8 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
     `occlusion` (camera_visible, correction, stride) are `transfer.Occlusion.device_arrays()`
     of the B images' vertices (stride N; 0 shares one image's among all B): the lanes the
     camera cannot see are neither visible nor front, and channel c's shading gains
-    sum_b gamma_cb correction_cb (the face's own shadows and light it reflects onto itself),
-    both held constant (detached)."""
+    sum_b gamma_cb correction_cb (the face's own shadows and light it reflects onto itself;
+    none when the correction is None), both held constant (detached)."""
     s = layout.slices()
     lane = dr.arange(mi.UInt32, B * S)
     flat, size = x, layout.size
@@ -302,8 +302,9 @@ def shade_vertices(v: mi.Vector3f, n: mi.Vector3f, R_alb: mi.Float, x: mi.Float,
     if occlusion is not None:
         camera_visible, correction, stride = occlusion
         at = b * stride + vid
-        transfer = [[Y[i] + dr.gather(mi.Float, correction, (at * 3 + c) * 9 + i)
-                     for i in range(9)] for c in range(3)]
+        if correction is not None:
+            transfer = [[Y[i] + dr.gather(mi.Float, correction, (at * 3 + c) * 9 + i)
+                         for i in range(9)] for c in range(3)]
     shade = [sum(_per_image(flat, g0 + c * 9 + i, size, b) * transfer[c][i] for i in range(9))
              for c in range(3)]
     # Albedo per lane, again through a single gather out of the GEMM result.

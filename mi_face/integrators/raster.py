@@ -144,8 +144,8 @@ class RasterIntegrator:
         # point integrator; gamma read from the flat code array.
         Y = sh_basis(n_cam.x, -n_cam.y, -n_cam.z)
         transfer = [Y] * 3
-        if occlusion is not None:
-            corr = occlusion.device_arrays()[1]  # (B N 3 9,), corner indices are b N + v
+        corr = None if occlusion is None else occlusion.device_arrays()[1]
+        if corr is not None:  # (B N 3 9,), corner indices are b N + v
             transfer = [[Y[i] + sum(w[k] * dr.gather(mi.Float, corr, (corner[k] * 3 + c) * 9 + i)
                                     for k in range(3)) for i in range(9)] for c in range(3)]
         g = b * self.layout.size + self.layout.slices()["gamma"].start

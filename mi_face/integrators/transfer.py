@@ -98,24 +98,27 @@ class Occlusion:
     """Per-vertex visibility of one or more images (B of them), view frame.
 
     camera_visible: (B, N) bool, the camera sees the vertex (not hidden by the face);
-    correction: (B, N, 3, 9) float32, T~_cb - Y_b(n) per channel in the code's gamma units."""
+    correction: (B, N, 3, 9) float32, T~_cb - Y_b(n) per channel in the code's gamma units,
+    or None for camera visibility alone (no shadows: the shading reads no zeros)."""
 
     camera_visible: np.ndarray
-    correction: np.ndarray
+    correction: np.ndarray | None
 
     @staticmethod
     def stack(items: list[Occlusion]) -> Occlusion:
+        """One Occlusion of several images' (all with a correction, or none)."""
+        corrections = [o.correction for o in items]
         return Occlusion(np.concatenate([o.camera_visible for o in items]),
-                         np.concatenate([o.correction for o in items]))
+                         None if corrections[0] is None else np.concatenate(corrections))
 
     @cached_property
-    def _device(self) -> tuple[mi.Bool, mi.Float]:
+    def _device(self) -> tuple[mi.Bool, mi.Float | None]:
         return (device_array(mi.Bool, self.camera_visible),
-                device_array(mi.Float, self.correction))
+                None if self.correction is None else device_array(mi.Float, self.correction))
 
-    def device_arrays(self) -> tuple[mi.Bool, mi.Float]:
-        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,);
-        copied to the device once per occlusion, not at each of a step's evaluations."""
+    def device_arrays(self) -> tuple[mi.Bool, mi.Float | None]:
+        """Flat Dr.Jit arrays for the decoder: visibility (B N,), correction (B N 3 9,) or
+        None; copied to the device once per occlusion, not at each of a step's evaluations."""
         return self._device
 
 
@@ -147,7 +150,7 @@ class OcclusionCaster:
         """Occlusion of the mesh at these positions (N, 3) with unit normals (N, 3), given in
         the OpenCV camera frame or, with `to_camera` = (R, t), in a frame that p = R v + t maps
         into it (e.g. the model's, so that a change of pose alone keeps the BVH);
-        `shadows=False` leaves the correction at zero (visibility only); per-vertex `albedo`
+        `shadows=False` gives no correction (visibility only); per-vertex `albedo`
         (N, 3) adds one bounce of interreflection. `vertex_ids` casts rays from those
         vertices only (the others keep visible and uncorrected): what a solver's sampled
         lanes read.
@@ -163,15 +166,16 @@ class OcclusionCaster:
         visible = np.ones(len(P), bool)
         # the camera's centre and viewing direction (OpenCV +z) in the mesh's frame
         visible[ids] = camera_visible(self._mesh.scene, P[ids], -R.T @ t, R.T @ [0.0, 0.0, 1.0])
+        if not shadows:
+            return Occlusion(visible[None], None)
         correction = np.zeros((len(P), 3, 9), np.float32)
-        if shadows:
-            offset = 1e-4 * float(np.ptp(P, axis=0).max())
-            if albedo is None:
-                correction[ids] = self._correction(P[ids], n[ids], offset, to_view)
-            else:  # the bounce reads every vertex's own shadows at its hit points
-                correction[:] = self._correction(P, n, offset, to_view)
-                correction[ids] += self._correction(P[ids], n[ids], offset, to_view, n,
-                                                    albedo, correction[:, 0])
+        offset = 1e-4 * float(np.ptp(P, axis=0).max())
+        if albedo is None:
+            correction[ids] = self._correction(P[ids], n[ids], offset, to_view)
+        else:  # the bounce reads every vertex's own shadows at its hit points
+            correction[:] = self._correction(P, n, offset, to_view)
+            correction[ids] += self._correction(P[ids], n[ids], offset, to_view, n,
+                                                albedo, correction[:, 0])
         return Occlusion(visible[None], correction[None])
 
     def _correction(self, P: np.ndarray, n: np.ndarray, offset: float, to_view: np.ndarray,

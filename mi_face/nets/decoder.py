@@ -55,7 +55,7 @@ class CameraVisibility:
     corpus images at the true codes those lanes are 15 % of the culled-visible ones and carry
     58 % of the squared photometric residual: a decoder without this mask trains the
     networks to explain an occluder's colour with shape (docs/model_learning.md, "What the
-    decoders saw"). Only camera visibility: no shadows (the correction stays zero)."""
+    decoders saw"). Only camera visibility: no shadows (no correction)."""
 
     def __init__(self, model):
         from ..integrators.transfer import OcclusionCaster

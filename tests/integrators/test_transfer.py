@@ -35,6 +35,7 @@ def test_a_convex_surface_has_no_shadows_and_the_camera_sees_its_front():
     V, F, n = sphere()
     occ = OcclusionCaster(F, len(V)).occlusion(V, n)
     assert occ.correction.shape == (1, len(V), 3, 9)
+    assert OcclusionCaster(F, len(V)).occlusion(V, n, shadows=False).correction is None
     assert occ.camera_visible.shape == (1, len(V))
     assert np.all(occ.correction == 0)
     # a convex surface cannot see itself: no bounce either
