@@ -460,12 +460,13 @@ def multilevel_energy(base: PointRender, final: PointRender, target: mi.TensorXf
                       code: tuple[mi.TensorXf, CodeLayout],
                       landmark_targets: LandmarkTargets | None = None,
                       off_frame: bool = False,
-                      lane_weights: tuple[mi.Float, mi.Float] | None = None) -> mi.Float:
+                      lane_weights: tuple[mi.Float | None, mi.Float | None] = (None, None)
+                      ) -> mi.Float:
     """(B,) the multi-level model's energy (thesis eq. 5.6-5.15): `energy` of the base level
     (photometric, prior, landmarks: eq. 5.10 reads the base level), the final level's
     photometric term (eq. 5.9 sums both levels), and the correctives' regularisers inside
     w_reg (eq. 5.8). `lane_weights`: the two levels' photometric weights (`foreshortening`)."""
-    base_weights, final_weights = lane_weights or (None, None)
+    base_weights, final_weights = lane_weights
     e = energy(base, target, w, code=code, landmark_targets=landmark_targets,
                off_frame=off_frame, lane_weights=base_weights)
     e = e + w.photo * photometric(final, target, w.eps, off_frame=off_frame,

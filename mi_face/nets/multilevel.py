@@ -253,10 +253,8 @@ def _multilevel_energy(dec: MultiLevelDecoder, base, final, F_g, F_r, images, la
             inverse_degree=mi.Float(idx["inverse_degree"].astype(np.float32)),
             lane_edges=tuple(map(_u32, idx["lane"])),
             skin_pairs=tuple(map(_u32, idx["skin"])), skin_lanes=idx["skin_lanes"])
-        weights = (lane_weights(dec, rb), lane_weights(dec, rf)) if dec.foreshortening \
-            else None
         return multilevel_energy(rb, rf, img, dec.w, dec.cw, terms, code=(xb, dec.layout),
                                  landmark_targets=lanes.landmark_targets, off_frame=True,
-                                 lane_weights=weights)
+                                 lane_weights=(lane_weights(dec, rb), lane_weights(dec, rf)))
 
     return wrapped(base, final, F_g, F_r, images)
