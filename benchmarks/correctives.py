@@ -35,6 +35,7 @@ import json
 from pathlib import Path
 
 ENCODER = Path(__file__).resolve().parent / "results" / "mofa_ict_encoder_run_xz128k.pt"
+TRAIN = 1000  # training images of `mofa_synthetic.py`'s raster corpus
 
 
 def run_config(args, out: Path, name: str, data: Path, val: Path):
@@ -134,7 +135,8 @@ def table(result: dict) -> str:
             f"{r['corrective_mm']:.2f}" if final is not None else "-",
             f"{result['steps']} steps, {run['training_seconds'] / 60:.0f} min |"
             if run else "- |"]))
-    lines.append(f"\nMean face on these {result['val_images']} held-out images: {mean:.2f} mm.")
+    lines.append(f"\nMean face on these {result['val_images']} held-out images: {mean:.2f} mm; "
+                 f"{result['train_images']} training images.")
     return "\n".join(lines)
 
 
@@ -148,7 +150,7 @@ def main() -> int:
     from mi_face.nets.train import load_encoder, train
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--train", type=int, default=1000)
+    ap.add_argument("--train", type=int, default=TRAIN)
     ap.add_argument("--val", type=int, default=80)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--lr", type=float, default=1e-4)
@@ -173,8 +175,10 @@ def main() -> int:
     args = ap.parse_args()
 
     out = args.output / f"correctives{args.tag}"
-    data, val = args.output / "train_raster", args.output / "val_raster"
-    # The folders and seeds of `mofa_synthetic.py --renderer raster`: the same faces.
+    # The folders and seeds of `mofa_synthetic.py --renderer raster`: the same faces (another
+    # --train size renders its own folder).
+    data = args.output / ("train_raster" if args.train == TRAIN else f"train_raster{args.train}")
+    val = args.output / "val_raster"
     generate(data, args.train, "ict", 240, 64, seed=1, workers=args.workers, renderer="raster")
     generate(val, args.val, "ict", 240, 64, seed=2, workers=args.workers, renderer="raster")
     truth = load_model("ict")

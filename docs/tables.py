@@ -481,6 +481,8 @@ TABLES = {
     "correctives_fs_s1000": script_table("correctives", "correctives_ict_fs_s1000.json"),
     "correctives_fs": script_table("correctives", "correctives_ict_fs.json"),
     "correctives_full_s3000": script_table("correctives", "correctives_ict_full_s3000.json"),
+    "correctives_fs_train3000": script_table("correctives",
+                                             "correctives_ict_fs_train3000.json"),
     "corrective_sampling": script_table("corrective_sampling", "corrective_sampling.json"),
     "fml": script_table("fml", "fml_ict.json"),
     "fml_s2000": script_table("fml", "fml_ict_s2000.json"),
