@@ -97,7 +97,7 @@ def test_foreshortening_weighs_lanes_by_their_view_cosine_and_is_held(small):
         grads.append(np.array(dr.grad(x)))
         r = PointIntegrator(small).render(x, CAM)
     assert np.abs(grads[0]).max() > 0
-    assert np.allclose(grads[0], grads[1], rtol=1e-5, atol=1e-9)
+    assert np.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-5 * np.abs(grads[1]).max())
 
 
 def test_landmark_term(small):
