@@ -46,11 +46,11 @@ def analyse(run: Path, data: Path, n_images: int) -> dict:
     import torch
     from scipy import ndimage
 
-    from mi_face.backend import mi
+    from mi_face.backend import dr, mi
     from mi_face.data.corpus import Corpus
     from mi_face.integrators.point import PointIntegrator
     from mi_face.integrators.render import render_fitted
-    from mi_face.losses import _lane_image, bilinear, image_tensor, photometric
+    from mi_face.losses import bilinear, image_tensor, photometric
     from mi_face.metrics import photometric_error
     from mi_face.nets.decoder import CameraVisibility
     from mi_face.nets.train import load_encoder
@@ -71,8 +71,9 @@ def analyse(run: Path, data: Path, n_images: int) -> dict:
         return float(photometric(render(x, F_g, F_r), target, off_frame=True)[0])
 
     def lane_errors(sampler, shader, target):
-        """Per lane ||I(u) - c|| with u from one render and c from another."""
-        d = np.array(bilinear(target, sampler.uv, _lane_image(sampler)) - shader.color).T
+        """Per lane ||I(u) - c|| with u from one render and c from another (one image)."""
+        lane_image = dr.zeros(mi.UInt32, sampler.per_image)
+        d = np.array(bilinear(target, sampler.uv, lane_image) - shader.color).T
         return np.sqrt((d ** 2).sum(1) + 1e-8)
 
     scores = {k: [] for k in ("point_base", "point_final", "point_F_g", "point_F_g_normal",

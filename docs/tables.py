@@ -91,17 +91,21 @@ def opt_before_after() -> str:
                "Opt worse than the landmark stage"], rows)
 
 
+def fit_cell(result: dict, variant: str, stage: str, removed: bool = False) -> str:
+    """One stage of a bench fit run: full / inner face (mm), optionally the share of the mean
+    face's error removed, and after Opt the share of cases worse than the landmark stage."""
+    from mi_face.fitting.benchmark import worse_shares
+
+    v = result["summary"][variant][stage]
+    share = f", {100 * v['removed_share']:.0f} %" if removed else ""
+    w = worse_shares(result["rows"], variant, ["landmarks", "opt"])[stage]
+    worse = f", {100 * w:.0f} % worse" if stage == "opt" else ""
+    return f"{v['geometric_mm'][0]:.2f} / {v['inner_mm']:.2f}{share}{worse}"
+
+
 def albedo_detail_choice() -> str:
     """Opt with 0, 24 and 64 skin-colour detail harmonics, on faces coloured by the model's
     albedo space and on faces with detail outside it (environment backgrounds)."""
-    from mi_face.fitting.benchmark import worse_shares
-
-    def cell(result: dict, variant: str, stage: str) -> str:
-        v = result["summary"][variant][stage]
-        w = worse_shares(result["rows"], variant, ["landmarks", "opt"])[stage]
-        worse = f", {100 * w:.0f} % worse" if stage == "opt" else ""
-        return f"{v['geometric_mm'][0]:.2f} / {v['inner_mm']:.2f}{worse}"
-
     def run(model: str, tag: str, k: int) -> dict:
         if k == 24:  # today's default
             return load(f"fit_{model}_envbg{tag}.json")
@@ -115,8 +119,8 @@ def albedo_detail_choice() -> str:
             runs = [run(model, tag, k) for k in ALBEDO_DETAIL_COUNTS]
             for variant in ("exact", "noisy"):
                 rows.append([runs[0]["model"], appearance, variant,
-                             cell(runs[0], variant, "landmarks"),
-                             *(cell(r, variant, "opt") for r in runs)])
+                             fit_cell(runs[0], variant, "landmarks"),
+                             *(fit_cell(r, variant, "opt") for r in runs)])
     return md(["model", "faces' albedo", "landmarks", "landmark stage (mm, full / inner)",
                *(f"Opt, K = {k}" for k in ALBEDO_DETAIL_COUNTS)], rows)
 
@@ -128,23 +132,15 @@ def opt_foreshortening() -> str:
     """Opt with its photometric residuals weighed by view cosine (`--foreshortening on`)
     against the default, on both backgrounds: full / inner error and the share of cases
     where Opt ends worse than the landmark stage."""
-    from mi_face.fitting.benchmark import worse_shares
-
-    def cell(result: dict, variant: str, stage: str) -> str:
-        v = result["summary"][variant][stage]
-        removed = f", {100 * v['removed_share']:.0f} %"
-        w = worse_shares(result["rows"], variant, ["landmarks", "opt"])[stage]
-        worse = f", {100 * w:.0f} % worse" if stage == "opt" else ""
-        return f"{v['geometric_mm'][0]:.2f} / {v['inner_mm']:.2f}{removed}{worse}"
-
     rows = []
     for model in ("builtin", "ict"):
         for bg, tag in (("noise", ""), ("environment", "_envbg")):
             now, weighted = load(f"fit_{model}{tag}.json"), \
                 load(f"fit_{model}{tag}_foreshortening-on.json")
             for variant in ("exact", "noisy"):
-                rows.append([now["model"], bg, variant, cell(now, variant, "landmarks"),
-                             cell(now, variant, "opt"), cell(weighted, variant, "opt")])
+                rows.append([now["model"], bg, variant,
+                             *(fit_cell(r, variant, stage, removed=True) for r, stage in (
+                                 (now, "landmarks"), (now, "opt"), (weighted, "opt")))])
     return md(["model", "background", "landmarks", "landmark stage (mm, full / inner, removed)",
                "Opt, default", "Opt, foreshortening on"], rows)
 
