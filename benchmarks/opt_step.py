@@ -37,7 +37,7 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
     free = np.concatenate([np.arange(s[p].start, s[p].stop) for p in STAGES["all"]])
     target = image_tensor(case.image)
     gn = GaussNewton(model, camera, samples=samples)
-    lanes = gn.lanes(obs)
+    lanes = gn.lanes(obs, x)
     F, J = gn.linearise(x, target, lanes, free)
     geometric = sum(s["alpha"].start <= k < s["delta"].stop
                     or s["rotation"].start <= k < s["translation"].stop for k in free)
@@ -76,7 +76,7 @@ def occlusion_row(model, camera, case, repeats: int) -> dict:
     x = model.layout().join(f.code)
     gn = GaussNewton(model, camera, samples=2000, visibility="shadows")
     lanes = gn.lanes(Observation(case.image, case.landmarks, case.confidence.copy(),
-                                 f.vertices))
+                                 f.vertices), x)
     gn.occlusion(x, lanes)  # builds the BVH and compiles the kernels
     mesh = RayMesh(model.triangles, model.n_vertices, "occluder")  # the same build
     P = model.shape(f.code.alpha, f.code.delta)

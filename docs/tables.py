@@ -425,6 +425,8 @@ TABLES = {
     "fit_ict_envbg_detail": lambda: fit_table("fit_ict_envbg_detail.json"),
     "opt_before_after": opt_before_after,
     "opt_effects": script_table("opt_effects", "opt_effects_ict.json"),
+    "framing": script_table("framing", "framing.json"),
+    "framing_before": script_table("framing", "framing_before.json"),
     "opt_image_gap": script_table("opt_image_gap", "opt_image_gap_builtin.json"),
     "opt_effects_weights": script_table("opt_effects", "opt_effects_ict_weights.json"),
     "opt_visibility": lambda: benchmark("opt_step").visibility_table(

@@ -12,7 +12,9 @@ point-integrator outputs, in Dr.Jit, and `energy`: the one weighted sum that eve
   image (the path-traced stage), summed with the prior and the landmark term by
   `image_energy`.
 - E_land (eq. 4.9): sum_j c_j ||u_kj - s_j||^2 with confidences c_j; positions are measured
-  in units of the image width so the thesis weights apply at any resolution.
+  in units of the image width so the thesis weights apply at any resolution (of images
+  framed as the training corpora are; a fit of a photo turns the confidences into units of
+  the face's frame instead, `fitting.problem.landmark_lanes_args`).
 - E_reg (eq. 4.10): sum alpha^2 + w_beta sum beta^2 + w_delta sum delta^2.
 - E_grad, E_lap (eq. 4.21-4.22): Refine's gradient alignment over mesh edges and the
   Laplacian of its per-vertex displacements.

@@ -36,7 +36,7 @@ def adam(model, camera: Camera, x0: np.ndarray, obs: Observation, iterations: in
     m1, m2 = np.zeros_like(x), np.zeros_like(x)
     b1, b2, eps = 0.9, 0.999, 1e-8
     out = OptResult(x=x)
-    landmarks = landmark_lanes_args(model, obs, weights)
+    landmarks = landmark_lanes_args(model, obs, weights, camera, x)
     for it in range(iterations):
         lanes = sampler.draw(1, *landmarks)
         e, g = energy.value_and_grad(x[None], target, lanes.vertex_ids, lanes.landmark_targets)

@@ -126,9 +126,11 @@ class GaussNewton:
         return image_tensor(out)
 
     # -- pieces ----------------------------------------------------------------------------
-    def lanes(self, obs: Observation) -> Lanes:
-        """This iteration's lanes: a fresh sample of the face area plus the landmarks'."""
-        return self.sampler.draw(1, *landmark_lanes_args(self.model, obs, self.w))
+    def lanes(self, obs: Observation, x: np.ndarray) -> Lanes:
+        """This iteration's lanes at code x: a fresh sample of the face area plus the
+        landmarks' (their confidence in the face's frame at x, `landmark_lanes_args`)."""
+        return self.sampler.draw(1, *landmark_lanes_args(self.model, obs, self.w, self.camera,
+                                                         x))
 
     def lane_weights(self, x: np.ndarray, target, lanes: Lanes,
                      occlusion: Occlusion | None = None) -> np.ndarray | None:
@@ -405,7 +407,7 @@ class GaussNewton:
             return occ, [self.lane_weights(X[b], targets[b], lanes[b], occ[b])
                          for b in range(B)]
 
-        lanes = [self.lanes(o) for o in obs]
+        lanes = [self.lanes(o, x) for o, x in zip(obs, X, strict=True)]
         occ, pw = held(X, lanes)
         e = total(X, lanes, occ, pw)
         out.energies.append(e)
@@ -456,7 +458,7 @@ class GaussNewton:
             if not accepted or it == iterations - 1:
                 break
             # Fresh samples, occlusion and robust weights for the next step.
-            lanes = [self.lanes(o) for o in obs]
+            lanes = [self.lanes(o, x) for o, x in zip(obs, X, strict=True)]
             occ, pw = held(X, lanes)
             e = total(X, lanes, occ, pw)
         out.x = X[0] if single else X

@@ -175,7 +175,8 @@ class PathEnergy:
         # The landmark term's lanes: each image's landmark vertices (J, confidence 0 pads;
         # `energy.LaneSampler` shares one set of landmark vertices across a batch, and each
         # image here has its own slid contour).
-        args = [landmark_lanes_args(model, o, settings.weights) for o in observations]
+        args = [landmark_lanes_args(model, o, settings.weights, camera, x)
+                for o, x in zip(observations, X, strict=True)]
         used = [np.flatnonzero(a[0] >= 0) if a else np.zeros(0, np.int64) for a in args]
         self.J = J = max(len(u) for u in used)
         self.lanes = np.zeros((B, J), np.int64)

@@ -3,15 +3,18 @@ its solvers (shared by the landmark stage, Gauss-Newton, Adam and the pipeline).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..camera import Camera, pose_to_camera
 from ..losses import LossWeights
 
 # Thesis ch. 4.8 (w_photo 0.44, w_reg 0.01, w_beta 0.11, w_delta 0.01), with w_reg divided by
 # 255: the thesis' colours are 8-bit values, ours linear [0, 1], and the l2,1 photometric term
-# scales linearly with the colour unit. Landmarks are in image-width units (losses.py).
+# scales linearly with the colour unit. Landmarks are in units of the face's frame
+# (`FACE_FRAME_MM` below).
 OPT_WEIGHTS = LossWeights(photo=0.44, land=1.0, reg=0.01 / 255.0, beta=0.11, delta=0.01)
 
 # The code parts each Opt stage changes.
@@ -38,6 +41,26 @@ def opt_parts(names) -> tuple[str, ...]:
     if not parts:
         raise ConfigError("Opt needs at least one part to change")
     return tuple(p for p in STAGES["all"] if p in parts)
+
+
+# The width Opt's landmark term counts its pixels in (eq. 4.9 is in image widths): that of
+# the view the thesis' and mi_face's 240 px images frame a face in (a vertical field of view of
+# 25 degrees, the face's landmarks 600 mm away: 266 mm), in the photo's pixels at the face's
+# depth (`landmark_frame_px`). Counted in the photo's own width instead, the same face framed
+# in a photo k times as wide weighed its landmarks 1/k^2 as much against the photometric term
+# (docs/fitting.md, "A face framed in a larger photo").
+FACE_FRAME_MM = 2 * 600.0 * math.tan(math.radians(12.5))
+
+
+def landmark_frame_px(model, camera: Camera, x: np.ndarray, vertices: np.ndarray) -> float:
+    """FACE_FRAME_MM in pixels at the depth of the landmark `vertices` (-1: unused) of the
+    model's mean shape posed by code x: the unit of Opt's landmark term for this image."""
+    c = model.layout().split(x)
+    R, t = pose_to_camera(c.rotation, c.translation)
+    used = np.asarray(vertices)[np.asarray(vertices) >= 0]
+    depth = float((model.mean_shape[used] @ R[2] + t[2]).mean()) if len(used) else t[2]
+    return camera.fx * FACE_FRAME_MM / max(depth, 1.0)  # a face behind the camera: refused
+    # by the pipeline's plausibility check, not divided by here
 
 
 # The landmark noise Opt's landmark weight stands for (FitSettings.sigma_px's default): a point
@@ -89,20 +112,24 @@ def model_landmark_vertices(model, confidence: np.ndarray) -> np.ndarray:
     return np.where(np.asarray(confidence) > 0, model.landmarks, -1)
 
 
-def landmark_lanes_args(model, obs: Observation, weights: LossWeights) -> tuple:
+def landmark_lanes_args(model, obs: Observation, weights: LossWeights, camera: Camera,
+                        x: np.ndarray) -> tuple:
     """What `energy.LaneSampler.draw` takes after the batch size for this observation's
-    landmark term: (vertices, uv (1, J, 2), confidence (1, J)), or () without one; J is the
-    68 followed by the dense points, if any, each point's confidence scaled to its noise
-    (`OPT_SIGMA_PX`)."""
+    landmark term at code x: (vertices, uv (1, J, 2), confidence (1, J)), or () without one;
+    J is the 68 followed by the dense points, if any, each point's confidence scaled to its
+    noise (`OPT_SIGMA_PX`) and to the face's frame: the energy divides the pixels by the
+    image's width, the confidence turns that into `landmark_frame_px`'s, so that a photo's
+    framing of the face does not change the fit."""
     if not (weights.land and obs.has_landmarks):
         return ()
     vertices, uv = landmark_vertices_of(model, obs), obs.landmarks
+    frame = (camera.width / landmark_frame_px(model, camera, x, vertices)) ** 2
     conf = np.asarray(obs.confidence) * (OPT_SIGMA_PX / obs.sigma_px) ** 2
     if obs.dense is not None:
         vertices = np.concatenate([vertices, obs.dense.vertices])
         uv = np.concatenate([uv, obs.dense.uv])
         conf = np.concatenate([conf, obs.dense.confidence_at(OPT_SIGMA_PX)])
-    return (vertices, uv[None], conf[None])
+    return (vertices, uv[None], frame * conf[None])
 
 
 def landmark_vertices_of(model, obs: Observation) -> np.ndarray | None:

@@ -108,7 +108,7 @@ def test_jacobian_is_consistent_with_the_energy_gradient(small, case, visibility
     x = lay.join(f.code)
     x[lay.slices()["gamma"]] = lay.join(case.code)[lay.slices()["gamma"]]
     target = image_tensor(case.image)
-    lanes = gn.lanes(obs)
+    lanes = gn.lanes(obs, x)
     occ = gn.occlusion(x, lanes)
     assert (occ is None) == (visibility == "off")
     lw = gn.lane_weights(x, target, lanes, occ)
@@ -140,7 +140,7 @@ def test_jacobian_matches_finite_differences(small, case, visibility):
     lay = small.layout()
     x = lay.join(case.code)
     target = image_tensor(case.image)
-    lanes = gn.lanes(obs)
+    lanes = gn.lanes(obs, x)
     occ = gn.occlusion(x, lanes)
     if occ is not None:  # the test must see shadows to check them
         assert (occ.correction[0][lanes.vertex_ids[0], 0, 0] < -0.01).sum() > 5
@@ -174,7 +174,7 @@ def test_the_smoothed_gradient_changes_only_the_image_gradient_in_the_geometric_
     x = lay.join(case.code)
     target = image_tensor(case.image)
     smooth = image_tensor(gaussian_blur(case.image, 1.0))
-    lanes = gn.lanes(Observation(case.image))
+    lanes = gn.lanes(Observation(case.image), x)
     free = np.arange(lay.size)
     F, J = gn.linearise(x, target, lanes, free)
     scale = gn.last_scale
@@ -315,7 +315,7 @@ def test_one_energy_definition_reaches_every_caller(small, case, monkeypatch):
 
     def energies():
         gn = GaussNewton(small, CAM, samples=None)
-        return {"opt": gn.energy_of(x, target, gn.lanes(obs)),
+        return {"opt": gn.energy_of(x, target, gn.lanes(obs, x)),
                 "adam": adam(small, CAM, x, obs, iterations=1, samples=None).energies[0],
                 "refine": refine(small, CAM, x, case.image,
                                  RefineSettings(iterations=1)).energies[0],
@@ -472,17 +472,53 @@ def test_opt_weighs_the_68_by_the_noise_the_landmark_stage_assumed(small, case, 
     from mi_face.fitting.problem import OPT_WEIGHTS, landmark_lanes_args
 
     obs = Observation(case.image, case.landmarks, case.confidence)
-    _, _, c2 = landmark_lanes_args(small, obs, OPT_WEIGHTS)
-    _, _, c4 = landmark_lanes_args(small, dataclasses.replace(obs, sigma_px=4.0), OPT_WEIGHTS)
+    x = small.layout().join(case.code)
+    _, _, c2 = landmark_lanes_args(small, obs, OPT_WEIGHTS, CAM, x)
+    _, _, c4 = landmark_lanes_args(small, dataclasses.replace(obs, sigma_px=4.0), OPT_WEIGHTS,
+                                   CAM, x)
     assert np.allclose(c4, c2 / 4) and c2.max() > 0
     seen = []
     real = gauss_newton.landmark_lanes_args
     monkeypatch.setattr(gauss_newton, "landmark_lanes_args",
-                        lambda m, o, w: seen.append(o.sigma_px) or real(m, o, w))
+                        lambda m, o, *a: seen.append(o.sigma_px) or real(m, o, *a))
     fit(small, CAM, [obs], FitSettings(sigma_px=3.0, pose_iterations=1, opt_iterations=1,
                                        samples=300), progress=lambda m: None)
     assert seen and set(seen) == {3.0}
     assert obs.sigma_px == 2.0  # the caller's observation is left as it was
+
+
+def test_a_photo_framed_wider_gives_the_same_energy(small, case):
+    """The same face in a photo twice as wide (the same focal length, the image padded
+    around it): Opt's energy and its Jacobian are the same, so is the landmark term's unit
+    (the face's frame, `landmark_frame_px`), and it scales with the face's size in pixels."""
+    from mi_face.fitting.problem import landmark_frame_px
+
+    lay = small.layout()
+    f = fit_landmarks(small, CAM, case.landmarks, case.confidence)
+    x = lay.join(f.code)
+    wide = Camera(2 * CAM.width, 2 * CAM.height, CAM.fx, CAM.fy, CAM.cx + CAM.width / 2,
+                  CAM.cy + CAM.height / 2)
+    image = np.zeros((wide.height, wide.width, 3), np.float32)
+    h, w = CAM.height // 2, CAM.width // 2
+    image[h:h + CAM.height, w:w + CAM.width] = case.image
+    shift = np.array([w, h], np.float64)
+    out = []
+    for cam, img, pts in ((CAM, case.image, case.landmarks),
+                          (wide, image, case.landmarks + shift)):
+        gn = GaussNewton(small, cam, samples=300, seed=2)
+        obs = Observation(img, pts, case.confidence, f.vertices)
+        lanes = gn.lanes(obs, x)
+        F, J = gn.linearise(x, image_tensor(img), lanes, np.arange(lay.size))
+        out.append((gn.energy_of(x, image_tensor(img), lanes), F, J,
+                    landmark_frame_px(small, cam, x, f.vertices)))
+    (e1, F1, J1, u1), (e2, F2, J2, u2) = out
+    assert e2 == pytest.approx(e1, rel=1e-5) and e1 > 0
+    assert np.allclose(F2, F1, rtol=1e-4, atol=1e-7) and np.allclose(J2, J1, rtol=1e-3,
+                                                                        atol=1e-6)
+    assert u1 == u2 > 0
+    # a face twice as large in pixels (twice the focal length) has a frame twice as wide
+    near = Camera(CAM.width, CAM.height, 2 * CAM.fx, 2 * CAM.fy, CAM.cx, CAM.cy)
+    assert landmark_frame_px(small, near, x, f.vertices) == pytest.approx(2 * u1)
 
 
 _IMPORTS_OF_A_FIT = """

@@ -28,7 +28,7 @@ from ...camera import Camera
 from ...energy import LaneSampler
 from ...errors import ConfigError
 from ...fitting.adam import LEARNING_RATES
-from ...fitting.problem import OPT_WEIGHTS, Observation, model_landmark_vertices
+from ...fitting.problem import OPT_WEIGHTS, Observation, landmark_lanes_args
 from ...integrators.point import PointIntegrator
 from ...losses import LossWeights, energy, image_tensor
 from .layers import to_torch_sparse
@@ -110,7 +110,7 @@ def fit_ae(shape: AEShapeModel, camera: Camera, obs: Observation, x0: np.ndarray
     integ = PointIntegrator(model)
     if not obs.has_landmarks:
         raise ConfigError("the mesh-AE fit needs landmarks (for the initial pose)")
-    landmark_vertices = model_landmark_vertices(model, obs.confidence)
+    landmarks = landmark_lanes_args(model, obs, weights, camera, x0)  # as Opt's
     sampler = LaneSampler(np.setdiff1d(model.face_vertices, shape.isolated), samples, seed)
     target = image_tensor(obs.image)
     x0 = np.asarray(x0, np.float32).copy()
@@ -127,7 +127,7 @@ def fit_ae(shape: AEShapeModel, camera: Camera, obs: Observation, x0: np.ndarray
     opt = torch.optim.Adam([{"params": [u], "lr": lr_latent}, {"params": [d], "lr": 1.0}])
     energies = []
     for _ in range(iterations):
-        lanes = sampler.draw(1, landmark_vertices, obs.landmarks[None], obs.confidence[None])
+        lanes = sampler.draw(1, *landmarks)
         V = shape.vertices(u).reshape(-1)
         x = base + rate * d
         e = _energy(integ, camera, lay, weights, lanes, target, V, x)
