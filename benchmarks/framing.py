@@ -1,7 +1,7 @@
 """Does a photo's framing change the fit? The same faces in photos 1, 2 and 4 times as wide.
 
     python benchmarks/framing.py [--model builtin ict] [--cases 6] [--canvas 1 2 4]
-                                 [--zoom 2 4] [--spp 128] [--tag _before]
+                                 [--zoom 2 4] [--sigma-with-zoom] [--spp 128] [--tag _before]
 
 A real photo frames a face in much more than the 240 px crop of mi_face's corpora: a face of
 200 px in a 1024 px photo. Here the bench-fit faces (`mi-face bench fit --background
@@ -9,7 +9,8 @@ environment`: random people, poses and HDR light, the map behind them) are path 
 camera of the corpora's focal length on a canvas `--canvas` times as wide and high, so that
 each face has the same size in pixels and the extra area shows the scene around it; with
 `--zoom z` also by a camera of z times the focal length on a canvas z times as wide (the same
-view, the face z times as large in pixels: a higher-resolution photo). Each is fitted by
+view, the face z times as large in pixels: a higher-resolution photo; `--sigma-with-zoom`
+reads Opt's image gradient from the image smoothed by z px there instead of 1). Each is fitted by
 `mi-face fit`'s defaults (landmarks, Opt) from its exact landmarks; the geometric error over
 the face area and the inner face against the mean face's, per stage. A fit that does not
 depend on the framing scores the same in every view (up to the path tracer's noise). Writes
@@ -25,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 
-def run_model(spec: str, cases: int, views: list[tuple[int, int]], spp: int) -> dict:
+def run_model(spec: str, cases: int, views: list[tuple[int, int]], spp: int,
+              sigma_with_zoom: bool = False) -> dict:
     """`views`: (canvas, zoom) pairs: a camera of zoom x the corpora's focal length on a
     canvas 240 x canvas px wide and high."""
     from mi_face.camera import Camera
@@ -52,8 +54,10 @@ def run_model(spec: str, cases: int, views: list[tuple[int, int]], spp: int) -> 
             mean = model.mean_shape.astype(np.float64)
             row = {"mean face": [geometric_error(model, mean, case.vertices),
                                  geometric_error(model, mean, case.vertices, inner)]}
+            settings = FitSettings(gradient_sigma_px=float(z)) if sigma_with_zoom else \
+                FitSettings()
             r = fitter.fit([Observation(case.image, case.landmarks, case.confidence.copy())],
-                           FitSettings(), progress=lambda m: None)
+                           settings, progress=lambda m: None)
             for stage, (_, Vs, _) in r.snapshots.items():
                 row[stage] = [geometric_error(model, Vs[0], case.vertices),
                               geometric_error(model, Vs[0], case.vertices, inner)]
@@ -86,6 +90,8 @@ def main() -> int:
     ap.add_argument("--cases", type=int, default=6)
     ap.add_argument("--canvas", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--zoom", type=int, nargs="*", default=[])
+    ap.add_argument("--sigma-with-zoom", action="store_true",
+                    help="Opt's image gradient smoothed by z px at zoom z (default 1 px)")
     ap.add_argument("--spp", type=int, default=128)
     ap.add_argument("--tag", default="")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results"))
@@ -96,7 +102,8 @@ def main() -> int:
     from mi_face.fileio import atomic_write_text
 
     views = [(k, 1) for k in args.canvas] + [(z, z) for z in args.zoom]
-    result = {"models": [run_model(m, args.cases, views, args.spp) for m in args.model]}
+    result = {"models": [run_model(m, args.cases, views, args.spp, args.sigma_with_zoom)
+                         for m in args.model]}
     args.output.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.output / f"framing{args.tag}.json", json.dumps(result, indent=1))
     print(table(result))

@@ -427,6 +427,8 @@ TABLES = {
     "opt_effects": script_table("opt_effects", "opt_effects_ict.json"),
     "framing": script_table("framing", "framing.json"),
     "framing_before": script_table("framing", "framing_before.json"),
+    "framing_zoom": script_table("framing", "framing_zoom.json"),
+    "framing_zoom_sigma": script_table("framing", "framing_zoom_sigma.json"),
     "opt_image_gap": script_table("opt_image_gap", "opt_image_gap_builtin.json"),
     "opt_effects_weights": script_table("opt_effects", "opt_effects_ict_weights.json"),
     "opt_visibility": lambda: benchmark("opt_step").visibility_table(
