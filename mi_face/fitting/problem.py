@@ -59,8 +59,9 @@ def landmark_frame_px(model, camera: Camera, x: np.ndarray, vertices: np.ndarray
     R, t = pose_to_camera(c.rotation, c.translation)
     used = np.asarray(vertices)[np.asarray(vertices) >= 0]
     depth = float((model.mean_shape[used] @ R[2] + t[2]).mean()) if len(used) else t[2]
-    return camera.fx * FACE_FRAME_MM / max(depth, 1.0)  # a face behind the camera: refused
-    # by the pipeline's plausibility check, not divided by here
+    # The depth held at 1 mm or more: a face at or behind the camera is the pipeline's
+    # plausibility check's to refuse, not this unit's to divide by.
+    return camera.fx * FACE_FRAME_MM / max(depth, 1.0)
 
 
 # The landmark noise Opt's landmark weight stands for (FitSettings.sigma_px's default): a point
