@@ -169,15 +169,19 @@ def test_dense_confidence_is_the_inverse_variance_ratio():
 
 
 def test_opt_lanes_carry_the_dense_points(builtin):
-    from mi_face.fitting.problem import OPT_WEIGHTS, Observation, landmark_lanes_args
+    from mi_face.fitting.problem import (OPT_WEIGHTS, Observation, landmark_frame_px,
+                                         landmark_lanes_args)
 
     cam, code, V, dense = dense_case(builtin, 10)
     obs = Observation(np.zeros((240, 240, 3), np.float32), np.zeros((68, 2)), np.ones(68),
                       dense=dense)
-    vertices, uv, conf = landmark_lanes_args(builtin, obs, OPT_WEIGHTS)
+    x = builtin.layout().join(code)
+    vertices, uv, conf = landmark_lanes_args(builtin, obs, OPT_WEIGHTS, cam, x)
     assert vertices.shape == (78,) and uv.shape == (1, 78, 2) and conf.shape == (1, 78)
     np.testing.assert_array_equal(vertices[68:], dense.vertices)
-    np.testing.assert_allclose(conf[0, 68:], dense.confidence_at(2.0))
+    # the dense points weigh by their noise, in the face's frame as the 68 do
+    frame = (cam.width / landmark_frame_px(builtin, cam, x, builtin.landmarks)) ** 2
+    np.testing.assert_allclose(conf[0, 68:], frame * dense.confidence_at(2.0), rtol=1e-6)
 
 
 def test_fit_with_dense_points_runs_both_stages(builtin):
