@@ -169,8 +169,12 @@ def test_dense_confidence_is_the_inverse_variance_ratio():
 
 
 def test_opt_lanes_carry_the_dense_points(builtin):
-    from mi_face.fitting.problem import (OPT_WEIGHTS, Observation, landmark_frame_px,
-                                         landmark_lanes_args)
+    from mi_face.fitting.problem import (
+        OPT_WEIGHTS,
+        Observation,
+        landmark_frame_px,
+        landmark_lanes_args,
+    )
 
     cam, code, V, dense = dense_case(builtin, 10)
     obs = Observation(np.zeros((240, 240, 3), np.float32), np.zeros((68, 2)), np.ones(68),

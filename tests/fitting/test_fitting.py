@@ -513,8 +513,10 @@ def test_a_photo_framed_wider_gives_the_same_energy(small, case):
                     landmark_frame_px(small, cam, x, f.vertices)))
     (e1, F1, J1, u1), (e2, F2, J2, u2) = out
     assert e2 == pytest.approx(e1, rel=1e-5) and e1 > 0
-    assert np.allclose(F2, F1, rtol=1e-4, atol=1e-7) and np.allclose(J2, J1, rtol=1e-3,
-                                                                        atol=1e-6)
+    # float32 pixel positions 48 px further out round differently (measured: 1.3e-5 of the
+    # largest entry)
+    assert np.allclose(F2, F1, rtol=1e-4, atol=1e-4 * np.abs(F1).max())
+    assert np.allclose(J2, J1, rtol=1e-3, atol=1e-4 * np.abs(J1).max())
     assert u1 == u2 > 0
     # a face twice as large in pixels (twice the focal length) has a frame twice as wide
     near = Camera(CAM.width, CAM.height, 2 * CAM.fx, 2 * CAM.fy, CAM.cx, CAM.cy)
