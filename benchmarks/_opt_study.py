@@ -1,6 +1,6 @@
-"""What the Opt studies share (`opt_effects.py`, `opt_settings.py`, `albedo_detail_effects.py`,
-`path_stage.py`): their command line, the model, the 240x240 camera of `mi-face bench fit`, one
-`Fitter` for all cases and the HDR maps that light them."""
+"""What the Opt studies share (`opt_effects.py`, `opt_settings.py`, `opt_convergence.py`,
+`albedo_detail_effects.py`, `path_stage.py`): their command line, the model, the 240x240 camera
+of `mi-face bench fit`, one `Fitter` for all cases and the HDR maps that light them."""
 
 from __future__ import annotations
 

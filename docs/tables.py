@@ -145,6 +145,37 @@ def opt_foreshortening() -> str:
                "Opt, default", "Opt, foreshortening on"], rows)
 
 
+# Opt's full steps and samples side by side (one day's runs): the JSON's tag, the column's name.
+OPT_ITERATIONS = (("_iterations-5", "5 steps (default)"), ("_iterations-10", "10 steps"),
+                  ("_iterations-15", "15 steps"),
+                  ("_iterations-10_samples-1000", "10 steps, 1000 vertices"),
+                  ("_samples-0", "5 steps, all vertices"))
+
+
+def opt_iterations() -> str:
+    """Opt with more full steps or other vertex samples, against the default measured the same
+    day: full / inner error, the mean face's share removed, cases worse than the landmark
+    stage, and Opt's median time per image."""
+    rows = []
+    for model in ("builtin", "ict"):
+        runs = [load(f"fit_{model}{tag}.json") for tag, _ in OPT_ITERATIONS]
+        for variant in ("exact", "noisy"):
+            rows.append([runs[0]["model"], variant, fit_cell(runs[0], variant, "landmarks",
+                                                             removed=True),
+                         *(f"{fit_cell(r, variant, 'opt', removed=True)}, "
+                           f"{opt_seconds(r, variant):.2f} s" for r in runs)])
+    return md(["model", "landmarks", "landmark stage (mm, full / inner, removed)",
+               *(name for _, name in OPT_ITERATIONS)], rows)
+
+
+def opt_seconds(result: dict, variant: str) -> float:
+    """Opt's median time per image in a bench fit run."""
+    import numpy as np
+
+    return float(np.median([r["stages"]["opt"]["seconds"] for r in result["rows"]
+                            if r["landmarks"] == variant]))
+
+
 def albedo_detail_effects() -> str:
     return benchmark("albedo_detail_effects").table(
         *(load(f"albedo_detail_effects_ict{tag}.json") for tag in ("", "_k24", "_k64")))
@@ -419,6 +450,8 @@ TABLES = {
     "fit_builtin_raster": lambda: fit_table("fit_builtin_raster_vis-off_robust-off.json"),
     "fit_ict_raster": lambda: fit_table("fit_ict_raster_vis-off_robust-off.json"),
     "opt_settings": opt_settings,
+    "opt_iterations": opt_iterations,
+    "opt_convergence": script_table("opt_convergence", "opt_convergence_ict.json"),
     "albedo_detail_choice": albedo_detail_choice,
     "albedo_detail_effects": albedo_detail_effects,
     "fit_builtin_envbg_detail": lambda: fit_table("fit_builtin_envbg_detail.json"),

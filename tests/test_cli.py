@@ -255,8 +255,9 @@ def test_bench_fit_tiny(tmp_path):
     assert s["baseline_mm"][0] > 0 and set(s) >= {"landmarks", "opt", "refine"}
     assert res["appearance"] == "detailed" and res["settings"]["albedo_detail"] == 4
     assert res["settings"]["foreshortening"] is True
-    assert (tmp_path / "fit_builtin_detail_foreshortening-on_albedo-detail-4_stages-landmarks"
-            "+opt+refine.json").is_file()
+    assert res["settings"]["opt_iterations"] == 1 and res["settings"]["samples"] == 300
+    assert (tmp_path / "fit_builtin_detail_foreshortening-on_albedo-detail-4_iterations-1_"
+            "samples-300_stages-landmarks+opt+refine.json").is_file()
 
 
 def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):

@@ -17,7 +17,8 @@ def register(sub) -> None:
     bf.add_argument("--cases", type=int, default=10)
     bf.add_argument("--size", type=int, default=240)
     bf.add_argument("--spp", type=int, default=256)
-    bf.add_argument("--iterations", type=int, default=5)
+    bf.add_argument("--iterations", type=int, help="Opt's full Gauss-Newton steps (default "
+                    "5, as for mi-face fit); the JSON's name gains _iterations-N")
     bf.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
     bf.add_argument("--opt-parts", help="what Opt may change (as for mi-face fit); the JSON's "
                     "name gains _opt-PARTS")
@@ -40,7 +41,8 @@ def register(sub) -> None:
     bf.add_argument("--path-seconds", type=float, help="the path stage's time budget per "
                     "fit (as for mi-face fit; with --stages ...,path); the JSON's name gains "
                     "_path-Ss")
-    bf.add_argument("--samples", type=int, default=2000)
+    bf.add_argument("--samples", type=int, help="Opt's vertices per step (default 2000, 0: "
+                    "all); the JSON's name gains _samples-N")
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
                     "HDR maps")
@@ -91,8 +93,11 @@ def cmd_bench_fit(args) -> int:
         from ..fitting import PathSettings
 
         parts["path"] = PathSettings(seconds=args.path_seconds)
-    settings = FitSettings(opt_iterations=args.iterations, optimizer=args.optimizer,
-                           samples=None if args.samples <= 0 else args.samples, **parts)
+    if args.iterations is not None:
+        parts["opt_iterations"] = args.iterations
+    if args.samples is not None:
+        parts["samples"] = None if args.samples <= 0 else args.samples
+    settings = FitSettings(optimizer=args.optimizer, **parts)
     progress = progress_printer(args.json)
     models = args.model or ["builtin"]
     det = None
@@ -120,6 +125,8 @@ def cmd_bench_fit(args) -> int:
             (f"_albedo-detail-{args.albedo_detail}" if args.albedo_detail is not None else "") + \
             (f"_grad-sigma-{args.gradient_sigma:g}" if args.gradient_sigma is not None
              else "") + \
+            (f"_iterations-{args.iterations}" if args.iterations is not None else "") + \
+            (f"_samples-{args.samples}" if args.samples is not None else "") + \
             (f"_stages-{'+'.join(settings.stages)}" if args.stages else "") + \
             (f"_path-{args.path_seconds:g}s" if args.path_seconds is not None else "")
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
