@@ -17,7 +17,6 @@ Writes results/opt_effects_<model>.json and prints the table.
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import numpy as np
 
@@ -41,30 +40,19 @@ VARIANTS = {
 
 
 def main() -> int:
-    from _opt_study import setup, study_parser
+    from _opt_study import environment_cases, setup, study_parser, write_study
 
     ap = study_parser(__doc__.splitlines()[0], cases=8, spp=256)
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS),
                     help="which rows to run (names as in the table)")
     args = ap.parse_args()
 
-    from mi_face.data.synthetic import make_case
-    from mi_face.fileio import atomic_write_text
     from mi_face.fitting import FitSettings, Observation
-    from mi_face.integrators.render import render_image
-    from mi_face.metrics import geometric_error, inner_face_mask
+    from mi_face.metrics import geometric_error
 
     model, camera, fitter, envmaps = setup(args.model)
-    rng = np.random.default_rng(0)
     lay = model.layout()
-    cases = []
-    for i in range(args.cases):
-        c = make_case(model, camera, rng, envmaps, spp=args.spp,
-                      background_kind="environment")
-        raster = np.where(c.mask[..., None], render_image(model, c.code, camera, "raster"),
-                          c.image).astype(np.float32)
-        cases.append((c, raster, inner_face_mask(model, c.vertices)))
-        print(f"  case {i + 1}/{args.cases} rendered ({c.light})", flush=True)
+    cases = environment_cases(model, camera, envmaps, args.cases, args.spp)
 
     def errors(V, case, inner):
         return (geometric_error(model, V, case.vertices),
@@ -104,10 +92,7 @@ def main() -> int:
               f"opt {s['opt_mm'][0]:.2f} mm", flush=True)
     result = {"model": model.name, "cases": args.cases, "spp": args.spp,
               "lights": sorted({c.light for c, _, _ in cases}), "rows": rows}
-    atomic_write_text(args.output / f"opt_effects_{args.model}.json",
-                      json.dumps(result, indent=1))
-    print()
-    print(table(result))
+    write_study(args.output / f"opt_effects_{args.model}.json", result, table)
     return 0
 
 
