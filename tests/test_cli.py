@@ -395,7 +395,8 @@ def test_bench_fit_raster_cases(tmp_path):
             "--renderer", "raster", "-o", tmp_path, "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)[0]
-    assert res["renderer"] == "raster" and (tmp_path / "fit_builtin_raster.json").is_file()
+    assert res["renderer"] == "raster"
+    assert (tmp_path / "fit_builtin_raster_iterations-1_samples-300.json").is_file()
     assert res["summary"]["exact"]["opt"]["photometric"] < \
         res["summary"]["exact"]["landmarks"]["photometric"]
 
@@ -557,4 +558,5 @@ def test_bench_fit_with_the_whole_ict_head(tmp_path, ict_npz):
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)[0]
     assert res["head"] == "whole" and res["summary"]["exact"]["landmarks"]["geometric_mm"][0] > 0
-    assert (tmp_path / "fit_ict_head-whole_stages-landmarks.json").is_file()
+    assert (tmp_path / "fit_ict_head-whole_iterations-1_samples-300_stages-landmarks"
+            ".json").is_file()
