@@ -176,6 +176,33 @@ def opt_seconds(result: dict, variant: str) -> float:
                             if r["landmarks"] == variant]))
 
 
+def issue25_targets() -> str:
+    """Issue 25's accuracy targets against today's default pipeline (landmarks -> Opt) on
+    both benchmarks: the points of the mean face's error Opt adds to the landmark stage (full
+    face, inner face; asked >= 10), the full-face share removed, the cases Opt leaves worse
+    than the landmark stage (asked <= 20 %) and Opt's median time per image."""
+    from mi_face.fitting.benchmark import worse_shares
+
+    rows = []
+    for model in ("builtin", "ict"):
+        for bg, tag in (("noise", ""), ("environment", "_envbg")):
+            run = load(f"fit_{model}{tag}.json")
+            for variant in ("exact", "noisy"):
+                lm, opt = (run["summary"][variant][k] for k in ("landmarks", "opt"))
+                gain = 100 * (opt["removed_share"] - lm["removed_share"])
+                inner = 100 * (opt["inner_removed_share"] - lm["inner_removed_share"])
+                worse = worse_shares(run["rows"], variant, ["landmarks", "opt"])["opt"]
+                rows.append([run["model"], bg, variant,
+                             f"{100 * lm['removed_share']:.0f} -> "
+                             f"{100 * opt['removed_share']:.0f} %",
+                             f"{gain:+.1f} / {inner:+.1f}",
+                             f"{100 * opt['inner_removed_share']:.0f} %",
+                             f"{100 * worse:.0f} %", f"{opt_seconds(run, variant):.2f} s"])
+    return md(["model", "background", "landmarks", "removed vs mean face (full)",
+               "points gained by Opt (full / inner)", "inner face removed",
+               "Opt worse than the landmark stage", "Opt time / image (median)"], rows)
+
+
 def albedo_detail_effects() -> str:
     return benchmark("albedo_detail_effects").table(
         *(load(f"albedo_detail_effects_ict{tag}.json") for tag in ("", "_k24", "_k64")))
@@ -451,6 +478,7 @@ TABLES = {
     "fit_ict_raster": lambda: fit_table("fit_ict_raster_vis-off_robust-off.json"),
     "opt_settings": opt_settings,
     "opt_iterations": opt_iterations,
+    "issue25_targets": issue25_targets,
     "opt_convergence": script_table("opt_convergence", "opt_convergence_ict.json"),
     "albedo_detail_choice": albedo_detail_choice,
     "albedo_detail_effects": albedo_detail_effects,
