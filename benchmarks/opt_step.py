@@ -27,6 +27,7 @@ from image_formation import median_ms  # benchmarks/ is the script's folder
 
 def step_row(model, camera, case, samples: int, repeats: int) -> dict:
     from mi_face.fitting import STAGES, FitSettings, GaussNewton, Observation
+    from mi_face.fitting.gauss_newton import normal_equations
     from mi_face.fitting.landmark_init import fit_landmarks
     from mi_face.losses import image_tensor
 
@@ -44,7 +45,7 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
     row = {"model": model.name, "vertices": model.n_vertices, "samples": samples,
            "rows": J.shape[0], "columns": J.shape[1], "geometric_columns": int(geometric),
            "linearise_ms": median_ms(lambda: gn.linearise(x, target, lanes, free), repeats),
-           "normal_equations_ms": median_ms(lambda: (J.T @ J, J.T @ F), repeats),
+           "normal_equations_ms": median_ms(lambda: normal_equations(J, F), repeats),
            "energy_ms": median_ms(lambda: gn.energy_of(x, target, lanes), repeats)}
     row["opt_ms"] = opt_ms(model, camera, case, FitSettings(stages=("landmarks", "opt"),
                                                              samples=samples, albedo_detail=0))

@@ -52,6 +52,15 @@ from .robust import robust_lane_weights
 KEEP_INTERIOR = dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput
 
 
+def normal_equations(J: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J, J^T F) of one image's block. J^T J is formed in single precision, as J's
+    entries are (Dr.Jit's float32 values): half the time of the double product (7 against 15
+    ms for ICT's 6461 x 199), and its rounding, about 1e-6 of an entry, is far below the
+    prior's diagonal; the solve itself is in double precision."""
+    J32 = J.astype(np.float32)
+    return (J32.T @ J32).astype(np.float64), J.T @ F
+
+
 class GaussNewton:
     """Opt for one model and camera (see the module docstring)."""
 
@@ -432,12 +441,9 @@ class GaussNewton:
             JtJ, JtF = np.zeros((n, n)), np.zeros(n)
             for b, J in enumerate(blocks):
                 cols = np.concatenate([np.arange(n_sh), n_sh + b * n_ow + np.arange(n_ow)])
-                # J^T J in single precision, as J's entries are (Dr.Jit's float32): half the
-                # time of the double product (15 against 7 ms on ICT's 6461 x 199), and its
-                # rounding, about 1e-6 of an entry, is far below the prior's diagonal.
-                J32 = J.astype(np.float32)
-                JtJ[np.ix_(cols, cols)] += J32.T @ J32
-                JtF[cols] += J.T @ rows_F[b]
+                A, g = normal_equations(J, rows_F[b])
+                JtJ[np.ix_(cols, cols)] += A
+                JtF[cols] += g
             D = np.diag(JtJ).copy()
             D[D <= 0] = 1e-12
             accepted = False
