@@ -29,8 +29,9 @@ def register(sub) -> None:
                    help="comma-separated subset of landmarks,opt,path,refine (path: Mitsuba's "
                    "differentiable path tracing after Opt; refine: per-vertex detail from "
                    "shading; neither a default: docs/fitting.md)")
-    f.add_argument("--iterations", type=int, default=5, help="Gauss-Newton steps (after 2 "
-                   "pose-only steps)")
+    f.add_argument("--iterations", type=int, default=5, help="Opt's Gauss-Newton steps on "
+                   "all parts, after 2 pose-only steps (15 fit the benchmark's faces better "
+                   "at 3.5x Opt's time: docs/fitting.md)")
     f.add_argument("--optimizer", choices=["gn", "adam"], default="gn",
                    help="Gauss-Newton, or Adam on the same energy (for comparison; Adam shades "
                    "without --visibility and --robust)")
