@@ -154,17 +154,20 @@ OPT_ITERATIONS = (("_iterations-5", "5 steps (default)"), ("_iterations-10", "10
 
 def opt_iterations() -> str:
     """Opt with more full steps or other vertex samples, against the default measured the same
-    day: full / inner error, the mean face's share removed, cases worse than the landmark
-    stage, and Opt's median time per image."""
+    day, on both backgrounds: full / inner error, the mean face's share removed, cases worse
+    than the landmark stage, and Opt's median time per image ("-" where not run)."""
     rows = []
     for model in ("builtin", "ict"):
-        runs = [load(f"fit_{model}{tag}.json") for tag, _ in OPT_ITERATIONS]
-        for variant in ("exact", "noisy"):
-            rows.append([runs[0]["model"], variant, fit_cell(runs[0], variant, "landmarks",
-                                                             removed=True),
-                         *(f"{fit_cell(r, variant, 'opt', removed=True)}, "
-                           f"{opt_seconds(r, variant):.2f} s" for r in runs)])
-    return md(["model", "landmarks", "landmark stage (mm, full / inner, removed)",
+        for bg, tag in (("noise", ""), ("environment", "_envbg")):
+            runs = [load(f"fit_{model}{tag}{t}.json") if (RESULTS / f"fit_{model}{tag}{t}.json")
+                    .is_file() else None for t, _ in OPT_ITERATIONS]
+            for variant in ("exact", "noisy"):
+                rows.append([runs[0]["model"], bg, variant,
+                             fit_cell(runs[0], variant, "landmarks", removed=True),
+                             *("-" if r is None else
+                               f"{fit_cell(r, variant, 'opt', removed=True)}, "
+                               f"{opt_seconds(r, variant):.2f} s" for r in runs)])
+    return md(["model", "background", "landmarks", "landmark stage (mm, full / inner, removed)",
                *(name for _, name in OPT_ITERATIONS)], rows)
 
 

@@ -30,8 +30,8 @@ def register(sub) -> None:
                    "differentiable path tracing after Opt; refine: per-vertex detail from "
                    "shading; neither a default: docs/fitting.md)")
     f.add_argument("--iterations", type=int, default=5, help="Opt's Gauss-Newton steps on "
-                   "all parts, after 2 pose-only steps (15 fit the benchmark's faces better "
-                   "at 3.5x Opt's time: docs/fitting.md)")
+                   "all parts, after 2 pose-only steps (more: 3-4x the time for 15, better on "
+                   "some benchmarks and not others, docs/fitting.md)")
     f.add_argument("--optimizer", choices=["gn", "adam"], default="gn",
                    help="Gauss-Newton, or Adam on the same energy (for comparison; Adam shades "
                    "without --visibility and --robust)")
