@@ -159,24 +159,17 @@ def opt_iterations() -> str:
     rows = []
     for model in ("builtin", "ict"):
         for bg, tag in (("noise", ""), ("environment", "_envbg")):
-            runs = [load(f"fit_{model}{tag}{t}.json") if (RESULTS / f"fit_{model}{tag}{t}.json")
-                    .is_file() else None for t, _ in OPT_ITERATIONS]
+            names = [f"fit_{model}{tag}{t}.json" for t, _ in OPT_ITERATIONS]
+            runs = [load(n) if (RESULTS / n).is_file() else None for n in names]
             for variant in ("exact", "noisy"):
                 rows.append([runs[0]["model"], bg, variant,
                              fit_cell(runs[0], variant, "landmarks", removed=True),
                              *("-" if r is None else
                                f"{fit_cell(r, variant, 'opt', removed=True)}, "
-                               f"{opt_seconds(r, variant):.2f} s" for r in runs)])
+                               f"{r['summary'][variant]['opt']['seconds']:.2f} s"
+                               for r in runs)])
     return md(["model", "background", "landmarks", "landmark stage (mm, full / inner, removed)",
                *(name for _, name in OPT_ITERATIONS)], rows)
-
-
-def opt_seconds(result: dict, variant: str) -> float:
-    """Opt's median time per image in a bench fit run."""
-    import numpy as np
-
-    return float(np.median([r["stages"]["opt"]["seconds"] for r in result["rows"]
-                            if r["landmarks"] == variant]))
 
 
 def issue25_targets() -> str:
@@ -200,7 +193,7 @@ def issue25_targets() -> str:
                              f"{100 * opt['removed_share']:.0f} %",
                              f"{gain:+.1f} / {inner:+.1f}",
                              f"{100 * opt['inner_removed_share']:.0f} %",
-                             f"{100 * worse:.0f} %", f"{opt_seconds(run, variant):.2f} s"])
+                             f"{100 * worse:.0f} %", f"{opt['seconds']:.2f} s"])
     return md(["model", "background", "landmarks", "removed vs mean face (full)",
                "points gained by Opt (full / inner)", "inner face removed",
                "Opt worse than the landmark stage", "Opt time / image (median)"], rows)
