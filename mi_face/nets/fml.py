@@ -43,6 +43,11 @@ from .encoders import Encoder, ResidualBlock
 SKINNING_NODES = 4  # nodes per vertex (Sumner et al. 2007 use k = 4)
 # Initial RMS size of a learned mode: 1 mm of node displacement, 0.05 of reflectance.
 INITIAL_SCALE = {"identity": 1.0, "appearance": 0.05}
+# What the identity and appearance heads read: "branch", the thesis' identity branch on the
+# towers' mid-level features; "towers", the towers' own pooled features (those their code
+# head reads), averaged over the frames (docs/model_learning.md, "An identity read from the
+# towers").
+IDENTITY_FEATURES = ("branch", "towers")
 # Learning-rate multipliers over the run's `lr` (config `fml_lr`).
 FML_LR = {"identity_branch": 1.0, "identity": 1.0, "appearance": 1.0}
 
@@ -132,12 +137,20 @@ class FMLCode:
 
 class FMLNet(nn.Module):
     """Siamese per-frame towers (one backbone) for pose, light and expression; a multi-frame
-    identity branch on the towers' mid-level features, averaged over a person's frames; the
-    learned identity and appearance models."""
+    identity branch on the towers' mid-level features, averaged over a person's frames (or,
+    with `identity_features="towers"`, the frames' average of the towers' own pooled
+    features, read by the identity and appearance heads directly); the learned identity and
+    appearance models."""
 
     def __init__(self, model, graph: DeformationGraph, encoder: Encoder, identity: int = 64,
-                 appearance: int = 64):
+                 appearance: int = 64, identity_features: str = "branch"):
         super().__init__()
+        if identity_features not in IDENTITY_FEATURES:
+            from ..errors import ConfigError
+
+            raise ConfigError(f"identity_features must be one of {IDENTITY_FEATURES}, got "
+                              f"{identity_features!r}")
+        self.identity_features = identity_features
         from ..model.albedo import manifold_harmonics
 
         self.model_vertices = model.n_vertices
@@ -150,13 +163,17 @@ class FMLNet(nn.Module):
 
             raise ConfigError("FML needs the resnet18 encoder (its identity branch reads the "
                               "towers' mid-level features)")
-        mid = bb.layers[3].c2.out_channels  # after the second stage
-        self.identity_branch = nn.Sequential(ResidualBlock(mid, 2 * mid, 2),
-                                             ResidualBlock(2 * mid, 4 * mid, 2))
-        self.identity_pool = nn.Sequential(ResidualBlock(4 * mid, 8 * mid, 2),
-                                           nn.AdaptiveAvgPool2d(1), nn.Flatten())
-        self.heads = nn.ModuleDict({"alpha": nn.Linear(8 * mid, identity),
-                                    "beta": nn.Linear(8 * mid, appearance)})
+        if identity_features == "branch":
+            mid = bb.layers[3].c2.out_channels  # after the second stage
+            self.identity_branch = nn.Sequential(ResidualBlock(mid, 2 * mid, 2),
+                                                 ResidualBlock(2 * mid, 4 * mid, 2))
+            self.identity_pool = nn.Sequential(ResidualBlock(4 * mid, 8 * mid, 2),
+                                               nn.AdaptiveAvgPool2d(1), nn.Flatten())
+            features = 8 * mid
+        else:  # the towers' own pooled features, the ones their code head reads
+            features = bb.out_features
+        self.heads = nn.ModuleDict({"alpha": nn.Linear(features, identity),
+                                    "beta": nn.Linear(features, appearance)})
         for lin in self.heads.values():
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
@@ -198,8 +215,9 @@ class FMLNet(nn.Module):
         with AdaDelta, whose steps scale with the parameter, and gives no rate for FML."""
         rates = {**FML_LR, **(model_lr or {})}
         groups = self.encoder.param_groups(lr, part_lr)
-        groups.append({"params": [*self.identity_branch.parameters(),
-                                  *self.identity_pool.parameters(), *self.heads.parameters()],
+        branch = [*self.identity_branch.parameters(), *self.identity_pool.parameters()] \
+            if self.identity_features == "branch" else []
+        groups.append({"params": [*branch, *self.heads.parameters()],
                        "lr": lr * rates["identity_branch"], "name": "identity_branch"})
         groups.append({"params": [self.identity_basis], "lr": lr * rates["identity"],
                        "name": "identity_basis"})
@@ -214,11 +232,15 @@ class FMLNet(nn.Module):
         if s and max(images.shape[-2:]) > s:
             images = nn.functional.interpolate(images, size=(s, s), mode="area")
         low = bb.layers[:4](bb.stem(images))  # the towers' mid-level features
-        per_frame = self.encoder.head(bb.pool(bb.layers[4:](low)))
-        ident = self.identity_branch(low)
+        towers = bb.pool(bb.layers[4:](low))
+        per_frame = self.encoder.head(towers)
         P = images.shape[0] // frames
-        pooled = ident.reshape(P, frames, *ident.shape[1:]).mean(1)  # any number of frames
-        f = self.identity_pool(pooled)
+        if self.identity_features == "branch":
+            ident = self.identity_branch(low)
+            pooled = ident.reshape(P, frames, *ident.shape[1:]).mean(1)  # any number of frames
+            f = self.identity_pool(pooled)
+        else:
+            f = towers.reshape(P, frames, -1).mean(1)
         alpha, beta = self.heads["alpha"](f), self.heads["beta"](f)
         G = self.complement.shape[0] // 3
         t = (ocl(self.identity_basis, self.complement) @ alpha.T).T.reshape(P, G, 3)

@@ -64,6 +64,7 @@ class TrainConfig:
     appearance_dims: int = 64  # fml: the learned appearance's size
     fml_weights: dict = field(default_factory=dict)  # fml: losses.FMLWeights fields
     fml_lr: dict = field(default_factory=dict)  # fml: rate multipliers, fml.FML_LR's keys
+    identity_features: str = "branch"  # fml: what the identity heads read (fml.IDENTITY_FEATURES)
     encoder: str = "resnet18"  # or "alexnet"
     width: int = 32  # backbone width (64 is ResNet-18 / AlexNet size)
     grid: int = 4  # the last feature map is pooled to grid x grid cells (1: global average)
@@ -120,7 +121,7 @@ class TrainConfig:
             raise ConfigError("config: supervised_identity needs the corpus' identity modes; "
                               "it cannot be used with identity_modes")
         from ..losses import CorrectiveWeights, FMLWeights
-        from .fml import FML_LR
+        from .fml import FML_LR, IDENTITY_FEATURES
         from .multilevel import CORRECTIVE_LR
 
         if self.network == "fml":
@@ -133,6 +134,10 @@ class TrainConfig:
             if self.graph_nodes < 4 or self.identity_dims < 1 or self.appearance_dims < 1:
                 raise ConfigError("config: graph_nodes must be >= 4, identity_dims and "
                                   "appearance_dims >= 1")
+            if self.identity_features not in IDENTITY_FEATURES:
+                raise ConfigError(f"config: identity_features must be "
+                                  f"{' or '.join(IDENTITY_FEATURES)}, not "
+                                  f"{self.identity_features!r}")
         for name, allowed in (("corrective_weights", CorrectiveWeights.__dataclass_fields__),
                               ("corrective_lr", CORRECTIVE_LR),
                               ("fml_weights", FMLWeights.__dataclass_fields__),
@@ -288,7 +293,7 @@ def _networks(cfg: TrainConfig, manifest: dict):
                       input_size=cfg.input_size)
     if cfg.network == "fml":
         encoder = FMLNet(model, deformation_graph(model, cfg.graph_nodes), encoder,
-                         cfg.identity_dims, cfg.appearance_dims)
+                         cfg.identity_dims, cfg.appearance_dims, cfg.identity_features)
     elif cfg.network == "multilevel":
         from .multilevel import MultiLevelNet
 

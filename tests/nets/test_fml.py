@@ -11,6 +11,7 @@ import torch
 from mi_face.backend import dr, mi
 from mi_face.camera import Camera
 from mi_face.data.corpus import generate
+from mi_face.errors import ConfigError
 from mi_face.losses import FMLWeights, graph_smoothness, photometric
 from mi_face.nets.encoders import Encoder
 from mi_face.nets.fml import (
@@ -104,6 +105,27 @@ def test_the_network_pools_identity_over_any_number_of_frames(small, net):
                           atol=1e-5)
 
 
+def test_a_towers_identity_is_read_from_the_frames_mean_pooled_features(small, graph):
+    lay = frame_model(small).layout()
+    torch.manual_seed(0)
+    net = FMLNet(small, graph, Encoder(lay, lay.join(lay.default()), "resnet18", 8, grid=2),
+                 identity=5, appearance=4, identity_features="towers").eval()
+    assert not hasattr(net, "identity_branch")
+    images = torch.rand(6, 3, 48, 48)
+    with torch.no_grad():
+        net.heads["alpha"].weight.normal_(0, 0.1)
+        three = net(images, 3)
+        f = net.encoder.backbone(images)  # the towers' pooled features, per frame
+        assert torch.allclose(three.alpha, net.heads["alpha"](f.reshape(2, 3, -1).mean(1)),
+                              atol=1e-6)
+    assert torch.equal(three.vertex_offset[0], three.vertex_offset[2])
+    groups = net.param_groups(1e-3)
+    assert sum(len(g["params"]) for g in groups) == len(list(net.parameters()))
+    with pytest.raises(ConfigError, match="identity_features"):
+        FMLNet(small, graph, Encoder(lay, lay.join(lay.default()), "resnet18", 8, grid=2),
+               identity_features="pooled")
+
+
 def test_the_face_model_has_its_own_rates(net):
     groups = {g["name"]: g["lr"] for g in net.param_groups(1e-3, model_lr={"identity": 100})}
     assert groups["identity_basis"] == pytest.approx(0.1)
@@ -192,6 +214,11 @@ def test_fml_trains_resumes_evaluates_and_starts_a_fit(frames_corpus, tmp_path, 
     f = load_checkpoint(tmp_path / "init" / "checkpoint.pt")["encoder"]
     assert torch.equal(f["encoder.head.parts.delta.weight"], m["head.parts.delta.weight"])
     assert "encoder.head.parts.alpha.weight" not in f
+    # A run whose identity reads the towers' features loads as it trained.
+    train(config(frames_corpus, tmp_path / "towers", steps=1, val_data="",
+                 identity_features="towers", **kw), progress=lambda m: None)
+    towers, *_ = load_encoder(tmp_path / "towers" / "checkpoint.pt")
+    assert towers.identity_features == "towers" and not hasattr(towers, "identity_branch")
 
     from mi_face.data.corpus import Corpus
     from mi_face.nets.inference import predict_start

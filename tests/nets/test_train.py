@@ -297,6 +297,8 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\nnetwork = "fml"\nencoder = "alexnet"\n', "resnet18"),
     ('[train]\ndata = "x"\nnetwork = "fml"\nweights = { photo = 1 }\n', "fml_weights"),
     ('[train]\ndata = "x"\nnetwork = "fml"\ngraph_nodes = 2\n', "graph_nodes"),
+    ('[train]\ndata = "x"\nnetwork = "fml"\nidentity_features = "mid"\n',
+     "identity_features must be branch or towers"),
     ('[train]\ndata = "x"\nfml_weights = { shading = 1 }\n', "unknown fml_weights"),
     ('[train]\ndata = "x"\nidentity_modes = -3\n', "identity_modes"),
     ('[train]\ndata = "x"\ngeometry_correctives = 0\n', "corrective sizes"),
