@@ -85,7 +85,34 @@ def table(result: dict) -> str:
                  f"({result['val_images'] // result['frames']} people): {mean:.2f} mm "
                  f"(mean identity under the true expression: "
                  f"{result['identity_baseline_mm']:.2f} mm).")
+    if "paired" in result:
+        p = result["paired"]
+        a, b = p["vs_mean_identity"], p["vs_one_frame"]
+        lines.append(f"FML's {result['frames']}-frame identity is better than the mean "
+                     f"identity for {a['better']} of {p['people']} people ({a['mean_gain_mm']:.3f} "
+                     f"mm, Wilcoxon p = {a['p_value']:.2g}) and than its one-frame identity "
+                     f"for {b['better']} ({b['mean_gain_mm']:.3f} mm, p = {b['p_value']:.2g}).")
     return "\n".join(lines)
+
+
+def paired(per_image: dict, frames: int) -> dict:
+    """Per held-out person (the mean over its frames): how many are reconstructed with a
+    better identity from all frames than the mean identity gives, and than from one frame,
+    with the two-sided Wilcoxon signed-rank p-value of each paired difference."""
+    import numpy as np
+    from scipy.stats import wilcoxon
+
+    def person(key):
+        return np.asarray(per_image[key]).reshape(-1, frames).mean(1)
+
+    many = person("identity_mm")
+    out = {"people": len(many)}
+    for name, other in (("vs_mean_identity", person("identity_baseline_mm")),
+                        ("vs_one_frame", person("identity_single_mm"))):
+        d = other - many
+        out[name] = {"better": int((d > 0).sum()), "mean_gain_mm": float(d.mean()),
+                     "p_value": float(wilcoxon(d).pvalue) if np.any(d) else 1.0}
+    return out
 
 
 def _training(run: Path) -> str:
@@ -102,7 +129,7 @@ def main() -> int:
     from mi_face.data.corpus import Corpus, generate
     from mi_face.fileio import atomic_write_text
     from mi_face.model.importers import load_model
-    from mi_face.nets.evaluate import evaluate
+    from mi_face.nets.evaluate import evaluate, evaluate_fml
     from mi_face.nets.train import TrainConfig, load_encoder, train
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -110,6 +137,9 @@ def main() -> int:
     ap.add_argument("--val-people", type=int, default=20)
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--validate-every", type=int, default=0,
+                    help="steps between validations on 10 held-out people (default: half "
+                    "the run)")
     ap.add_argument("--batch-people", type=int, default=2)
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--identity-dims", type=int, default=64)
@@ -125,13 +155,19 @@ def main() -> int:
     ap.add_argument("--foreshortening", action="store_true",
                     help="weigh each lane's photometric residual by its view cosine "
                     "(TrainConfig.foreshortening)")
+    ap.add_argument("--identity-features", default="branch",
+                    help="what the identity heads read: branch (the thesis' identity branch) "
+                    "or towers (the towers' pooled features; TrainConfig.identity_features)")
     ap.add_argument("--tag", default="", help="a name for this run: its folder and "
                     "fml_ict<TAG>.json (e.g. _s1500 for a longer run beside the default)")
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/mofa"))
     args = ap.parse_args()
 
     M = args.frames
-    data = args.output / f"train_raster_frames{M}"
+    # The default 200 people keep the folder of the runs before `--people`; more people are
+    # another corpus (a larger count would grow the default one under the other runs).
+    data = args.output / (f"train_raster_frames{M}" + (
+        f"_people{args.people}" if args.people != 200 else ""))
     val = args.output / f"val_raster_frames{M}"
     generate(data, args.people * M, "ict", 240, 64, seed=3, workers=args.workers,
              renderer="raster", frames=M)
@@ -145,14 +181,16 @@ def main() -> int:
                       part_lr={"translation_z": 1.0}, identity_dims=args.identity_dims,
                       fml_weights=args.weights, fml_lr=args.fml_lr,
                       visibility=args.visibility, foreshortening=args.foreshortening,
+                      identity_features=args.identity_features,
                       appearance_dims=args.identity_dims, checkpoint_every=250,
-                      validate_every=max(250, args.steps // 2),
+                      validate_every=args.validate_every or max(250, args.steps // 2),
                       val_images=min(40, args.val_people * M))
     train(cfg, resume=True)
     truth = load_model("ict")
     val_corpus = Corpus(val)
     net, model, camera, _ = load_encoder(run / "checkpoint.pt")
-    fml = evaluate(net, model, camera, val_corpus, truth_model=truth)
+    fml = evaluate_fml(net, model, camera, val_corpus, truth_model=truth, per_image=True)
+    per_person = paired(fml.pop("per_image"), M)
     rows = []
 
     def add(name, frames, r, training, key=""):
@@ -195,8 +233,10 @@ def main() -> int:
               "identity_dims": args.identity_dims, "weights": args.weights,
               "fml_lr": args.fml_lr, "visibility": args.visibility,
               "foreshortening": args.foreshortening,
+              "identity_features": args.identity_features,
               "mean_face_mm": fml["baseline_mm"],
               "identity_baseline_mm": fml["identity_baseline_mm"], "rows": rows, "fml": fml,
+              "paired": per_person,
               "validation": [json.loads(x) for x in
                              (run / "val.jsonl").read_text().splitlines()]}
     atomic_write_text(Path(f"benchmarks/results/fml_ict{args.tag}.json"),

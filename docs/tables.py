@@ -425,7 +425,8 @@ def mofa_signal() -> str:
 
 def fml_levers(files: list[str]) -> str:
     """FML's learned identity per run (one JSON of benchmarks/fml.py each): its settings
-    against the thesis', single-frame and 4-frame identity and geometry."""
+    against the thesis' (older runs, before `identity_features`, read the branch),
+    single-frame and 4-frame identity and geometry."""
     out = []
     for name in files:
         r = load(name)
@@ -433,15 +434,16 @@ def fml_levers(files: list[str]) -> str:
                 if x["name"].startswith("FML")}
         one, many = rows["one frame"], rows[f"{r['frames']} frames"]
         rates = ", ".join(f"{k} x{v:g}" for k, v in r.get("fml_lr", {}).items()) or "-"
-        out.append([f"{r.get('weights', {}).get('smooth', 1e-3):g}", rates,
+        out.append([r.get("identity_features", "branch"), r["people"],
+                    f"{r.get('weights', {}).get('smooth', 1e-3):g}", rates,
                     "ray cast" if r.get("visibility") else "back faces",
                     "view cosine" if r.get("foreshortening") else "-", r["steps"],
                     f"{r['identity_baseline_mm']:.3f}", f"{one['identity_mm']:.3f}",
                     f"{many['identity_mm']:.3f}", f"{one['geometric_mm']:.3f}",
                     f"{many['geometric_mm']:.3f}", f"{many['photometric']:.3f}",
                     f"`fml_ict{name[len('fml_ict'):-len('.json')]}`"])
-    return md(["graph smoothness", "rate multipliers", "camera visibility", "lane weights",
-               "steps",
+    return md(["identity read from", "people", "graph smoothness", "rate multipliers",
+               "camera visibility", "lane weights", "steps",
                "mean identity (mm)", "identity, 1 frame (mm)", "identity, 4 frames (mm)",
                "geometric, 1 frame (mm)", "geometric, 4 frames (mm)", "photometric", "run"],
               out)

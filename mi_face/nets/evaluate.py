@@ -148,13 +148,14 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
 
 
 def evaluate_fml(net, model, camera, corpus, n_images: int | None = None,
-                 truth_model=None) -> dict:
+                 truth_model=None, per_image: bool = False) -> dict:
     """FML on a multi-frame corpus (M frames per person), per frame: the geometric error of
     the reconstruction from all M frames of its person (`geometric_mm`) and from the frame
     alone (`geometric_single_mm`), the learned identity's error under the true expression
     (`identity_mm`, `identity_single_mm`), the photometric error of the multi-frame
     reconstruction and its landmark error, next to the mean face (`baseline_mm`,
-    `identity_baseline_mm`: the mean identity under the true expression)."""
+    `identity_baseline_mm`: the mean identity under the true expression). `per_image` adds
+    every frame's values (`per_image`: lists in corpus order), for paired comparisons."""
     from .fml import frame_model
 
     truth_model = model if truth_model is None else truth_model
@@ -206,5 +207,8 @@ def evaluate_fml(net, model, camera, corpus, n_images: int | None = None,
             rows["baseline_mm"].append(baseline["geometric_mm"])
             rows["identity_baseline_mm"].append(baseline["identity_mm"])
     net.train(was_training)
-    return {"images": n, "frames": frames, **{k: float(np.mean(v)) for k, v in rows.items()},
-            "inference_ms": float(np.mean(ms))}
+    out = {"images": n, "frames": frames, **{k: float(np.mean(v)) for k, v in rows.items()},
+           "inference_ms": float(np.mean(ms))}
+    if per_image:
+        out["per_image"] = {k: [float(a) for a in v] for k, v in rows.items()}
+    return out
