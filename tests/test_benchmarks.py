@@ -70,3 +70,21 @@ def test_mofa_synthetic_runs_the_experiment_end_to_end(tmp_path):
     assert ident["true_modes_identity_mm"]["100000"] == pytest.approx(0.0, abs=1e-6)
     r = _run("mofa_identity.py", "--swap", 0, "-o", tmp_path)
     assert r.returncode == 2 and "--swap" in r.stderr
+
+
+def test_fml_pairs_each_held_out_person_with_its_mean_identity_and_one_frame():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("fml_bench", BENCHMARKS / "fml.py")
+    fml = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fml)
+    # 3 people x 2 frames: person 0 better than both, person 1 worse, person 2 equal.
+    per_image = {"identity_mm": [1.0, 1.0, 3.0, 3.0, 2.0, 2.0],
+                 "identity_baseline_mm": [2.0, 2.0, 2.0, 2.0, 2.0, 2.0],
+                 "identity_single_mm": [1.5, 0.5, 2.0, 2.0, 2.0, 2.0]}
+    p = fml.paired(per_image, 2)
+    assert p["people"] == 3
+    assert p["vs_mean_identity"]["better"] == 1
+    assert p["vs_mean_identity"]["mean_gain_mm"] == pytest.approx(0.0)
+    assert p["vs_one_frame"]["better"] == 0  # person 0's frames average out
+    assert 0 < p["vs_mean_identity"]["p_value"] <= 1

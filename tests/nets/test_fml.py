@@ -204,6 +204,14 @@ def test_fml_trains_resumes_evaluates_and_starts_a_fit(frames_corpus, tmp_path, 
     assert val["frames"] == 2 and val["images"] == 2
     assert {"geometric_mm", "geometric_single_mm", "identity_mm", "identity_single_mm",
             "baseline_mm", "photometric", "landmark_px"} <= set(val)
+    from mi_face.data.corpus import Corpus
+    from mi_face.nets.evaluate import evaluate_fml
+
+    net, model, camera, _ = load_encoder(tmp_path / "a" / "checkpoint.pt")
+    scores = evaluate_fml(net, model, camera, Corpus(frames_corpus), per_image=True)
+    each = scores.pop("per_image")
+    assert len(each["identity_mm"]) == scores["images"] == 8
+    assert scores["identity_mm"] == pytest.approx(np.mean(each["identity_mm"]))
 
     # A MoFA encoder starts the per-frame towers (at rate 0 they keep its weights).
     train(config(frames_corpus, tmp_path / "mofa", steps=1, val_data=""),
@@ -220,10 +228,8 @@ def test_fml_trains_resumes_evaluates_and_starts_a_fit(frames_corpus, tmp_path, 
     towers, *_ = load_encoder(tmp_path / "towers" / "checkpoint.pt")
     assert towers.identity_features == "towers" and not hasattr(towers, "identity_branch")
 
-    from mi_face.data.corpus import Corpus
     from mi_face.nets.inference import predict_start
 
-    net, _, camera, _ = load_encoder(tmp_path / "a" / "checkpoint.pt")
     images = list(Corpus(frames_corpus).get([0, 1])["images"])
     start = predict_start(tmp_path / "a" / "checkpoint.pt", builtin, camera, images)
     with torch.no_grad():
