@@ -449,6 +449,35 @@ def fml_levers(files: list[str]) -> str:
               out)
 
 
+def fml_growth(files: list[str]) -> str:
+    """How FML's learned identity grows with steps and people (one JSON of benchmarks/fml.py
+    each): the 4-frame identity on the 10 validation people at each validation, and on the
+    20 held-out people at the end with the paired per-person comparisons."""
+    out = []
+    steps = sorted({v["step"] for name in files for v in load(name)["validation"]})
+    for name in files:
+        r = load(name)
+        at = {v["step"]: v["identity_mm"] for v in r["validation"]}
+        p = r["paired"]
+        a, b = p["vs_mean_identity"], p["vs_one_frame"]
+        many = next(x for x in r["rows"] if x["name"] == f"FML, {r['frames']} frames")
+        out.append([r.get("identity_features", "branch"), r["people"],
+                    "ray cast" if r.get("visibility") else "back faces", r["steps"],
+                    *(f"{at[s]:.4f}" if s in at else "-" for s in steps),
+                    f"{many['identity_mm']:.3f} / {r['identity_baseline_mm']:.3f}",
+                    f"{a['better']} of {p['people']} (p = {a['p_value']:.2g})",
+                    f"{b['better']} of {p['people']} (p = {b['p_value']:.2g})",
+                    f"`fml_ict{name[len('fml_ict'):-len('.json')]}`"])
+    baseline = load(files[0])["validation"][0]["identity_baseline_mm"]
+    return md(["identity read from", "people", "camera visibility", "steps",
+               *(f"validation, step {s} (mm)" for s in steps),
+               "held out: 4 frames / mean identity (mm)", "people better than the mean identity",
+               "people better than from one frame", "run"], out) + (
+        f"\n\nValidation: 10 other people (40 images), whose mean identity is {baseline:.4f} mm; "
+        "p: two-sided Wilcoxon signed-rank test of the 20 held-out people's paired "
+        "differences.")
+
+
 def mofa_throughput() -> str:
     d = load("mofa_throughput.json")
     return md(["vertices per image", "grid", "input (px)", "data (ms)", "encoder fwd+bwd (ms)",
@@ -553,6 +582,16 @@ TABLES = {
         "fml_ict_smooth1e-5_s2000.json", "fml_ict_vis_smooth1e-5_s2000.json",
         "fml_ict_vis_fs_smooth1e-5.json"]),
     "decoder_visibility": script_table("decoder_visibility", "decoder_visibility.json"),
+    "fml_towers": lambda: fml_levers([
+        "fml_ict_smooth1e-5.json", "fml_ict_towers_smooth1e-5.json",
+        "fml_ict_towers_smooth1e-5_lr.json",
+        "fml_ict_smooth1e-5_s6000.json", "fml_ict_towers_smooth1e-5_s6000.json",
+        "fml_ict_towers_smooth1e-5_people800_s6000.json",
+        "fml_ict_towers_vis_smooth1e-5_people800_s6000.json"]),
+    "fml_growth": lambda: fml_growth([
+        "fml_ict_smooth1e-5_s6000.json", "fml_ict_towers_smooth1e-5_s6000.json",
+        "fml_ict_towers_smooth1e-5_people800_s6000.json",
+        "fml_ict_towers_vis_smooth1e-5_people800_s6000.json"]),
     "fml_identity_signal": script_table("fml_identity_signal", "fml_identity_signal.json"),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
     "mesh_ae_ict": lambda: mesh_ae("ict"),
