@@ -1,8 +1,9 @@
 """Can FML (thesis ch. 6) learn an identity model from scratch, and do more frames help?
 
     python benchmarks/fml.py [--people 200] [--val-people 20] [--frames 4] [--steps 2000]
-                             [--weights JSON] [--fml-lr JSON] [--visibility]
-                             [--foreshortening] [--tag NAME]
+                             [--validate-every N] [--weights JSON] [--fml-lr JSON]
+                             [--visibility] [--foreshortening]
+                             [--identity-features branch|towers] [--tag NAME]
                              [-o benchmarks/results/mofa]
 
 A multi-frame corpus of the full ICT model (`mi-face corpus --frames 4 --renderer raster`:
@@ -16,7 +17,9 @@ All networks are evaluated on the same held-out people (each frame as an image):
 person's 4 frames and from each frame alone, next to the mean face, the committed full-model
 encoder, and the runs of `benchmarks/correctives.py` when they exist (the deficient base
 alone and with correctives, the full model fine-tuned), so that the table answers ch. 5 and 6
-together. Writes `benchmarks/results/fml_ict<TAG>.json` and `fml_ict<TAG>_modes.png`.
+together; FML's 4-frame identity is also compared person by person with the mean identity
+and with its one-frame identity (`paired`). Writes `benchmarks/results/fml_ict<TAG>.json` and
+`fml_ict<TAG>_modes.png`.
 """
 
 from __future__ import annotations

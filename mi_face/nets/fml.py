@@ -20,8 +20,8 @@ towers: one backbone for every frame).
     loss = FMLDecoder(model, camera)(code, images, landmarks, confidence)   # (P * M,)
 
 The decoder renders every frame through `dr.wrap` with the Dr.Jit point integrator and
-evaluates `losses.fml_energy` (eq. 6.8-6.12). Notes and the experiment: docs/mofa.md,
-"Face model learning (FML)".
+evaluates `losses.fml_energy` (eq. 6.8-6.12). Notes and the experiment:
+docs/model_learning.md, "Face model learning, FML (ch. 6)".
 """
 
 from __future__ import annotations

@@ -15,7 +15,8 @@ the bases Theta are trained with it and fixed at test time.
 The decoder renders both levels with the Dr.Jit point integrator through `dr.wrap` and
 evaluates `losses.multilevel_energy` (eq. 5.6-5.15): the base level with the vertex samples
 of MoFA (eq. 4.13), the final level at every face vertex, since the reflectance priors run over
-mesh neighbours. Long notes and the experiment: docs/mofa.md, "Multi-level correctives".
+mesh neighbours. Long notes and the experiment: docs/model_learning.md,
+"Multi-level correctives (ch. 5)".
 """
 
 from __future__ import annotations
