@@ -587,10 +587,12 @@ TABLES = {
         "fml_ict_towers_smooth1e-5_lr.json",
         "fml_ict_smooth1e-5_s6000.json", "fml_ict_towers_smooth1e-5_s6000.json",
         "fml_ict_towers_smooth1e-5_people800_s6000.json",
+        "fml_ict_towers_smooth1e-5_people800_s12000.json",
         "fml_ict_towers_vis_smooth1e-5_people800_s6000.json"]),
     "fml_growth": lambda: fml_growth([
         "fml_ict_smooth1e-5_s6000.json", "fml_ict_towers_smooth1e-5_s6000.json",
         "fml_ict_towers_smooth1e-5_people800_s6000.json",
+        "fml_ict_towers_smooth1e-5_people800_s12000.json",
         "fml_ict_towers_vis_smooth1e-5_people800_s6000.json"]),
     "fml_identity_signal": script_table("fml_identity_signal", "fml_identity_signal.json"),
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
