@@ -423,6 +423,12 @@ def mofa_signal() -> str:
                "training batches, first 30 -> last 30 steps"], out)
 
 
+def camera_visibility(run: dict) -> str:
+    """What a benchmarks/fml.py run's decoder masked: the lanes a ray from the camera finds
+    hidden, or back faces alone."""
+    return "ray cast" if run.get("visibility") else "back faces"
+
+
 def fml_levers(files: list[str]) -> str:
     """FML's learned identity per run (one JSON of benchmarks/fml.py each): its settings
     against the thesis' (older runs, before `identity_features`, read the branch),
@@ -436,12 +442,12 @@ def fml_levers(files: list[str]) -> str:
         rates = ", ".join(f"{k} x{v:g}" for k, v in r.get("fml_lr", {}).items()) or "-"
         out.append([r.get("identity_features", "branch"), r["people"],
                     f"{r.get('weights', {}).get('smooth', 1e-3):g}", rates,
-                    "ray cast" if r.get("visibility") else "back faces",
+                    camera_visibility(r),
                     "view cosine" if r.get("foreshortening") else "-", r["steps"],
                     f"{r['identity_baseline_mm']:.3f}", f"{one['identity_mm']:.3f}",
                     f"{many['identity_mm']:.3f}", f"{one['geometric_mm']:.3f}",
                     f"{many['geometric_mm']:.3f}", f"{many['photometric']:.3f}",
-                    f"`fml_ict{name[len('fml_ict'):-len('.json')]}`"])
+                    f"`{Path(name).stem}`"])
     return md(["identity read from", "people", "graph smoothness", "rate multipliers",
                "camera visibility", "lane weights", "steps",
                "mean identity (mm)", "identity, 1 frame (mm)", "identity, 4 frames (mm)",
@@ -453,22 +459,22 @@ def fml_growth(files: list[str]) -> str:
     """How FML's learned identity grows with steps and people (one JSON of benchmarks/fml.py
     each): the 4-frame identity on the 10 validation people at each validation, and on the
     20 held-out people at the end with the paired per-person comparisons."""
+    runs = {name: load(name) for name in files}
+    steps = sorted({v["step"] for r in runs.values() for v in r["validation"]})
     out = []
-    steps = sorted({v["step"] for name in files for v in load(name)["validation"]})
-    for name in files:
-        r = load(name)
+    for name, r in runs.items():
         at = {v["step"]: v["identity_mm"] for v in r["validation"]}
         p = r["paired"]
         a, b = p["vs_mean_identity"], p["vs_one_frame"]
         many = next(x for x in r["rows"] if x["name"] == f"FML, {r['frames']} frames")
         out.append([r.get("identity_features", "branch"), r["people"],
-                    "ray cast" if r.get("visibility") else "back faces", r["steps"],
+                    camera_visibility(r), r["steps"],
                     *(f"{at[s]:.4f}" if s in at else "-" for s in steps),
                     f"{many['identity_mm']:.3f} / {r['identity_baseline_mm']:.3f}",
                     f"{a['better']} of {p['people']} (p = {a['p_value']:.2g})",
                     f"{b['better']} of {p['people']} (p = {b['p_value']:.2g})",
-                    f"`fml_ict{name[len('fml_ict'):-len('.json')]}`"])
-    baseline = load(files[0])["validation"][0]["identity_baseline_mm"]
+                    f"`{Path(name).stem}`"])
+    baseline = runs[files[0]]["validation"][0]["identity_baseline_mm"]
     return md(["identity read from", "people", "camera visibility", "steps",
                *(f"validation, step {s} (mm)" for s in steps),
                "held out: 4 frames / mean identity (mm)", "people better than the mean identity",

@@ -215,9 +215,9 @@ class FMLNet(nn.Module):
         with AdaDelta, whose steps scale with the parameter, and gives no rate for FML."""
         rates = {**FML_LR, **(model_lr or {})}
         groups = self.encoder.param_groups(lr, part_lr)
-        branch = [*self.identity_branch.parameters(), *self.identity_pool.parameters()] \
-            if self.identity_features == "branch" else []
-        groups.append({"params": [*branch, *self.heads.parameters()],
+        identity = [p for name, p in self.named_parameters()  # the branch only if it has one
+                    if name.startswith(("identity_branch.", "identity_pool.", "heads."))]
+        groups.append({"params": identity,
                        "lr": lr * rates["identity_branch"], "name": "identity_branch"})
         groups.append({"params": [self.identity_basis], "lr": lr * rates["identity"],
                        "name": "identity_basis"})
