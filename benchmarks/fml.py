@@ -158,7 +158,7 @@ def main() -> int:
     ap.add_argument("--foreshortening", action="store_true",
                     help="weigh each lane's photometric residual by its view cosine "
                     "(TrainConfig.foreshortening)")
-    ap.add_argument("--identity-features", default="branch",
+    ap.add_argument("--identity-features", default="branch", choices=("branch", "towers"),
                     help="what the identity heads read: branch (the thesis' identity branch) "
                     "or towers (the towers' pooled features; TrainConfig.identity_features)")
     ap.add_argument("--tag", default="", help="a name for this run: its folder and "
