@@ -7,14 +7,16 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mi_face.camera import Camera
 from mi_face.errors import CodeError, LandmarkError, MiFaceError
 
 CAM = Camera.from_fov(96, 96, 25)
-SETTINGS = settings(max_examples=25, deadline=None,
+# Derandomized: the same examples every run, so that CI never fails by chance; a case found
+# failing stays as an @example.
+SETTINGS = settings(max_examples=25, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
                                            HealthCheck.too_slow])
 
@@ -98,6 +100,8 @@ codes = st.fixed_dictionaries({
 
 @SETTINGS
 @given(c=codes)
+# inside the image and in front of the camera, but turned away from it: black (issue 45)
+@example(c={"alpha": 0.0, "z": 166.0, "x": -85.0, "yaw": -2.0})
 def test_random_codes_are_refused_or_render_a_face(small, c):
     from mi_face.integrators.render import check_renderable, render_image
 

@@ -38,12 +38,18 @@ def check_renderable(model, code, camera: Camera, parts=("alpha", "delta", "beta
     if z.min() < MIN_DEPTH_MM:
         raise CodeError(f"the face reaches {z.min():.4g} mm from the camera, nearer than "
                         f"{MIN_DEPTH_MM:g} mm (translation z = {code.translation[2]:.4g} mm)")
-    uv = camera.project_posed(V, code.rotation, code.translation)
+    # Some vertex must face the camera inside the image, as the point integrator sees it
+    # (front-facing by the model's vertex normals): a face turned away renders black.
+    P, n = V @ R.T + t, model.vertex_normals(V) @ R.T
+    uv = camera.project(P)
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & \
         (uv[:, 1] < camera.height)
     if not inside.any():
         raise CodeError("the face lies outside the image (check the code's translation and "
                         "rotation)")
+    if not (inside & (np.einsum("ij,ij->i", n, P) < 0)).any():
+        raise CodeError("the face is turned away from the camera (no vertex inside the image "
+                        "faces it; check the code's rotation)")
     return code
 
 
