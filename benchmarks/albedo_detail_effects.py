@@ -48,7 +48,7 @@ def main() -> int:
         change["robust"] = args.robust == "on"
     if args.albedo_detail is not None:
         change["albedo_detail"] = args.albedo_detail
-    settings = dataclasses.replace(FitSettings(stages=("landmarks", "opt")), **change)
+    settings = FitSettings(stages=("landmarks", "opt")).with_opt(**change)
     from_truth = dataclasses.replace(settings, stages=("opt",))
 
     rows = []
@@ -85,8 +85,9 @@ def main() -> int:
               f"{s['landmarks_mm'][1]:.2f} -> opt {s['opt_mm'][0]:.2f} / {s['opt_mm'][1]:.2f}",
               flush=True)
     result = {"model": model.name, "cases": args.cases, "spp": args.spp,
-              "settings": {"visibility": settings.visibility, "robust": settings.robust,
-                           "albedo_detail": settings.albedo_detail},
+              "settings": {"visibility": settings.opt.visibility,
+                           "robust": settings.opt.robust,
+                           "albedo_detail": settings.opt.albedo_detail},
               "rows": rows}
     path = args.output / f"albedo_detail_effects_{args.model}{args.tag}.json"
     result = merged(json.loads(path.read_text()) if path.is_file() else None, result,

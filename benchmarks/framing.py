@@ -54,8 +54,8 @@ def run_model(spec: str, cases: int, views: list[tuple[int, int]], spp: int,
             mean = model.mean_shape.astype(np.float64)
             row = {"mean face": [geometric_error(model, mean, case.vertices),
                                  geometric_error(model, mean, case.vertices, inner)]}
-            settings = FitSettings(gradient_sigma_px=float(z)) if sigma_with_zoom else \
-                FitSettings()
+            settings = FitSettings().with_opt(gradient_sigma_px=float(z)) if sigma_with_zoom \
+                else FitSettings()
             r = fitter.fit([Observation(case.image, case.landmarks, case.confidence.copy())],
                            settings, progress=lambda m: None)
             for stage, (_, Vs, _) in r.snapshots.items():

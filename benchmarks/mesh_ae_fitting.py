@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +58,8 @@ def main() -> int:
     from mi_face.nets.mesh.fit import AEShapeModel, fit_ae
     from mi_face.nets.mesh.train import MeshAEConfig, train
     from mi_face.resources import shared_data_dir
-    fit_settings = partial(FitSettings, **opt_settings)  # every Opt row alike
+    def fit_settings(stages, **opt):  # every Opt row alike
+        return FitSettings(stages=stages).with_opt(**opt_settings, **opt)
 
     model = builtin_model()
     out = args.output

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +52,8 @@ def main() -> int:
     from mi_face.metrics import geometric_error, landmark_error, photometric_error
     from mi_face.nets.evaluate import geometry_parts, mean_face_errors
     from mi_face.nets.train import load_encoder
-    fit_settings = partial(FitSettings, **opt_settings)  # every Opt row alike
+    def fit_settings(stages, **opt):  # every Opt row alike
+        return FitSettings(stages=stages).with_opt(**opt_settings, **opt)
 
     encoder, model, camera, _ = load_encoder(args.checkpoint)
     fitter = Fitter(model, camera)
@@ -62,10 +62,10 @@ def main() -> int:
     n = min(args.images, len(corpus))
     methods = {"encoder alone": None,
                "encoder + Opt (5 iterations)": fit_settings(stages=("opt",)),
-               "encoder + Opt (2 iterations)": fit_settings(stages=("opt",), opt_iterations=2),
+               "encoder + Opt (2 iterations)": fit_settings(stages=("opt",), iterations=2),
                "encoder + landmarks": fit_settings(stages=("landmarks",)),
                "encoder + landmarks + Opt (2 iterations)":
-                   fit_settings(stages=("landmarks", "opt"), opt_iterations=2),
+                   fit_settings(stages=("landmarks", "opt"), iterations=2),
                "encoder + landmarks + Opt (5 iterations)":
                    fit_settings(stages=("landmarks", "opt")),
                "landmarks": fit_settings(stages=("landmarks",)),

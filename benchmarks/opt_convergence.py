@@ -40,7 +40,7 @@ def main() -> int:
                                                        args.spp)]
 
     # The image Opt sees -> what it knows of visibility (the raster has no shadows to know).
-    kinds = {"path": FitSettings(), "raster": FitSettings(visibility="off")}
+    kinds = {"path": FitSettings(), "raster": FitSettings().with_opt(visibility="off")}
     rows = []
     for kind, base in kinds.items():
         for start in ("landmarks", "truth"):

@@ -20,7 +20,7 @@ import dataclasses
 
 import numpy as np
 
-# Variant -> changes of FitSettings (and the image the cases are fitted to).
+# Variant -> changes of Opt's settings (and the image the cases are fitted to).
 VARIANTS = {
     "SH-Lambertian, backface culling (before)": {"visibility": "off", "robust": False},
     "+ camera visibility (ray cast)": {"visibility": "camera", "robust": False},
@@ -63,9 +63,9 @@ def main() -> int:
         change = dict(VARIANTS[name])
         image_kind = change.pop("image", "path")
         # Measured before Opt's skin-colour detail (docs/fitting.md): its albedo modes only.
-        base = FitSettings(stages=("landmarks", "opt"), albedo_detail=0)
-        weights = dataclasses.replace(base.weights, **change.pop("weights", {}))
-        settings = dataclasses.replace(base, weights=weights, **change)
+        base = FitSettings(stages=("landmarks", "opt")).with_opt(albedo_detail=0)
+        weights = dataclasses.replace(base.opt.weights, **change.pop("weights", {}))
+        settings = base.with_opt(weights=weights, **change)
         from_truth = dataclasses.replace(settings, stages=("opt",))
         out = {"variant": name, "truth": [], "landmarks": [], "opt": [], "opt_from_truth": [],
                "opt_seconds": []}

@@ -23,7 +23,6 @@ Writes results/opt_image_gap_<model>.json and prints the table.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import numpy as np
@@ -69,8 +68,8 @@ def main() -> int:
             img = np.where(case.mask[..., None], faces[image], case.image).astype(np.float32)
             visibility = "off" if image.startswith("raster") else "shadows"
             for sigma in GRADIENT_SIGMAS:
-                settings = dataclasses.replace(FitSettings(), visibility=visibility,
-                                               gradient_sigma_px=sigma)
+                settings = FitSettings().with_opt(visibility=visibility,
+                                                  gradient_sigma_px=sigma)
                 r = fitter.fit([Observation(img, case.landmarks, case.confidence.copy())],
                                settings, progress=lambda m: None)
                 runs[image, sigma].append([

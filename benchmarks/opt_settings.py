@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 SETTINGS = {"defaults": {}, "w_land 10": {"land": 10.0}, "w_land 30": {"land": 30.0},
-            "w_land 100": {"land": 100.0}, "10 full steps": {"opt_iterations": 10},
+            "w_land 100": {"land": 100.0}, "10 full steps": {"iterations": 10},
             "500 vertices": {"samples": 500}, "1000 vertices": {"samples": 1000},
             "4000 vertices": {"samples": 4000}, "all vertices": {"samples": None}}
 
@@ -42,10 +42,10 @@ def main() -> int:
     rows = []
     for name, change in SETTINGS.items():
         # Measured before Opt's skin-colour detail (docs/fitting.md): its albedo modes only.
-        base = FitSettings(stages=("landmarks", "opt"), albedo_detail=0)
-        w = dataclasses.replace(base.weights, land=change.get("land", base.weights.land))
-        settings = dataclasses.replace(base, weights=w, **{k: v for k, v in change.items()
-                                                           if k != "land"})
+        base = FitSettings(stages=("landmarks", "opt")).with_opt(albedo_detail=0)
+        w = dataclasses.replace(base.opt.weights,
+                                land=change.get("land", base.opt.weights.land))
+        settings = base.with_opt(weights=w, **{k: v for k, v in change.items() if k != "land"})
         geo = {"mean face": [], "landmarks": [], "opt": []}
         seconds = []
         for case in cases:

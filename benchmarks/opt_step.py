@@ -26,7 +26,7 @@ from image_formation import median_ms  # benchmarks/ is the script's folder
 
 
 def step_row(model, camera, case, samples: int, repeats: int) -> dict:
-    from mi_face.fitting import STAGES, FitSettings, GaussNewton, Observation
+    from mi_face.fitting import OPT_PHASES, FitSettings, GaussNewton, Observation
     from mi_face.fitting.gauss_newton import normal_equations
     from mi_face.fitting.landmark_init import fit_landmarks
     from mi_face.losses import image_tensor
@@ -35,7 +35,7 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
     f = fit_landmarks(model, camera, case.landmarks, case.confidence.copy())
     obs = Observation(case.image, case.landmarks, case.confidence.copy(), f.vertices)
     x = lay.join(f.code)
-    free = np.concatenate([np.arange(s[p].start, s[p].stop) for p in STAGES["all"]])
+    free = np.concatenate([np.arange(s[p].start, s[p].stop) for p in OPT_PHASES["all"]])
     target = image_tensor(case.image)
     gn = GaussNewton(model, camera, samples=samples)
     lanes = gn.lanes(obs, x)
@@ -47,8 +47,8 @@ def step_row(model, camera, case, samples: int, repeats: int) -> dict:
            "linearise_ms": median_ms(lambda: gn.linearise(x, target, lanes, free), repeats),
            "normal_equations_ms": median_ms(lambda: normal_equations(J, F), repeats),
            "energy_ms": median_ms(lambda: gn.energy_of(x, target, lanes), repeats)}
-    row["opt_ms"] = opt_ms(model, camera, case, FitSettings(stages=("landmarks", "opt"),
-                                                             samples=samples, albedo_detail=0))
+    row["opt_ms"] = opt_ms(model, camera, case, FitSettings(stages=("landmarks", "opt")).with_opt(
+        samples=samples, albedo_detail=0))
     return row
 
 
@@ -133,8 +133,9 @@ def main() -> int:
             vis_rows.append({"model": model.name, "visibility": visibility, "robust": robust,
                              "albedo_detail": detail,
                              "opt_ms": opt_ms(model, camera, case, FitSettings(
-                                 stages=("landmarks", "opt"), visibility=visibility,
-                                 robust=robust, albedo_detail=detail))})
+                                 stages=("landmarks", "opt")).with_opt(
+                                 visibility=visibility, robust=robust,
+                                 albedo_detail=detail))})
             print(f"  {model.name}, visibility {visibility}, robust {robust}, albedo detail "
                   f"{detail}: Opt {vis_rows[-1]['opt_ms']:.0f} ms", flush=True)
     args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -177,12 +177,12 @@ def test_fit_end_to_end(tmp_path, fit_inputs):
             "-o", tmp_path / "out", "--json")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
-    assert summary["foreshortening"] is True
+    assert summary["settings"]["opt"]["foreshortening"] is True
     assert [e["stage"] for e in summary["log"]] == ["landmarks", "opt", "path", "refine",
                                                     "total"]
-    assert summary["path"]["seconds"] == 1.0 and summary["log"][2]["iterations"] >= 1
+    assert summary["settings"]["path"]["seconds"] == 1.0 and summary["log"][2]["iterations"] >= 1
     assert summary["log"][0]["landmark_rms_px"][0] < 2.0
-    assert summary["landmark_noise_px"] == 2.0
+    assert summary["settings"]["sigma_px"] == 2.0
     for f in summary["files"] + ["fit.json"]:
         assert (tmp_path / "out" / f).stat().st_size > 0, f
     from mi_face.data.images import read_image
@@ -195,7 +195,7 @@ def test_fit_two_images_with_json_landmarks(tmp_path, fit_inputs):
             fit_inputs / "face.json", fit_inputs / "face.pts", "--stages", "landmarks,opt",
             "--iterations", 1, "--samples", 300, "--landmark-noise", 4, "-o", tmp_path / "out")
     assert r.returncode == 0, r.stderr
-    assert json.loads((tmp_path / "out" / "fit.json").read_text())["landmark_noise_px"] == 4.0
+    assert json.loads((tmp_path / "out" / "fit.json").read_text())["settings"]["sigma_px"] == 4.0
     assert (tmp_path / "out" / "face_0.code.json").is_file()
     assert (tmp_path / "out" / "face_1.code.json").is_file()
 
@@ -206,7 +206,7 @@ def test_fit_with_the_focal_length_fitted(tmp_path, fit_inputs):
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     focal = summary["log"][0]
-    assert focal["stage"] == "focal" and summary["fit_focal"] is True
+    assert focal["stage"] == "focal" and summary["settings"]["fit_focal"] is True
     assert summary["camera"]["fx"] == pytest.approx(focal["f_px"])
     assert focal["f0_px"] == pytest.approx(0.5 * 96 / np.tan(np.radians(12.5)))
     assert 8 <= focal["fov_y_deg"] <= 90
@@ -218,7 +218,8 @@ def test_fit_with_the_focal_length_fitted(tmp_path, fit_inputs):
     (["--stages", "landmarks,fly"], "unknown stage"),
     (["--landmark-noise", "0"], "landmark noise must be a positive"),
     (["--landmark-noise", "nan"], "landmark noise must be a positive"),
-    (["--samples", "-5"], "--samples must be 0 (all vertices) or a positive count"),
+    (["--samples", "-5"], "vertex samples per step must be a positive count"),
+    (["--iterations", "two"], "--iterations: 'two' is not a valid value"),
     (["--face", "-1"], "--face picks a detected face"),
     (["--path-integrator", "path"], "the path stage's integrator must be one of"),
     (["--path-seconds", "0"], "the path stage needs a positive time budget"),
@@ -253,9 +254,9 @@ def test_bench_fit_tiny(tmp_path):
     res = json.loads(r.stdout)[0]
     s = res["summary"]["exact"]
     assert s["baseline_mm"][0] > 0 and set(s) >= {"landmarks", "opt", "refine"}
-    assert res["appearance"] == "detailed" and res["settings"]["albedo_detail"] == 4
-    assert res["settings"]["foreshortening"] is True
-    assert res["settings"]["opt_iterations"] == 1 and res["settings"]["samples"] == 300
+    assert res["appearance"] == "detailed" and res["settings"]["opt"]["albedo_detail"] == 4
+    opt = res["settings"]["opt"]
+    assert opt["foreshortening"] is True and opt["iterations"] == 1 and opt["samples"] == 300
     assert (tmp_path / "fit_builtin_detail_foreshortening-on_albedo-detail-4_iterations-1_"
             "samples-300_stages-landmarks+opt+refine.json").is_file()
 

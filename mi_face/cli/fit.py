@@ -8,6 +8,7 @@ from pathlib import Path
 from ..errors import ConfigError
 from ..fileio import output_folder
 from .common import print_json, progress_printer
+from .fit_options import add_fit_options, settings_from_args
 
 
 def register(sub) -> None:
@@ -25,57 +26,10 @@ def register(sub) -> None:
                    "dlib), dlib (68 points, pip install mi_face[detect]) or mediapipe (dense "
                    "points, pip install mi_face[dense])")
     f.add_argument("--model", default="builtin", help="builtin, ict, or an mi_face .npz")
-    f.add_argument("--stages", default="landmarks,opt",
-                   help="comma-separated subset of landmarks,opt,path,refine (path: Mitsuba's "
-                   "differentiable path tracing after Opt; refine: per-vertex detail from "
-                   "shading; neither a default: docs/fitting.md)")
-    f.add_argument("--iterations", type=int, default=5, help="Opt's Gauss-Newton steps on "
-                   "all parts, after 2 pose-only steps (more: 3-4x the time for 15, better on "
-                   "some benchmarks and not others, docs/fitting.md)")
-    f.add_argument("--optimizer", choices=["gn", "adam"], default="gn",
-                   help="Gauss-Newton, or Adam on the same energy (for comparison; Adam shades "
-                   "without --visibility and --robust)")
-    f.add_argument("--opt-parts", default="identity,expression,albedo,pose,light",
-                   help="what Opt may change, comma-separated from identity, expression, "
-                   "albedo, pose, light (e.g. albedo,pose,light keeps the landmark stage's "
-                   "shape)")
-    f.add_argument("--visibility", choices=["off", "camera", "shadows", "bounce"],
-                   help="what Opt's shading knows of occlusion: off (backface culling), "
-                   "camera (+ ray-cast camera visibility), shadows (+ the face's own shadows; "
-                   "the default), bounce (+ the light it reflects onto itself; "
-                   "docs/fitting.md)")
-    f.add_argument("--robust", choices=["on", "off"], help="Cauchy weights on Opt's "
-                   "photometric residuals, so that what the model cannot explain (eyes, hair, "
-                   "highlights, the background at the silhouette) does not pull the shape "
-                   "(default on)")
-    f.add_argument("--foreshortening", choices=["on", "off"], help="weigh Opt's photometric "
-                   "residuals by each vertex's view cosine, so that grazing vertices at the "
-                   "outline count by the pixels they cover (default off; docs/fitting.md)")
-    f.add_argument("--gradient-sigma", type=float, metavar="PX", help="the scale of the image "
-                   "gradient in Opt's Jacobian: a Gaussian of PX pixels keeps the pixel noise "
-                   "out of the shape's steps (default 1; 0 = the exact Jacobian)")
+    add_fit_options(f)
     f.add_argument("--fit-focal", action="store_true", help="fit the focal length to the "
                    "landmarks first (from the EXIF or --fov camera, which a prior keeps it "
-                   "near): for close photos of unknown focal length (docs/fitting.md)")
-    f.add_argument("--albedo-detail", type=int, metavar="K", help="smooth skin-colour detail "
-                   "Opt may add to the albedo (K manifold harmonics as melanin and blood "
-                   "changes), so that blotches and redness do not pull the shape; default 24, "
-                   "0: the albedo modes only (docs/fitting.md)")
-    f.add_argument("--samples", type=int, default=2000, help="vertices per step (0: all)")
-    f.add_argument("--refine-iterations", type=int, default=100)
-    f.add_argument("--path-seconds", type=float, default=60.0, metavar="S",
-                   help="the path stage's time budget per fit, after its first iteration "
-                   "(which compiles the kernels); it stops earlier after 40 iterations")
-    f.add_argument("--path-spp", type=int, default=4, help="the path stage's samples per "
-                   "pixel and iteration")
-    f.add_argument("--path-integrator", default="direct_projective",
-                   help="direct_projective (direct light and shadows) or prb_projective (+ "
-                   "interreflection; it fitted worse on the benchmark: docs/fitting.md)")
-    f.add_argument("--landmark-noise", type=float, default=2.0, metavar="PX",
-                   help="the landmarks' detection noise, which weighs them against the "
-                   "model's prior in the landmark stage and against the photo in Opt and the "
-                   "path stage: 2 for exact or sub-pixel landmarks, 4 for detections 2-4 px "
-                   "off (benchmarks/landmark_precision.py)")
+                   "near): for close photos of unknown focal length")
     f.add_argument("--fov", type=float, help="vertical field of view (degrees; default: the "
                    "photo's EXIF 35 mm equivalent focal length, else 25)")
     f.add_argument("--max-size", type=int, metavar="PX", help="fit larger photos with their "
@@ -92,38 +46,18 @@ def register(sub) -> None:
 
 
 def cmd_fit(args) -> int:
-    from ..fitting import FitSettings, Fitter, PathSettings, RefineSettings
+    from ..fitting import Fitter
     from ..fitting.inputs import MAX_FIT_PX
     from ..fitting.photos import fit_each, fit_people
     from ..model.importers import load_model
 
-    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     if args.max_size is not None and (args.max_size < 0 or 0 < args.max_size < 16):
         raise ConfigError(f"--max-size must be 0 (never reduce) or at least 16, got "
                           f"{args.max_size}")
-    if args.samples < 0:
-        raise ConfigError(f"--samples must be 0 (all vertices) or a positive count, got "
-                          f"{args.samples}")
     if args.face is not None and (args.face < 0 or args.landmarks):
         raise ConfigError("--face picks a detected face (0 = the largest); it needs no "
                           "--landmarks and a number >= 0")
-    settings = FitSettings(stages=stages, opt_iterations=args.iterations,
-                           optimizer=args.optimizer,
-                           samples=None if args.samples == 0 else args.samples,
-                           refine=RefineSettings(iterations=args.refine_iterations),
-                           path=PathSettings(seconds=args.path_seconds, spp=args.path_spp,
-                                             integrator=args.path_integrator),
-                           sigma_px=args.landmark_noise,
-                           **({"visibility": args.visibility} if args.visibility else {}),
-                           **({"robust": args.robust == "on"} if args.robust else {}),
-                           **({"foreshortening": args.foreshortening == "on"}
-                              if args.foreshortening else {}),
-                           **({"albedo_detail": args.albedo_detail}
-                              if args.albedo_detail is not None else {}),
-                           **({"gradient_sigma_px": args.gradient_sigma}
-                              if args.gradient_sigma is not None else {}),
-                           fit_focal=args.fit_focal,
-                           opt_parts=tuple(p.strip() for p in args.opt_parts.split(",") if p))
+    settings = settings_from_args(args, fit_focal=args.fit_focal)
     progress = progress_printer(args.json)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first
         model = load_model(args.model)

@@ -14,7 +14,7 @@ import numpy as np
 from ..camera import Camera
 from ..energy import Energy, LaneSampler
 from ..losses import LossWeights, image_tensor
-from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, landmark_lanes_args
+from .problem import OPT_PHASES, OPT_WEIGHTS, Observation, OptResult, landmark_lanes_args
 
 LEARNING_RATES = {"alpha": 0.03, "delta": 0.02, "beta": 0.03, "rotation": 0.003,
                   "translation": 0.5, "gamma": 0.01}
@@ -29,7 +29,7 @@ def adam(model, camera: Camera, x0: np.ndarray, obs: Observation, iterations: in
     energy = Energy(model, camera, weights)
     sampler = LaneSampler(model.face_vertices, samples, seed)
     lr = np.zeros(lay.size)
-    for p in (STAGES[stage] if isinstance(stage, str) else stage):
+    for p in (OPT_PHASES[stage] if isinstance(stage, str) else stage):
         lr[s[p]] = LEARNING_RATES[p]
     target = image_tensor(obs.image)
     x = np.asarray(x0, dtype=np.float64).copy()

@@ -125,14 +125,7 @@ def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), s
               "detector": None if detector is None else detector.name,
               "background": background, "appearance": appearance,
               "head": "face" if head is None else "whole",
-              "settings": {"stages": list(settings.stages), "optimizer": settings.optimizer,
-                           "opt_iterations": settings.opt_iterations,
-                           "opt_parts": list(settings.opt_parts),
-                           "visibility": settings.visibility, "robust": settings.robust,
-                           "foreshortening": settings.foreshortening,
-                           "albedo_detail": settings.albedo_detail,
-                           "gradient_sigma_px": settings.gradient_sigma_px,
-                           "samples": settings.samples},
+              "settings": dataclasses.asdict(settings),
               "summary": summary, "rows": rows}
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)

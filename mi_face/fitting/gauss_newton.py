@@ -44,7 +44,7 @@ from ..geometry import MODEL_TO_OPENCV, one_ring_slots
 from ..integrators.point import PointIntegrator, code_tensor, shade_vertices, vertex_geometry
 from ..integrators.transfer import Occlusion, OcclusionCaster
 from ..losses import LossWeights, bilinear, foreshortening, image_tensor
-from .problem import OPT_WEIGHTS, STAGES, Observation, OptResult, StepLog, landmark_lanes_args
+from .problem import OPT_PHASES, OPT_WEIGHTS, Observation, OptResult, StepLog, landmark_lanes_args
 from .robust import robust_lane_weights
 
 # Forward-mode flags that keep the tangents of targets other targets depend on (uv feeds the
@@ -389,7 +389,7 @@ class GaussNewton:
         X = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()
         B = len(obs)
         s = self.layout.slices()
-        parts = STAGES[stage] if isinstance(stage, str) else tuple(stage)
+        parts = OPT_PHASES[stage] if isinstance(stage, str) else tuple(stage)
         label = stage if isinstance(stage, str) else "+".join(stage)
         shared = [p for p in ("alpha", "beta") if p in parts] if B > 1 else []
         own = [p for p in parts if p not in shared]

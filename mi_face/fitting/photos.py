@@ -27,6 +27,7 @@ from ..data.images import IMAGE_SUFFIXES, area_resize, read_image
 from ..errors import LandmarkError, MiFaceError
 from ..fileio import atomic_write_text
 from .pipeline import FitSettings, Fitter, write_outputs
+from .stages import STAGES
 
 TILE_PX = 160
 
@@ -150,7 +151,7 @@ def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_file
             rows.append({"image": str(path), "face": face_name, "status": "fitted",
                          "landmark_rms_px": rms, "seconds": seconds, **timing,
                          **{f"{st}_seconds": stages.get(f"{st}_seconds", "")
-                            for st in ("landmarks", "opt", "refine")},
+                            for st in STAGES},
                          "fit_seconds": stages.get("total_seconds", "")})
             tiles.append(_tile_row(folder, face_name, obs.image, landmarks[face_name]))
         rows += [{"image": str(path), "face": f, "status": "not fitted", "landmark_rms_px": "",

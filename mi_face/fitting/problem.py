@@ -17,8 +17,8 @@ from ..losses import LossWeights
 # (`FACE_FRAME_MM` below).
 OPT_WEIGHTS = LossWeights(photo=0.44, land=1.0, reg=0.01 / 255.0, beta=0.11, delta=0.01)
 
-# The code parts each Opt stage changes.
-STAGES = {"pose": ("rotation", "translation", "gamma"),
+# The code parts each phase of Opt changes: its pose-only steps, then its full steps.
+OPT_PHASES = {"pose": ("rotation", "translation", "gamma"),
           "all": ("alpha", "delta", "beta", "rotation", "translation", "gamma")}
 # Names a user gives Opt's parts by (`--opt-parts`), and the code parts they are.
 PART_NAMES = {"identity": ("alpha",), "expression": ("delta",), "albedo": ("beta",),
@@ -33,14 +33,68 @@ def opt_parts(names) -> tuple[str, ...]:
     for n in names:
         if n in PART_NAMES:
             parts.update(PART_NAMES[n])
-        elif n in STAGES["all"]:
+        elif n in OPT_PHASES["all"]:
             parts.add(n)
         else:
             raise ConfigError(f"unknown Opt part {n!r}; choose from "
                               f"{', '.join(PART_NAMES)}")
     if not parts:
         raise ConfigError("Opt needs at least one part to change")
-    return tuple(p for p in STAGES["all"] if p in parts)
+    return tuple(p for p in OPT_PHASES["all"] if p in parts)
+
+
+OPTIMIZERS = ("gn", "adam")
+# What Opt's decoder knows of occlusion (integrators/transfer.py): "off" (backface culling),
+# "camera" (+ a ray-cast camera visibility), "shadows" (+ the face's own shadows), "bounce"
+# (+ one bounce of the light the face reflects onto itself).
+VISIBILITY = ("off", "camera", "shadows", "bounce")
+
+
+@dataclass(frozen=True)
+class OptSettings:
+    """Opt, the photometric stage (`fitting.stages.OptStage`): its pose-only steps, then
+    `iterations` full steps over `parts`. Frozen and hashable: `pipeline.Fitter` keeps one
+    solver per value."""
+
+    pose_iterations: int = 2
+    iterations: int = 5
+    optimizer: str = "gn"  # "gn" (Gauss-Newton / LM) or "adam" on the same energy
+    adam_iterations: int = 200
+    samples: int | None = 2000  # face-area vertices per step (None: all)
+    weights: LossWeights = OPT_WEIGHTS
+    parts: tuple = OPT_PHASES["all"]  # the code parts the full steps change
+    visibility: str = "shadows"  # one of VISIBILITY
+    # Cauchy weights on the photometric residuals, scale estimated per image (fitting/robust.py)
+    robust: bool = True
+    # the photometric residuals weighed by each lane's view cosine (losses.foreshortening)
+    foreshortening: bool = False
+    # Smooth skin-colour detail Opt may add to the albedo: K manifold harmonics of the face
+    # area as melanin and blood changes (model.albedo.detail_basis); 0 = the albedo modes
+    # only. 24 balances faces with skin detail and without (docs/fitting.md).
+    albedo_detail: int = 24
+    # The scale (px) of the image gradient in the Jacobian (fitting/gauss_newton.py): a
+    # Gaussian of 1 px keeps the pixel noise out of J^T J; 0 = the bilinear interpolant's own.
+    gradient_sigma_px: float = 1.0
+
+    def __post_init__(self):
+        from ..errors import ConfigError
+
+        if self.optimizer not in OPTIMIZERS:
+            raise ConfigError(f"optimizer must be 'gn' or 'adam', got {self.optimizer!r}")
+        if self.iterations < 0 or self.pose_iterations < 0 or self.adam_iterations < 0:
+            raise ConfigError("iteration counts must be >= 0")
+        if self.samples is not None and self.samples < 1:
+            raise ConfigError(f"Opt's vertex samples per step must be a positive count "
+                              f"(or None, --samples 0: all), got {self.samples}")
+        object.__setattr__(self, "parts", opt_parts(self.parts))
+        if self.visibility not in VISIBILITY:
+            raise ConfigError(f"visibility must be one of {', '.join(VISIBILITY)}, got "
+                              f"{self.visibility!r}")
+        if not 0 <= self.albedo_detail <= 200:
+            raise ConfigError(f"the albedo detail modes must be 0..200, got {self.albedo_detail}")
+        if not (math.isfinite(self.gradient_sigma_px) and 0 <= self.gradient_sigma_px <= 10):
+            raise ConfigError(f"the image gradient's scale must be 0..10 px, got "
+                              f"{self.gradient_sigma_px}")
 
 
 # The width Opt's landmark term counts its pixels in (eq. 4.9 is in image widths): that of

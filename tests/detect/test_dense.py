@@ -197,7 +197,7 @@ def test_fit_with_dense_points_runs_both_stages(builtin):
     image = render_image(builtin, code, cam, "raster")
     r = Fitter(builtin, cam).fit([Observation(image, np.zeros((68, 2)), np.zeros(68),
                                               dense=dense)],
-                                 FitSettings(opt_iterations=1, pose_iterations=1),
+                                 FitSettings().with_opt(iterations=1, pose_iterations=1),
                                  progress=lambda m: None)
     assert np.isfinite(r.x).all() and set(r.snapshots) == {"landmarks", "opt"}
 

@@ -9,7 +9,15 @@ import pytest
 from mi_face.camera import Camera
 from mi_face.data.synthetic import make_case
 from mi_face.errors import ConfigError, LandmarkError
-from mi_face.fitting import FitSettings, GaussNewton, Observation, RefineSettings, fit, refine
+from mi_face.fitting import (
+    FitSettings,
+    GaussNewton,
+    Observation,
+    OptSettings,
+    RefineSettings,
+    fit,
+    refine,
+)
 from mi_face.fitting.adam import adam
 from mi_face.fitting.landmark_init import fit_landmarks
 from mi_face.integrators.point import code_tensor
@@ -229,11 +237,11 @@ def test_the_image_blur_is_a_normalised_gaussian():
     assert np.allclose(gaussian_blur(flat, 2.0), 0.25)
     assert np.array_equal(gaussian_blur(img, 0), img)
     with pytest.raises(ConfigError, match="gradient"):
-        FitSettings(gradient_sigma_px=-1)
+        OptSettings(gradient_sigma_px=-1)
 
 
 def test_opt_reduces_the_energy_and_keeps_the_geometry(small, case):
-    settings = FitSettings(stages=("landmarks", "opt"), samples=800)
+    settings = FitSettings(stages=("landmarks", "opt")).with_opt(samples=800)
     r = fit(small, CAM, [Observation(case.image, case.landmarks, case.confidence.copy())],
             settings, progress=lambda m: None)
     energies = r.log[1]["energies"]
@@ -260,7 +268,7 @@ def test_refine_lowers_its_energy_with_small_displacements(small, case):
 
 
 def test_multi_image_fit_shares_identity_and_albedo(small, two_image_fit):
-    settings = FitSettings(stages=("landmarks", "opt"), opt_iterations=2, samples=500)
+    settings = FitSettings(stages=("landmarks", "opt")).with_opt(iterations=2, samples=500)
     r = two_image_fit(CAM, settings, kind="raster")
     s = small.layout().slices()
     assert np.allclose(r.x[0, s["alpha"]], r.x[1, s["alpha"]])
@@ -272,7 +280,7 @@ def test_bad_settings_and_landmarks_are_refused(small, case):
     with pytest.raises(ConfigError, match="unknown stage"):
         FitSettings(stages=("landmarks", "optt"))
     with pytest.raises(ConfigError, match="visibility must be one of"):
-        FitSettings(visibility="shadow")
+        OptSettings(visibility="shadow")
     with pytest.raises(LandmarkError, match="needs landmarks"):
         fit(small, CAM, [Observation(case.image)], FitSettings(), progress=lambda m: None)
     far = case.landmarks + 5000.0
@@ -339,7 +347,7 @@ def test_opt_without_the_landmark_stage_uses_the_landmarks(small, case, monkeypa
     start[lay.slices()["rotation"]] += np.radians([4.0, -6.0, 3.0])
     start[lay.slices()["alpha"]] = 0.0
     obs = Observation(case.image, case.landmarks, case.confidence.copy())
-    settings = FitSettings(stages=("opt",), opt_iterations=3, samples=800)
+    settings = FitSettings(stages=("opt",)).with_opt(iterations=3, samples=800)
     r = fit(small, CAM, [obs], settings, init=start[None], progress=lambda m: None)
     assert calls, "Opt evaluated no landmark term"
     assert obs.landmark_vertices is None
@@ -372,7 +380,8 @@ def test_robust_weights_take_the_pull_of_an_outlier_away():
 def test_opt_with_visibility_and_robust_weights_keeps_the_geometry(small, case):
     """The default Opt (shadows, robust weights) lowers its energy from the landmark fit."""
     r = fit(small, CAM, [Observation(case.image, case.landmarks, case.confidence.copy())],
-            FitSettings(stages=("landmarks", "opt"), visibility="shadows", robust=True),
+            FitSettings(stages=("landmarks", "opt")).with_opt(visibility="shadows",
+                                                             robust=True),
             progress=lambda m: None)
     energies = r.log[1]["energies"]
     assert energies[-1] < energies[0]
@@ -387,18 +396,18 @@ def test_opt_parts_choose_what_opt_changes(small, case):
     lay = small.layout()
     s = lay.slices()
     obs = [Observation(case.image, case.landmarks, case.confidence.copy())]
-    keep = FitSettings(stages=("landmarks", "opt"), samples=500, opt_iterations=2,
-                       opt_parts=("albedo", "pose", "light"))
-    assert keep.opt_parts == ("beta", "rotation", "translation", "gamma")
+    keep = FitSettings(stages=("landmarks", "opt")).with_opt(
+        samples=500, iterations=2, parts=("albedo", "pose", "light"))
+    assert keep.opt.parts == ("beta", "rotation", "translation", "gamma")
     r = fit(small, CAM, obs, keep, progress=lambda m: None)
     lm, opt = r.snapshots["landmarks"][0][0], r.snapshots["opt"][0][0]
     for part in ("alpha", "delta"):
         assert np.array_equal(lm[s[part]], opt[s[part]]), part
     assert not np.allclose(lm[s["beta"]], opt[s["beta"]])
     with pytest.raises(ConfigError, match="unknown Opt part"):
-        FitSettings(opt_parts=("nose",))
+        OptSettings(parts=("nose",))
     with pytest.raises(ConfigError, match="at least one part"):
-        FitSettings(opt_parts=())
+        OptSettings(parts=())
 
 
 def test_albedo_detail_explains_colour_the_albedo_modes_cannot(small):
@@ -414,7 +423,7 @@ def test_albedo_detail_explains_colour_the_albedo_modes_cannot(small):
     assert fitter.opt_model(12).n_alb == small.n_alb + 24
     residual = {}
     for k in (0, 12):
-        settings = FitSettings(stages=("landmarks", "opt"), albedo_detail=k)
+        settings = FitSettings(stages=("landmarks", "opt")).with_opt(albedo_detail=k)
         r = fitter.fit(obs, settings, progress=lambda m: None)
         assert r.x.shape == (1, small.layout().size)
         # The fit's albedo (what its meshes and renders show) is the code's plus the detail.
@@ -426,7 +435,7 @@ def test_albedo_detail_explains_colour_the_albedo_modes_cannot(small):
         residual[k] = energies[-1]
     assert residual[12] < residual[0]
     with pytest.raises(ConfigError, match="albedo detail"):
-        FitSettings(albedo_detail=-1)
+        OptSettings(albedo_detail=-1)
 
 
 def test_least_squares_in_box_reaches_the_constrained_minimum():
@@ -481,8 +490,8 @@ def test_opt_weighs_the_68_by_the_noise_the_landmark_stage_assumed(small, case, 
     real = gauss_newton.landmark_lanes_args
     monkeypatch.setattr(gauss_newton, "landmark_lanes_args",
                         lambda m, o, *a: seen.append(o.sigma_px) or real(m, o, *a))
-    fit(small, CAM, [obs], FitSettings(sigma_px=3.0, pose_iterations=1, opt_iterations=1,
-                                       samples=300), progress=lambda m: None)
+    fit(small, CAM, [obs], FitSettings(sigma_px=3.0).with_opt(pose_iterations=1, iterations=1,
+                                                      samples=300), progress=lambda m: None)
     assert seen and set(seen) == {3.0}
     assert obs.sigma_px == 2.0  # the caller's observation is left as it was
 
@@ -534,7 +543,7 @@ small = load_model("builtin").truncated(8, 6, 4)
 cam = Camera.from_fov(64, 64, 25)
 case = make_case(small, cam, np.random.default_rng(0), kind="raster")
 fit(small, cam, [Observation(case.image, case.landmarks, case.confidence)],
-    FitSettings(pose_iterations=1, opt_iterations=1, samples=200), progress=lambda m: None)
+    FitSettings().with_opt(pose_iterations=1, iterations=1, samples=200), progress=lambda m: None)
 print("IMPORTED:" + ",".join(m for m in ("torch", "trimesh", "scipy.optimize", "scipy.linalg")
                              if m in sys.modules))
 """

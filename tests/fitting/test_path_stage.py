@@ -118,8 +118,8 @@ def test_the_stage_moves_a_shifted_face_back(small, case):
 
 
 def test_pipeline_runs_the_stage_and_keeps_one_identity(small, two_image_fit):
-    settings = FitSettings(stages=("landmarks", "opt", "path"), opt_iterations=1,
-                           samples=300, path=PathSettings(iterations=3))
+    settings = FitSettings(stages=("landmarks", "opt", "path"), path=PathSettings(iterations=3)
+                           ).with_opt(iterations=1, samples=300)
     r = two_image_fit(CAM, settings, spp=16)
     s = small.layout().slices()
     assert np.allclose(r.x[0, s["alpha"]], r.x[1, s["alpha"]])
