@@ -1,4 +1,4 @@
-"""Regenerate every results table in docs/*.md from benchmarks/results/*.json.
+"""Regenerate every results table in docs/*.md and docs/notes/*.md from benchmarks/results/*.json.
 
     python docs/tables.py           # rewrite the tables in place
     python docs/tables.py --check   # exit 1 if a page's table differs from its JSON (CI)
@@ -52,6 +52,16 @@ def md(header: list[str], rows: list[list]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+# -- real faces ----------------------------------------------------------------------------
+def real_table(name: str):
+    """A `mi-face bench real` run's tables."""
+    def make() -> str:
+        from mi_face.bench.real import table
+
+        return table(load(name))
+    return make
 
 
 # -- fitting -------------------------------------------------------------------------------
@@ -604,6 +614,7 @@ TABLES = {
     "mesh_ae_builtin": lambda: mesh_ae("builtin"),
     "mesh_ae_ict": lambda: mesh_ae("ict"),
     "mesh_ae_fitting": mesh_ae_fitting,
+    "real_ict": real_table("real_ict.json"),
 }
 
 
@@ -623,9 +634,9 @@ def main(argv=None) -> int:
                     "table")
     args = ap.parse_args(argv)
     stale = []
-    for page in sorted(DOCS.glob("*.md")):
+    for page in sorted([*DOCS.glob("*.md"), *DOCS.glob("notes/*.md")]):
         old = page.read_text()
-        new = regenerate(old, page.name)
+        new = regenerate(old, str(page.relative_to(DOCS)))
         if new == old:
             continue
         if args.check:

@@ -20,6 +20,7 @@ LAYERS = [
      "data.corpus", "validation", "detect.measure"),
     ("fitting",),
     ("nets",),
+    ("bench",),
     ("cli", "demo", "doctor", ""),
 ]
 

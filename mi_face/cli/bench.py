@@ -1,4 +1,4 @@
-"""`mi-face bench fit`: the synthetic fitting benchmark."""
+"""`mi-face bench fit` (the synthetic fitting benchmark) and `mi-face bench real` (real faces)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,10 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from .common import print_json, progress_printer
+from .fit_options import add_fit_options, settings_from_args, settings_tag
+
+# `bench real`'s studies (bench.real.STUDIES, not imported here: it loads the fitting stack)
+STUDIES_DEFAULT = "detectors,aflw2000,identity"
 
 
 def register(sub) -> None:
@@ -17,32 +21,8 @@ def register(sub) -> None:
     bf.add_argument("--cases", type=int, default=10)
     bf.add_argument("--size", type=int, default=240)
     bf.add_argument("--spp", type=int, default=256)
-    bf.add_argument("--iterations", type=int, help="Opt's full Gauss-Newton steps (default "
-                    "5, as for mi-face fit); the JSON's name gains _iterations-N")
-    bf.add_argument("--optimizer", choices=["gn", "adam"], default="gn")
-    bf.add_argument("--opt-parts", help="what Opt may change (as for mi-face fit); the JSON's "
-                    "name gains _opt-PARTS")
-    bf.add_argument("--visibility", choices=["off", "camera", "shadows", "bounce"],
-                    help="what Opt's shading knows of occlusion (as for mi-face fit); the "
-                    "JSON's name gains _vis-KIND")
-    bf.add_argument("--robust", choices=["on", "off"], help="robust weights on Opt's "
-                    "photometric residuals (as for mi-face fit); the JSON's name gains "
-                    "_robust-on|off")
-    bf.add_argument("--foreshortening", choices=["on", "off"], help="Opt's photometric "
-                    "residuals weighed by view cosine (as for mi-face fit); the JSON's name "
-                    "gains _foreshortening-on|off")
-    bf.add_argument("--albedo-detail", type=int, metavar="K", help="Opt's skin-colour detail "
-                    "harmonics (as for mi-face fit); the JSON's name gains _albedo-detail-K")
-    bf.add_argument("--gradient-sigma", type=float, metavar="PX", help="the image gradient's "
-                    "scale in Opt's Jacobian (as for mi-face fit); the JSON's name gains "
-                    "_grad-sigma-PX")
-    bf.add_argument("--stages", help="comma-separated stages (as for mi-face fit); the JSON's "
-                    "name gains _stages-A+B")
-    bf.add_argument("--path-seconds", type=float, help="the path stage's time budget per "
-                    "fit (as for mi-face fit; with --stages ...,path); the JSON's name gains "
-                    "_path-Ss")
-    bf.add_argument("--samples", type=int, help="Opt's vertices per step (default 2000, 0: "
-                    "all); the JSON's name gains _samples-N")
+    # every shared fitting option given adds itself to the JSON's name: _vis-off, ...
+    add_fit_options(bf)
     bf.add_argument("--seed", type=int, default=0)
     bf.add_argument("--sh-only", action="store_true", help="random SH light instead of the "
                     "HDR maps")
@@ -65,9 +45,24 @@ def register(sub) -> None:
     bf.add_argument("--json", action="store_true")
     bf.set_defaults(func=cmd_bench_fit)
 
+    br = bsub.add_parser("real", help="the fit on real photos: detectors on 300-W, 3D "
+                         "landmarks on AFLW2000-3D, identity across video frames and photo "
+                         "sets (reads ../shared/data/real)")
+    br.add_argument("--model", default="ict", help="the model fitted (default ict)")
+    br.add_argument("--detector", default="auto", help="the detector the fits use (auto, "
+                    "dlib or mediapipe; as for mi-face fit)")
+    br.add_argument("--studies", default=STUDIES_DEFAULT, help="which studies "
+                    "to run, comma-separated (the JSON's name gains the others' absence)")
+    br.add_argument("--quick", action="store_true", help="a few items per study (a minute; "
+                    "for CI), not the recorded results")
+    add_fit_options(br)
+    br.add_argument("-o", "--output", help="folder for real_<model>.json (the name gains "
+                    "_quick and the fitting options given)")
+    br.add_argument("--json", action="store_true")
+    br.set_defaults(func=cmd_bench_real)
+
 
 def cmd_bench_fit(args) -> int:
-    from ..fitting import FitSettings
     from ..fitting.benchmark import run, table
     from ..model.importers import load_model
     from ..resources import envmap_files
@@ -75,29 +70,7 @@ def cmd_bench_fit(args) -> int:
     if args.cases < 1 or args.spp < 1:
         raise ConfigError("--cases and --spp must be at least 1")
     envmaps = [] if args.sh_only else envmap_files()
-    parts = {} if not args.opt_parts else \
-        {"opt_parts": tuple(p.strip() for p in args.opt_parts.split(",") if p)}
-    if args.visibility:
-        parts["visibility"] = args.visibility
-    if args.robust:
-        parts["robust"] = args.robust == "on"
-    if args.foreshortening:
-        parts["foreshortening"] = args.foreshortening == "on"
-    if args.albedo_detail is not None:
-        parts["albedo_detail"] = args.albedo_detail
-    if args.gradient_sigma is not None:
-        parts["gradient_sigma_px"] = args.gradient_sigma
-    if args.stages:
-        parts["stages"] = tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    if args.path_seconds is not None:
-        from ..fitting import PathSettings
-
-        parts["path"] = PathSettings(seconds=args.path_seconds)
-    if args.iterations is not None:
-        parts["opt_iterations"] = args.iterations
-    if args.samples is not None:
-        parts["samples"] = None if args.samples <= 0 else args.samples
-    settings = FitSettings(optimizer=args.optimizer, **parts)
+    settings = settings_from_args(args)
     progress = progress_printer(args.json)
     models = args.model or ["builtin"]
     det = None
@@ -118,17 +91,7 @@ def cmd_bench_fit(args) -> int:
             ("_envbg" if args.background == "environment" else "") + \
             ("_detail" if args.appearance == "detailed" else "") + \
             ("_head-whole" if head is not None else "") + \
-            (f"_opt-{args.opt_parts.replace(',', '+')}" if args.opt_parts else "") + \
-            (f"_vis-{args.visibility}" if args.visibility else "") + \
-            (f"_robust-{args.robust}" if args.robust else "") + \
-            (f"_foreshortening-{args.foreshortening}" if args.foreshortening else "") + \
-            (f"_albedo-detail-{args.albedo_detail}" if args.albedo_detail is not None else "") + \
-            (f"_grad-sigma-{args.gradient_sigma:g}" if args.gradient_sigma is not None
-             else "") + \
-            (f"_iterations-{args.iterations}" if args.iterations is not None else "") + \
-            (f"_samples-{args.samples}" if args.samples is not None else "") + \
-            (f"_stages-{'+'.join(settings.stages)}" if args.stages else "") + \
-            (f"_path-{args.path_seconds:g}s" if args.path_seconds is not None else "")
+            settings_tag(args)
         out = Path(args.output) / f"fit_{name.replace('/', '_')}{tag}.json" \
             if args.output else None
         progress(f"{model.name}: {args.cases} cases at {args.size}x{args.size}, "
@@ -141,4 +104,26 @@ def cmd_bench_fit(args) -> int:
             print(table(res))
     if args.json:
         print_json([{k: v for k, v in r.items() if k != "rows"} for r in results])
+    return 0
+
+
+def cmd_bench_real(args) -> int:
+    from ..bench.real import run, table
+    from ..model.importers import load_model
+
+    settings = settings_from_args(args)
+    progress = progress_printer(args.json)
+    model = load_model(args.model)
+    studies = tuple(s.strip() for s in args.studies.split(",") if s.strip())
+    tag = ("_quick" if args.quick else "") + \
+        ("" if args.studies == STUDIES_DEFAULT else f"_{'+'.join(studies)}") + \
+        (f"_{args.detector}" if args.detector != "auto" else "") + settings_tag(args)
+    out = Path(args.output) / f"real_{args.model.replace('/', '_')}{tag}.json" \
+        if args.output else None
+    res = run(model, settings, args.detector, args.quick, progress=progress, out=out,
+              studies=studies)
+    if args.json:
+        print_json({k: v for k, v in res.items() if k != "rows"})
+    else:
+        print(table(res))
     return 0
