@@ -27,6 +27,29 @@ os.umask(_UMASK)
 FILE_MODE = 0o666 & ~_UMASK
 
 
+def output_names(paths) -> list[str]:
+    """One file name stem per input path, safe to join to an output folder and unique among
+    them: the path's stem with what could leave the folder or hide the file (separators,
+    leading dots, an empty or dot-only stem, control characters) replaced, and `_K` (its
+    position) added where two inputs share a stem (`da/x.png`, `db/x.png`)."""
+    names = []
+    for p in paths:
+        stem = Path(os.fsdecode(p)).stem
+        safe = "".join(c if c.isprintable() and c not in "/\\" else "_" for c in stem)
+        names.append(safe.lstrip(".") or "image")
+    taken = {n for n in names if names.count(n) == 1}
+    out = []
+    for i, n in enumerate(names):
+        if names.count(n) > 1:
+            candidate = f"{n}_{i}"
+            while candidate in taken:  # an input already named like the suffixed one
+                candidate += "_"
+            n = candidate
+            taken.add(n)
+        out.append(n)
+    return out
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path with the same suffix as `path`; rename it onto `path` on success.
@@ -103,12 +126,29 @@ def check_output_folder(target: str | os.PathLike, overwrite: bool = False) -> P
     """Refuse, before any work, an output folder that cannot be written or that holds files
     (unless `overwrite`); creates its parent. Returns the target as a Path."""
     target = Path(target)
+    if target.is_symlink():  # replacing the folder as a whole would replace the link
+        raise OutputError(f"{target} is a symbolic link; give the folder it points to "
+                          f"({os.path.realpath(target)}) or another name")
     if target.exists() and not target.is_dir():
         raise OutputError(f"{target} is a file, not a folder; choose a folder for the outputs")
+    here = Path.cwd().resolve()
+    if target.resolve() in (here, *here.parents):
+        raise OutputError(f"{target} is the folder this command runs in (or holds it); choose "
+                          "a folder for the outputs")
     if target.is_dir() and any(target.iterdir()) and not overwrite:
         raise OutputError(f"{target} already holds files (an earlier run?); pass --overwrite "
                           "to replace them, or choose another folder")
     writable_parent(target)
+    return target
+
+
+def check_results_folder(target: str | os.PathLike) -> Path:
+    """A folder that collects results beside others (`bench ... -o`): created if needed, one
+    `OutputError` before any work when it is a file or cannot be written."""
+    target = Path(target)
+    if target.exists() and not target.is_dir():
+        raise OutputError(f"{target} is a file, not a folder; choose a folder for the results")
+    writable_parent(target / "results.json")
     return target
 
 

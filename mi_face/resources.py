@@ -28,8 +28,15 @@ def envmap_files() -> list[Path]:
 
 
 def cache_dir() -> Path:
-    """$MI_FACE_CACHE, else $XDG_CACHE_HOME/mi_face, else ~/.cache/mi_face."""
+    """$MI_FACE_CACHE, else $XDG_CACHE_HOME/mi_face, else ~/.cache/mi_face; a path there that
+    is not a folder is one ConfigError (every cache writer would fail on it)."""
     env = os.environ.get("MI_FACE_CACHE")
-    if env:
-        return Path(env)
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mi_face"
+    path = Path(env) if env else \
+        Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mi_face"
+    if path.exists() and not path.is_dir():
+        from .errors import ConfigError
+
+        source = "MI_FACE_CACHE" if env else "XDG_CACHE_HOME or the home folder"
+        raise ConfigError(f"the cache folder {path} (from {source}) is a file; point "
+                          "MI_FACE_CACHE at a folder")
+    return path

@@ -6,8 +6,10 @@ import os
 import stat
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from mi_face.fileio import FILE_MODE, atomic_path, atomic_write_text
+from mi_face.fileio import FILE_MODE, atomic_path, atomic_write_text, output_names
 
 
 def test_written_file_has_the_mode_of_a_new_file(tmp_path):
@@ -105,3 +107,48 @@ def test_unusable_targets(tmp_path):
     assert check_output_file(f, overwrite=True) == f
     with pytest.raises(OutputError, match="is a folder"):
         check_output_file(tmp_path)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.text(min_size=0, max_size=12), min_size=1, max_size=6),
+       st.sampled_from(["", ".png", ".jpg", ".tar.gz"]))
+def test_output_names_never_leave_the_folder(tmp_path_factory, names, suffix):
+    """Names made from hostile input file names ('..', '.', separators, control characters,
+    repeats) are unique, visible, and join to a file inside the output folder."""
+    out = tmp_path_factory.getbasetemp() / "out"
+    safe = output_names([f"{n}{suffix}" for n in names])
+    assert len(safe) == len(names) and len(set(safe)) == len(safe)
+    for n in safe:
+        assert n and not n.startswith(".") and "/" not in n and "\0" not in n
+        assert (out / f"{n}.fit.json").resolve().parent == out.resolve()
+
+
+def test_output_names_of_paths_in_two_folders():
+    assert output_names(["da/x.png", "db/x.png"]) == ["x_0", "x_1"]
+    assert output_names(["a/..png", "b/...png", "c/y.jpg"]) == ["image_0", "image_1", "y"]
+
+
+
+def test_output_folders_that_are_links_or_hold_the_working_folder_are_refused(tmp_path,
+                                                                             monkeypatch):
+    """A link would be replaced by the folder (and a dangling one by a traceback), the working
+    folder or a parent of it would be moved away from under the command (issue 45)."""
+    from mi_face.errors import OutputError
+    from mi_face.fileio import check_output_folder, check_results_folder
+
+    real = tmp_path / "real"
+    real.mkdir()
+    (tmp_path / "link").symlink_to(real)
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    for name in ("link", "dangling"):
+        with pytest.raises(OutputError, match="is a symbolic link"):
+            check_output_folder(tmp_path / name, overwrite=True)
+    monkeypatch.chdir(real)
+    for target in (".", "..", str(tmp_path)):
+        with pytest.raises(OutputError, match="the folder this command runs in"):
+            check_output_folder(target, overwrite=True)
+    (tmp_path / "file.json").write_text("{}")
+    with pytest.raises(OutputError, match="is a file, not a folder"):
+        check_results_folder(tmp_path / "file.json")
+    assert check_results_folder(tmp_path / "new" / "results").is_dir()  # created

@@ -4,7 +4,6 @@ overlay."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from ..fileio import output_folder
 from .common import print_json
@@ -29,16 +28,15 @@ def cmd_detect(args) -> int:
     from ..data.landmarks2d import write_pts
     from ..detect import detector
     from ..detect.overlay import detection_overlay
-    from ..fileio import atomic_write_text
+    from ..fileio import atomic_write_text, output_names
     from ..fitting.inputs import MIN_FACE_PX
 
     with output_folder(args.output, args.overwrite) as out:
         det = detector(args.detector)
         report = []
-        for path in args.images:
+        for path, name in zip(args.images, output_names(args.images), strict=True):
             image = read_image(path)
             faces = det.detect(image)
-            name = Path(path).stem
             entry = {"image": str(path), "size": [image.shape[1], image.shape[0]],
                      "faces": []}
             for k, f in enumerate(faces):

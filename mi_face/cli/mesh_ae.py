@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import sys
 
+from ..errors import ConfigError
 from ..fileio import output_folder
 from .common import print_json, print_metrics, progress_printer
+
+# Bounds on what one command writes and holds: a sample is a mesh file (a 100000-sample
+# request grew to 24 GB), a decimation beyond this leaves no mesh to learn.
+MAX_SAMPLES = 1000
+MAX_DECIMATION = 64.0
 
 
 def register(sub) -> None:
@@ -70,6 +76,16 @@ def cmd_mesh_ae_data(args) -> int:
         if i == n or i % max(1, n // 10) == 0:
             print(f"  {i}/{n} identities", file=sys.stderr)
 
+    import math
+
+    if args.identities < 1 or args.intensities < 1:
+        raise ConfigError("--identities and --intensities must be at least 1")
+    if not (math.isfinite(args.identity_scale) and args.identity_scale > 0):
+        raise ConfigError(f"--identity-scale must be a positive number, got "
+                          f"{args.identity_scale}")
+    if not (math.isfinite(args.decimation) and 1 <= args.decimation <= MAX_DECIMATION):
+        raise ConfigError(f"--decimation must be 1..{MAX_DECIMATION:g} (the vertex count's "
+                          f"reduction), got {args.decimation}")
     check_output_file(args.output, args.overwrite)  # before the work, not after it
     ds = generate(load_model(args.model), args.identities, args.intensities,
                   args.identity_scale, args.decimation, args.seed, progress,
@@ -107,6 +123,9 @@ def cmd_mesh_ae_eval(args) -> int:
 def cmd_mesh_ae_sample(args) -> int:
     from ..nets.mesh.outputs import write_samples
 
+    if not 1 <= args.n <= MAX_SAMPLES:
+        raise ConfigError(f"-n must be 1..{MAX_SAMPLES} (each sample is a mesh file), got "
+                          f"{args.n}")
     with output_folder(args.output, args.overwrite) as out:
         res = write_samples(args.checkpoint, out, args.n, args.seed)
     print_json(res) if args.json else print(f"{res['meshes']} samples -> {args.output}")
@@ -116,6 +135,8 @@ def cmd_mesh_ae_sample(args) -> int:
 def cmd_mesh_ae_interpolate(args) -> int:
     from ..nets.mesh.outputs import write_interpolation
 
+    if not 2 <= args.steps <= MAX_SAMPLES:
+        raise ConfigError(f"--steps must be 2..{MAX_SAMPLES}, got {args.steps}")
     with output_folder(args.output, args.overwrite) as out:
         res = write_interpolation(args.checkpoint, out, args.source, args.target, args.steps,
                                   args.part)

@@ -23,6 +23,7 @@ def register(sub) -> None:
     mi_.add_argument("--blendshapes", help="eos expression blendshapes .bin (SFM)")
     mi_.add_argument("--units", choices=["mm", "cm", "m", "um"], help="override unit detection")
     mi_.add_argument("--area", choices=["full", "narrow"], help="ICT: keep only a face area")
+    mi_.add_argument("--overwrite", action="store_true", help="replace an existing file")
     mi_.add_argument("--json", action="store_true")
     mi_.set_defaults(func=cmd_model_import)
     mn = msub.add_parser("info", help="counts, units and landmarks of a model")
@@ -54,8 +55,10 @@ def register(sub) -> None:
 
 
 def cmd_model_import(args) -> int:
+    from ..fileio import check_output_file
     from ..model.importers import import_model
 
+    check_output_file(args.output, args.overwrite)  # before the import's work
     model = import_model(args.format, args.path, landmarks=args.landmarks,
                          blendshapes=args.blendshapes, units=args.units, area=args.area)
     model.save(args.output)

@@ -42,13 +42,15 @@ def read_image_bounded(path: str | os.PathLike,
 
     path = Path(path)
     suffix = path.suffix.lower()
+    if path.is_dir():
+        raise ImageError(f"{path} is a folder, not an image file")
+    if not path.exists():
+        raise ImageError(f"{path}: no such image file")
     if suffix not in IMAGE_SUFFIXES:
         raise ImageError(f"{path}: unsupported image type {suffix!r} (PNG, JPEG, PPM, BMP, TIFF, "
                          "WebP, EXR, HDR, PFM)")
-    if path.is_dir():
-        raise ImageError(f"{path} is a folder, not an image file")
     if not path.is_file():
-        raise ImageError(f"{path}: no such image file")
+        raise ImageError(f"{path} is not a regular file")
     if path.stat().st_size == 0:
         raise ImageError(f"{path}: empty file")
     if suffix in ENCODED_SUFFIXES:

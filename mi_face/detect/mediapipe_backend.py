@@ -66,6 +66,11 @@ class MediaPipeDetector:
         except ImportError:
             raise DetectorMissing(f"the mediapipe detector needs mediapipe: "
                                   f"{INSTALL_HINT_DENSE}") from None
+        except Exception as e:  # noqa: BLE001 - a broken install raises anything at import
+            detail = (str(e).splitlines() or [""])[0]
+            raise DetectorMissing(f"mediapipe is installed but does not load "
+                                  f"({type(e).__name__}: {detail}); reinstall it: "
+                                  f"{INSTALL_HINT_DENSE}") from None
         solutions = mp.solutions
         with _quiet_native_stderr():
             self._mesh = solutions.face_mesh.FaceMesh(

@@ -27,7 +27,7 @@ from ..geometry import edges as mesh_edges
 from ..integrators.point import PointIntegrator, PointRender, shade_points
 from ..losses import LossWeights, SurfaceTerms, energy, image_tensor
 
-# E_photo + 1.0 E_grad + 0.5 E_lap (per mm^2 of Laplacian; docs/fitting.md has the sweep).
+# E_photo + 1.0 E_grad + 0.5 E_lap (per mm^2 of Laplacian; docs/notes/fitting-log.md has the sweep).
 REFINE_WEIGHTS = LossWeights(photo=1.0, land=0.0, reg=0.0, grad=1.0, lap=0.5)
 
 
@@ -37,6 +37,18 @@ class RefineSettings:
     learning_rate: float = 0.05  # mm per step (Adam)
     weights: LossWeights = REFINE_WEIGHTS
     max_displacement: float = 5.0  # mm; a safety clamp, not a prior
+
+    def __post_init__(self):
+        from ..errors import ConfigError
+
+        if self.iterations < 0:
+            raise ConfigError(f"Refine's iterations must be >= 0, got {self.iterations}")
+        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ConfigError(f"Refine's learning rate must be a positive number, got "
+                              f"{self.learning_rate}")
+        if not (np.isfinite(self.max_displacement) and self.max_displacement > 0):
+            raise ConfigError(f"Refine's largest displacement must be a positive number of "
+                              f"mm, got {self.max_displacement}")
 
 
 @dataclass

@@ -45,13 +45,17 @@ def load_checkpoint(path, kind: str = "checkpoint") -> dict:
     return state
 
 
+# What a training run writes into its folder: a fresh run refuses a folder that holds any.
+RUN_FILES = ("checkpoint.pt", "log.jsonl", "config.json", "metrics.json")
+
+
 def check_run_folder(out: Path, resume: bool, overwrite: bool, kind: str) -> None:
     """Refuse to start a fresh run over a folder that holds one, unless asked: `--resume`
     continues it, `--overwrite` starts it over."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out} is a file; the run's output must be a folder")
-    held = [n for n in ("checkpoint.pt", "log.jsonl") if (out / n).is_file()]
+    held = [n for n in RUN_FILES if (out / n).exists()]
     if held and not resume and not overwrite:
         raise ConfigError(f"{out} holds a {kind} ({', '.join(held)}); pass --resume to continue "
                           "it or --overwrite to start it over")

@@ -46,7 +46,12 @@ def load_config(cls, path, section: str):
             raw = tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, ValueError) as e:
         raise ConfigError(f"{p}: not a valid config ({e})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{p}: a config is a table of settings, not a {type(raw).__name__}")
     raw = raw.get(section, raw)
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{p}: [{section}] must be a table of settings, not "
+                          f"{type(raw).__name__} {raw!r}")
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - names)
     if unknown:

@@ -153,9 +153,20 @@ class TrainConfig:
         if self.lr_schedule not in ("constant", "cosine"):
             raise ConfigError(f"config: lr_schedule must be constant or cosine, not "
                               f"{self.lr_schedule}")
-        if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1 or self.grid < 1:
-            raise ConfigError("config: batch_size, steps, checkpoint_every and grid must be "
-                              ">= 1")
+        if self.batch_size < 1 or self.steps < 1 or self.checkpoint_every < 1 or \
+                self.validate_every < 1 or self.width < 1:
+            raise ConfigError("config: batch_size, steps, checkpoint_every, validate_every and "
+                              "width must be >= 1")
+        if self.network != "fml" and self.batch_size < 2:
+            raise ConfigError("config: batch_size must be >= 2 (the encoder's batch "
+                              "normalisation needs two images a step)")
+        if not 1 <= self.grid <= MAX_GRID:
+            raise ConfigError(f"config: grid must be 1..{MAX_GRID} (cells of the last feature "
+                              f"map), not {self.grid}")
+        if not (np.isfinite(self.lr) and self.lr >= 0):  # 0: a run that only evaluates
+            raise ConfigError(f"config: lr must be a finite number >= 0, not {self.lr}")
+        if self.seed < 0 or self.samples < 0 or self.val_images < 0:
+            raise ConfigError("config: seed, samples and val_images must be >= 0")
         if not _is_weight(self.supervised_identity):
             raise ConfigError("config: supervised_identity must be a finite weight >= 0")
         if self.shift < 0 or not 0 <= self.gain < 1:
@@ -179,6 +190,9 @@ class TrainConfig:
 
 
 NETWORKS = ("mofa", "multilevel", "fml")
+# The encoder's last feature map (120 px input, stride 32) has 4x4 cells; pooling it to more
+# cells only repeats them, and at 1000 the first head layer alone needed 51 GB.
+MAX_GRID = 16
 
 
 def _is_weight(v) -> bool:
@@ -279,6 +293,9 @@ def _networks(cfg: TrainConfig, manifest: dict):
 
     model = corpus_model(cfg, manifest)
     if cfg.identity_modes:
+        if cfg.identity_modes > model.n_id:
+            raise ConfigError(f"config: identity_modes = {cfg.identity_modes}, but the model "
+                              f"has {model.n_id}")
         model = model.truncated(n_id=cfg.identity_modes)
     camera = Camera.from_fov(manifest["size"], manifest["size"], manifest["fov_y_deg"])
     torch.manual_seed(cfg.seed)
@@ -475,6 +492,11 @@ def _train(cfg: TrainConfig, resume: bool, progress) -> dict:
     net = encoder
     multilevel = cfg.network == "multilevel"
     frames = corpus.manifest.get("frames", 1)
+    items = len(corpus) // (frames if cfg.network == "fml" else 1)
+    if cfg.batch_size > items:
+        progress(f"warning: batch_size {cfg.batch_size} is more than the corpus' {items} "
+                 f"{'people' if cfg.network == 'fml' else 'images'}: every batch repeats "
+                 "them (drawn with replacement)")
     if world > 1:
         # The multi-level heads have no gradient while the base pre-trains.
         net = torch.nn.parallel.DistributedDataParallel(encoder,

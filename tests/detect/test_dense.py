@@ -246,3 +246,23 @@ def test_cli_model_correspondence(tmp_path):
     assert r.returncode == 2 and "--overwrite" in r.stderr
     r = run("model", "correspondence", "builtin", "--detector", "dlib", "-o", tmp_path / "x")
     assert r.returncode == 2 and "no dense points" in r.stderr
+
+
+def test_a_mediapipe_that_breaks_at_import_is_one_clear_error(monkeypatch):
+    """A broken install (any exception at import, not only ImportError) is DetectorMissing
+    with the reason and the install hint, not a traceback (issue 45)."""
+    import builtins
+
+    from mi_face.detect import DetectorMissing
+    from mi_face.detect.mediapipe_backend import MediaPipeDetector
+
+    real_import = builtins.__import__
+
+    def broken(name, *args, **kwargs):
+        if name == "mediapipe":
+            raise RuntimeError("protobuf mismatch\nmore")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", broken)
+    with pytest.raises(DetectorMissing, match=r"does not load \(RuntimeError: protobuf mismatch\)"):
+        MediaPipeDetector()

@@ -109,6 +109,21 @@ def test_cli_detect_and_fit_without_landmarks(tmp_path, takeo):
     assert (tmp_path / "f" / "takeo.face0.ply").is_file()
 
 
+def test_cli_detect_keeps_both_images_of_one_name(tmp_path, takeo):
+    """`da/x.png db/x.png`: two sets of files, detect.json pointing at each (issue 45)."""
+    import shutil
+
+    for d in ("da", "db"):
+        (tmp_path / d).mkdir()
+        shutil.copy(takeo, tmp_path / d / "x.png")
+    r = run("detect", tmp_path / "da" / "x.png", tmp_path / "db" / "x.png", "-o",
+            tmp_path / "d", "--json")
+    assert r.returncode == 0, r.stderr
+    files = [e["faces"][0]["file"] for e in json.loads(r.stdout)]
+    assert files == ["x_0.face0.pts", "x_1.face0.pts"]
+    assert all((tmp_path / "d" / f).is_file() for f in files)
+
+
 def test_cli_fit_without_a_face(tmp_path):
     from mi_face.data.images import write_png
 

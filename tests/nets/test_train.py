@@ -313,6 +313,15 @@ def test_loss_weights_follow_the_weight_schedule():
     ('[train]\ndata = "x"\nsteps = true\n', "steps must be int, not bool"),
     ('[train]\ndata = 3\n', "data must be str or list"),
     ('[train]\ndata = "x"\nmirror = 1\n', "mirror must be bool"),
+    # issue 45: values that used to reach torch or numpy
+    ('[train]\ndata = "x"\nlr = nan\n', "lr must be a finite number >= 0"),
+    ('[train]\ndata = "x"\nlr = -1\n', "lr must be a finite number >= 0"),
+    ('[train]\ndata = "x"\nseed = -1\n', "seed, samples and val_images"),
+    ('[train]\ndata = "x"\nval_images = -1\n', "seed, samples and val_images"),
+    ('[train]\ndata = "x"\nwidth = 0\n', "width must be >= 1"),
+    ('[train]\ndata = "x"\nbatch_size = 1\n', "batch_size must be >= 2"),
+    ('[train]\ndata = "x"\nnetwork = "fml"\ngrid = 1000\n', "grid must be 1..16"),
+    ('train = 5\n', r"\[train\] must be a table"),
 ])
 def test_bad_configs(tmp_path, text, message):
     p = tmp_path / "c.toml"
@@ -406,3 +415,10 @@ def test_a_run_is_not_replaced_without_resume_or_overwrite(corpus, tmp_path):
     assert (tmp_path / "r" / "log.jsonl").read_text() == log
     train(dataclasses.replace(cfg, steps=1), overwrite=True, progress=lambda m: None)
     assert load_checkpoint(tmp_path / "r" / "checkpoint.pt")["step"] == 1
+    # a folder holding only the user's config.json is refused too (issue 45)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "config.json").write_text("my notes")
+    with pytest.raises(ConfigError, match=r"holds a training run \(config.json\)"):
+        train(dataclasses.replace(cfg, out=str(mine)), progress=lambda m: None)
+    assert (mine / "config.json").read_text() == "my notes"

@@ -77,6 +77,8 @@ class MeshAEConfig:
         if self.variant not in LocallyWeightedAE.VARIANTS:
             raise ConfigError(f"config: variant must be one of "
                               f"{', '.join(LocallyWeightedAE.VARIANTS)}")
+        if not (np.isfinite(self.lr) and self.lr > 0):
+            raise ConfigError(f"config: lr must be a finite number > 0, not {self.lr}")
 
     def resolved_channels(self):
         return tuple(self.channels) if self.channels else DEFAULT_CHANNELS.get(self.model, ())
@@ -348,6 +350,8 @@ def interpolate_part(model, source: int, target: int, steps: int = 9,
         z = net.encode(X)
         seq = norm.inverse(net.decode(z[0] + alphas[:, None] * (z[1] - z[0])))
         return {"alphas": alphas.tolist(), "sequences": [seq], "parts": None}
+    if part is not None and not 0 <= part < net.parts:
+        raise ConfigError(f"--part must be a part number below {net.parts}, got {part}")
     p = net.encode_parts(X)
     regions = part_regions_full(net)
     parts = range(net.parts) if part is None else [part]
