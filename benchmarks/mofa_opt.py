@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 # The Opt these results were measured with (before Opt's visibility-aware shading, robust
-# weights and skin-colour detail, docs/fitting.md): pass --current-opt to measure with
+# weights and skin-colour detail, docs/notes/fitting-log.md): pass --current-opt to measure with
 # today's default instead.
 MEASURED_OPT = {"visibility": "off", "robust": False, "albedo_detail": 0}
 

@@ -62,7 +62,8 @@ def main() -> int:
     for name in args.variants:
         change = dict(VARIANTS[name])
         image_kind = change.pop("image", "path")
-        # Measured before Opt's skin-colour detail (docs/fitting.md): its albedo modes only.
+        # Measured before Opt's skin-colour detail (docs/notes/fitting-log.md): its albedo
+        # modes only.
         base = FitSettings(stages=("landmarks", "opt")).with_opt(albedo_detail=0)
         weights = dataclasses.replace(base.opt.weights, **change.pop("weights", {}))
         settings = base.with_opt(weights=weights, **change)

@@ -14,7 +14,7 @@ add one effect at a time, the background and everything else unchanged:
 - path, HDR light: the benchmark's image, the full HDR map.
 
 Each image is fitted with Opt's image gradient taken from the image smoothed by 1 px (the
-default, `FitSettings.gradient_sigma_px`) and from the bilinear interpolant itself (0). The
+default, `OptSettings.gradient_sigma_px`) and from the bilinear interpolant itself (0). The
 raster rows fit without visibility (their image has no shadows), the path rows with the
 default's shadows. Reported: the geometric error over the face area and the inner face (95
 mm), mm, mean over the cases, landmark stage -> Opt, and the share of cases Opt made worse.

@@ -41,7 +41,8 @@ def main() -> int:
     mean = model.mean_shape.astype(np.float64)
     rows = []
     for name, change in SETTINGS.items():
-        # Measured before Opt's skin-colour detail (docs/fitting.md): its albedo modes only.
+        # Measured before Opt's skin-colour detail (docs/notes/fitting-log.md): its albedo
+        # modes only.
         base = FitSettings(stages=("landmarks", "opt")).with_opt(albedo_detail=0)
         w = dataclasses.replace(base.opt.weights,
                                 land=change.get("land", base.opt.weights.land))

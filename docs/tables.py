@@ -64,9 +64,45 @@ def real_table(name: str):
     return make
 
 
+# The levers of Opt on real faces (benchmarks/results/real_levers/, docs/notes): file -> what
+# Opt ran with, every other setting the default of the time (all parts).
+REAL_LEVERS = {
+    "ict_all.json": "all parts (the default until 2026-12-25)",
+    "ict_it2.json": "all parts, --iterations 2",
+    "ict_land10.json": "all parts, landmark weight x10",
+    "ict_reg10.json": "all parts, identity prior x10",
+    "ict_reg100.json": "all parts, identity prior x100",
+    "ict_delta10.json": "all parts, expression prior x10",
+    "ict_delta100.json": "all parts, expression prior x100",
+    "ict_eapl.json": "--opt-parts expression,albedo,pose,light",
+    "ict_idapl.json": "--opt-parts identity,albedo,pose,light",
+    "ict_apl.json": "--opt-parts albedo,pose,light (today's default)",
+}
+
+
+def real_levers() -> str:
+    def pct(v):
+        return f"{100 * v:.2f} %"
+
+    first = load("real_levers/ict_all.json")
+    a, i = first["aflw2000"]["summary"], first["identity"]["summary"]["landmarks"]
+    rows = [["mean face", pct(a["mean face"]["nme_3d"]), "-", "-", "-", "-", "-"],
+            ["landmark stage", pct(a["landmarks"]["nme_3d"]),
+             f"{a['landmarks']['worse_than_before']:.0%}", f"{i['ratio']:.3f}",
+             f"{i['between_mm']:.2f}", pct(i["rank1"]), f"{i['between_to_population']:.2f}"]]
+    for name, label in REAL_LEVERS.items():
+        r = load(f"real_levers/{name}")
+        a, i = r["aflw2000"]["summary"]["opt"], r["identity"]["summary"]["opt"]
+        rows.append([f"Opt: {label}", pct(a["nme_3d"]), f"{a['worse_than_before']:.0%}",
+                     f"{i['ratio']:.3f}", f"{i['between_mm']:.2f}", pct(i["rank1"]),
+                     f"{i['between_to_population']:.2f}"])
+    return md(["fit", "AFLW2000-3D 3D NME", "worse than the stage before", "identity "
+               "within / between", "between (mm)", "rank-1", "between / population"], rows)
+
+
 # -- fitting -------------------------------------------------------------------------------
 def fit_table(name: str) -> str:
-    from mi_face.fitting.benchmark import table
+    from mi_face.bench.synthetic import table
 
     return table(load(name))
 
@@ -75,7 +111,7 @@ def opt_before_after() -> str:
     """Today's default Opt (visibility-aware shading, robust weights, skin-colour detail)
     against Opt before them, per benchmark: full-face and inner-face error, share of cases
     worse."""
-    from mi_face.fitting.benchmark import worse_shares
+    from mi_face.bench.synthetic import worse_shares
 
     def pair(stage: dict) -> str:
         inner = f"{stage['inner_mm']:.2f}" if "inner_mm" in stage else "-"
@@ -104,13 +140,29 @@ def opt_before_after() -> str:
 def fit_cell(result: dict, variant: str, stage: str, removed: bool = False) -> str:
     """One stage of a bench fit run: full / inner face (mm), optionally the share of the mean
     face's error removed, and after Opt the share of cases worse than the landmark stage."""
-    from mi_face.fitting.benchmark import worse_shares
+    from mi_face.bench.synthetic import worse_shares
 
     v = result["summary"][variant][stage]
     share = f", {100 * v['removed_share']:.0f} %" if removed else ""
     w = worse_shares(result["rows"], variant, ["landmarks", "opt"])[stage]
     worse = f", {100 * w:.0f} % worse" if stage == "opt" else ""
     return f"{v['geometric_mm'][0]:.2f} / {v['inner_mm']:.2f}{share}{worse}"
+
+
+def opt_parts_default(tag: str) -> str:
+    """A bench fit run with Opt's shape parts (all parts) against the same cases with today's
+    default parts (albedo, pose, light): full / inner face (mm)."""
+    runs = [load(f"fit_ict{tag}.json"), load(f"fit_ict{tag}_opt-albedo+pose+light.json")]
+    rows = []
+    for variant in runs[0]["summary"]:
+        if variant not in runs[1]["summary"]:
+            continue
+        s = runs[0]["summary"][variant]
+        rows.append([variant, f"{s['baseline_mm'][0]:.2f}", fit_cell(runs[0], variant,
+                     "landmarks"), fit_cell(runs[0], variant, "opt"),
+                     fit_cell(runs[1], variant, "opt")])
+    return md(["landmarks", "mean face", "landmark stage", "Opt, all parts",
+               "Opt, albedo + pose + light (default)"], rows)
 
 
 def albedo_detail_choice() -> str:
@@ -187,7 +239,7 @@ def issue25_targets() -> str:
     both benchmarks: the points of the mean face's error Opt adds to the landmark stage (full
     face, inner face; asked >= 10), the full-face share removed, the cases Opt leaves worse
     than the landmark stage (asked <= 20 %) and Opt's median time per image."""
-    from mi_face.fitting.benchmark import worse_shares
+    from mi_face.bench.synthetic import worse_shares
 
     rows = []
     for model in ("builtin", "ict"):
@@ -250,7 +302,7 @@ def landmark_precision() -> str:
 
 def detector_error_modes() -> str:
     """A dense detector's correlated error modelled in the landmark stage (measured, not
-    kept: the code is in git, docs/fitting.md)."""
+    kept: the code is in git, docs/notes/fitting-log.md)."""
     rows = []
     for model in ("ict", "builtin"):
         r = load(f"detector_error_modes_{model}.json")
@@ -615,6 +667,8 @@ TABLES = {
     "mesh_ae_ict": lambda: mesh_ae("ict"),
     "mesh_ae_fitting": mesh_ae_fitting,
     "real_ict": real_table("real_ict.json"),
+    "real_levers": real_levers,
+    "synthetic_opt_parts": lambda: opt_parts_default("_mediapipe_envbg_head-whole"),
 }
 
 

@@ -166,7 +166,7 @@ def foreshortening(render: PointRender, off_frame: bool = False) -> mi.Float:
     almost no pixels, and its bilinear sample straddles the face's outline: moving it along
     its normal slides the sample across the outline, which lowers the point term while the
     image of the face gets worse there. Learned correctives did exactly that
-    (docs/model_learning.md, "Correctives that fit the point samples"). Detached and held,
+    (docs/notes/model-learning-log.md, "Correctives that fit the point samples"). Detached and held,
     as the camera visibility is: a weight that followed the shape would pay the network to
     turn the surface away from the camera."""
     p, n = dr.detach(render.position), dr.detach(render.normal)

@@ -108,6 +108,17 @@ def test_bad_input_gives_one_line_and_exit_code(args, code, message, tmp_path):
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def test_model_import_never_replaces_a_file_unasked(tmp_path):
+    """The output is checked before the import's work: an existing file stays (issue 45)."""
+    mine = tmp_path / "photo.npz"
+    mine.write_text("mine")
+    r = run("model", "import", "bfm2009", "/nonexistent.mat", "-o", mine)
+    assert r.returncode == 2 and "exists; pass --overwrite" in r.stderr, r.stderr
+    assert mine.read_text() == "mine"
+    r = run("model", "import", "bfm2009", "/nonexistent.mat", "-o", mine, "--overwrite")
+    assert r.returncode == 2 and "no such file" in r.stderr and mine.read_text() == "mine"
+
+
 def test_corrupt_model_file(tmp_path):
     p = tmp_path / "bad.npz"
     p.write_bytes(b"PK\x03\x04garbage")
@@ -385,6 +396,19 @@ def test_mesh_ae_data_train_resume_eval_sample_interpolate(tmp_path):
     for args, message in ((["eval", tmp_path / "none.pt"], "no such mesh-AE checkpoint"),
                           (["interpolate", ckpt, "--source", 99, "-o", tmp_path / "j"],
                            "test-mesh numbers below 4"),
+                          # issue 45: bounds and ranges checked before any work
+                          (["interpolate", ckpt, "--part", 99, "-o", tmp_path / "j"],
+                           "--part must be a part number below 4"),
+                          (["interpolate", ckpt, "--steps", 0, "-o", tmp_path / "j"],
+                           "--steps must be 2..1000"),
+                          (["sample", ckpt, "-n", 100000, "-o", tmp_path / "j"], "-n must be"),
+                          (["sample", ckpt, "-n", 0, "-o", tmp_path / "j"], "-n must be"),
+                          (["data", "--identities", 0, "-o", tmp_path / "d.npz"],
+                           "--identities and --intensities"),
+                          (["data", "--identity-scale", "nan", "-o", tmp_path / "d.npz"],
+                           "--identity-scale must be a positive"),
+                          (["data", "--decimation", "1e9", "-o", tmp_path / "d.npz"],
+                           "--decimation must be 1..64"),
                           (["train", "--config", tmp_path / "none.toml"], "no such config")):
         r = run("mesh-ae", *args)
         assert r.returncode == 2 and message in r.stderr, r.stderr
@@ -494,8 +518,11 @@ def test_outputs_are_not_replaced_without_being_asked(tmp_path):
 def test_unreadable_inputs_are_one_line(tmp_path, fit_inputs):
     from PIL import Image
 
+    (tmp_path / "notes.txt").write_text("text")
+    _one_line_error(run("fit", tmp_path / "notes.txt", "--landmarks", fit_inputs / "face.pts",
+                        "-o", tmp_path / "o"), "unsupported image type")
     _one_line_error(run("fit", tmp_path, "--landmarks", fit_inputs / "face.pts", "-o",
-                        tmp_path / "o"), "unsupported image type")
+                        tmp_path / "o"), "is a folder, not an image")
     folder_png = tmp_path / "folder.png"
     folder_png.mkdir()
     _one_line_error(run("fit", folder_png, "--landmarks", fit_inputs / "face.pts", "-o",
@@ -534,6 +561,44 @@ def test_fit_each_fits_many_people_in_one_process(tmp_path, fit_inputs):
     empty.mkdir()
     _one_line_error(run("fit", "--each", empty, "--landmarks", fit_inputs / "face.pts", "-o",
                         tmp_path / "o2"), "no image files")
+
+
+def test_fit_each_keeps_hostile_names_inside_the_folder_and_fails_when_nothing_fits(
+        tmp_path, fit_inputs):
+    """Stems `.` and `..` (files `..png`, `...png`) and two inputs of one stem write inside
+    OUT; a batch where every image fails keeps its summary but exits non-zero (issue 45)."""
+    import shutil
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for n in ("..png", "...png", "x.png"):
+        shutil.copy(fit_inputs / "face.png", photos / n)
+    (tmp_path / "fit.json").write_text("mine")
+    r = run("fit", "--each", photos, "--landmarks", *[fit_inputs / "face.pts"] * 3, "--stages",
+            "landmarks", "-o", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "fit.json").read_text() == "mine"
+    folders = sorted(p.name for p in (tmp_path / "out").iterdir() if p.is_dir())
+    assert folders == ["image_0", "image_1", "x"], folders
+    far = tmp_path / "far.txt"
+    np.savetxt(far, np.full((68, 2), 5000.0))
+    r = run("fit", "--each", photos / "x.png", "--landmarks", far, "-o", tmp_path / "bad")
+    assert r.returncode == 2 and "no face of the 1 image(s) was fitted" in r.stderr, r.stderr
+    assert (tmp_path / "bad" / "summary.csv").is_file()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--fov", "0"], "field of view must be in (0, 179)"),
+    (["--refine-iterations", "-1", "--stages", "landmarks,refine"], "Refine's iterations"),
+])
+def test_fit_refuses_values_it_used_to_replace(tmp_path, fit_inputs, extra, message):
+    _one_line_error(run("fit", fit_inputs / "face.png", "--landmarks", fit_inputs / "face.pts",
+                        *extra, "-o", tmp_path / "o"), message)
+
+
+def test_a_missing_image_says_so(tmp_path, fit_inputs):
+    _one_line_error(run("fit", tmp_path / "nope", "--landmarks", fit_inputs / "face.pts", "-o",
+                        tmp_path / "o"), "no such image file")
 
 
 def test_bench_fit_with_the_environment_behind_the_face(tmp_path):

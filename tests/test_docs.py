@@ -19,7 +19,7 @@ def test_a_changed_number_is_caught(tmp_path, monkeypatch):
         import tables
     finally:
         sys.path.pop(0)
-    page = (ROOT / "docs" / "fitting.md").read_text()
+    page = (ROOT / "docs" / "notes" / "fitting-log.md").read_text()
     edited = page.replace("| exact | landmarks | 1.94", "| exact | landmarks | 1.99", 1)
     assert edited != page
-    assert tables.regenerate(edited, "fitting.md") == page
+    assert tables.regenerate(edited, "notes/fitting-log.md") == page

@@ -1,2 +1,3 @@
-"""Benchmark harnesses a user reruns (`mi-face bench ...`): `real` measures the fit on real
-photos, frames and photo sets (`bench.real`)."""
+"""Benchmark harnesses a user reruns (`mi-face bench ...`): `synthetic` scores the fit on
+path-traced faces of known shape (`bench fit`), `real` on real photos, frames and photo sets
+(`bench real`)."""

@@ -23,12 +23,10 @@ from ..camera import Camera
 from ..data.synthetic import make_case
 from ..errors import MiFaceError
 from ..fileio import atomic_write_text
+from ..fitting import FitSettings, Fitter, Observation
+from ..fitting.inputs import detected_observation
+from ..fitting.problem import DETECTED_NOISE_PX
 from ..metrics import geometric_error, inner_face_mask, landmark_error, photometric_error
-from .inputs import detected_observation
-from .pipeline import FitSettings, Fitter
-from .problem import Observation
-
-DETECTED_NOISE_PX = 4.0  # the landmark noise the landmark stage assumes for a detector's
 
 
 def run(model, n_cases: int = 10, size: int = 240, spp: int = 256, envmaps=(), seed: int = 0,

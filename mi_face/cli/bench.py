@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..fileio import check_results_folder
 from .common import print_json, progress_printer
 from .fit_options import add_fit_options, settings_from_args, settings_tag
 
@@ -63,7 +64,7 @@ def register(sub) -> None:
 
 
 def cmd_bench_fit(args) -> int:
-    from ..fitting.benchmark import run, table
+    from ..bench.synthetic import run, table
     from ..model.importers import load_model
     from ..resources import envmap_files
 
@@ -71,6 +72,8 @@ def cmd_bench_fit(args) -> int:
         raise ConfigError("--cases and --spp must be at least 1")
     envmaps = [] if args.sh_only else envmap_files()
     settings = settings_from_args(args)
+    if args.output:
+        check_results_folder(args.output)  # before the first case, not after it
     progress = progress_printer(args.json)
     models = args.model or ["builtin"]
     det = None
@@ -112,6 +115,8 @@ def cmd_bench_real(args) -> int:
     from ..model.importers import load_model
 
     settings = settings_from_args(args)
+    if args.output:
+        check_results_folder(args.output)
     progress = progress_printer(args.json)
     model = load_model(args.model)
     studies = tuple(s.strip() for s in args.studies.split(",") if s.strip())

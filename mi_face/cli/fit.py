@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..fileio import output_folder
+from ..fileio import output_folder, output_names
 from .common import print_json, progress_printer
 from .fit_options import add_fit_options, settings_from_args
 
@@ -94,6 +94,12 @@ def cmd_fit(args) -> int:
                                            progress)
             summary = summaries[0] if len(people) == 1 else {"faces": summaries,
                                                              "not_fitted": failed}
+    if args.each and not summary["faces_fitted"]:
+        # the folder is kept (summary.csv says why each image failed), but nothing succeeded
+        from ..errors import LandmarkError
+
+        raise LandmarkError(f"no face of the {summary['images']} image(s) was fitted; "
+                            f"{Path(args.output) / 'summary.csv'} says why")
     if args.json:
         print_json(summary)
     elif args.each:
@@ -116,9 +122,7 @@ def _people(args, det, max_size, progress, model):
         if scale != 1.0:
             print(f"{path}: fitted at {camera.width}x{camera.height} (scale {scale:.3g}); "
                   "the outputs are at that size", file=sys.stderr)
-    names = [Path(p).stem for p in args.images]
-    if len(set(names)) != len(names):
-        names = [f"{n}_{i}" for i, n in enumerate(names)]
+    names = output_names(args.images)
     if args.landmarks:
         return [(names, observations)], camera
     people = detected_people(observations, names, det, args.face, progress=progress,

@@ -31,7 +31,13 @@ class FitOption:
     parse: Callable = str  # the argparse value -> the field's
     kind: dict = dataclasses.field(default_factory=dict)  # type / choices / metavar
     tag: str = ""  # a benchmark run's name part, "{}" the option's text
-    default_text: str = ""  # the default as the user writes it, where not the field's value
+    show: Callable | None = None  # the default as the user writes it, where not the field's
+
+
+def _part_names(parts: tuple) -> str:
+    from ..fitting.problem import part_names
+
+    return ",".join(part_names(parts))
 
 
 def _samples(text: str):
@@ -46,8 +52,9 @@ def _options() -> list[FitOption]:
     return [
         FitOption("--opt-parts", ("opt", "parts"), "what Opt may change, comma-separated from "
                   "identity, expression, albedo, pose, light (albedo,pose,light keeps the "
-                  "landmark stage's shape)", _names, {"metavar": "PARTS"}, tag="opt-{}",
-                  default_text="identity,expression,albedo,pose,light"),
+                  "landmark stage's shape; identity,expression,albedo,pose,light lets Opt "
+                  "change the shape too)", _names, {"metavar": "PARTS"}, tag="opt-{}",
+                  show=_part_names),
         FitOption("--visibility", ("opt", "visibility"), "what Opt's shading knows of "
                   "occlusion: off (backface culling), camera (+ ray-cast camera visibility), "
                   "shadows (+ the face's own shadows), bounce (+ the light it reflects onto "
@@ -120,13 +127,13 @@ class _LazyDefaultHelp(argparse.Action):
     """A store action whose help names its settings field's default, read only when help is
     shown: the settings modules load Dr.Jit, which parsing must not."""
 
-    def __init__(self, *args, field: tuple = (), default_text: str = "", **kwargs):
-        self._field, self._default_text = field, default_text
+    def __init__(self, *args, field: tuple = (), show=None, **kwargs):
+        self._field, self._show = field, show or _shown
         super().__init__(*args, **kwargs)
 
     @property
     def help(self):
-        shown = self._default_text or _shown(_default(self._field))
+        shown = self._show(_default(self._field))
         return f"{self._help} (default {shown})"
 
     @help.setter
@@ -143,7 +150,7 @@ def add_fit_options(parser, skip: tuple = ()) -> None:
     for o in _options():
         if o.flag not in skip:
             parser.add_argument(o.flag, default=None, help=o.help, action=_LazyDefaultHelp,
-                                field=o.field, default_text=o.default_text, **o.kind)
+                                field=o.field, show=o.show, **o.kind)
 
 
 def settings_from_args(args, **fields):

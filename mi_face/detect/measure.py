@@ -115,7 +115,7 @@ def build_correspondence(model, detector, views: int = 24, size: int = 320, spp:
     # landmark stage's Gaussian term needs the errors' mean square, and a detector errs like
     # that on photos too. (The median's sigma is 2.6x smaller on ICT and fitted worse:
     # 12 % instead of 18 % of the mean face's error removed on ICT, -22 % instead of 3 % on
-    # the built-in model, docs/fitting.md.)
+    # the built-in model, docs/notes/fitting-log.md.)
     noise = np.where(vertices >= 0, np.sqrt(np.mean(residual ** 2, 0) / 2), np.nan)
     return DenseCorrespondence(detector.name, topology_key(model), vertices, spread, noise,
                                found), seen

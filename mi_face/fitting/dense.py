@@ -17,9 +17,8 @@ import dataclasses
 import numpy as np
 
 from ..errors import MiFaceError
-from .benchmark import DETECTED_NOISE_PX
 from .landmark_init import fit_landmarks_robust
-from .problem import DensePoints
+from .problem import DETECTED_NOISE_PX, DensePoints
 
 NOISE_SCALES = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 

@@ -10,12 +10,12 @@ the prior rows sqrt(w_reg) alpha, sqrt(w_reg w_beta) beta, sqrt(w_reg w_delta) d
 
 The Jacobian is exact but for one deliberate change: where the geometric columns read the
 image's gradient dI/du (a vertex moving across the image sees another colour), it is taken
-from the image smoothed by a Gaussian of `gradient_sigma` px (default 1 px, `FitSettings`),
+from the image smoothed by a Gaussian of `gradient_sigma` px (default 1 px, `OptSettings`),
 a scale-space derivative as image alignment uses it. The bilinear interpolant's own gradient
 is a difference of two pixels: on a path-traced or photographed image its noise is as large
 as the shading's gradient, and as it enters J^T J squared it stiffens the shape directions and
-stalls Opt (measured in docs/fitting.md). The residuals and the step test keep the image as
-it is, so a step is still taken only if the true energy decreases.
+stalls Opt (measured in docs/notes/fitting-log.md). The residuals and the step test keep the
+image as it is, so a step is still taken only if the true energy decreases.
 
 Lighting and albedo columns are closed-form (the colour is linear in
 both); the geometric columns (identity, expression, pose) come from forward-mode AD of the

@@ -13,11 +13,12 @@ from .problem import DensePoints, Observation
 MIN_IMAGE_PX = 16
 # Photos are fitted with their longer side at most this long: the fit's accuracy is bounded
 # by the model and the landmarks long before, and memory and time stay bounded (an 8000 px
-# photo took 161 s and 12 GB at full size). docs/fitting.md says what the outputs are then.
+# photo took 161 s and 12 GB at full size). docs/notes/fitting-log.md says what the outputs
+# are then.
 MAX_FIT_PX = 1024
 # Without an EXIF focal length: the vertical field of view of a 54 mm lens (35 mm equivalent)
 # on a portrait, 2 atan(12 / 54) = 25 degrees, the usual portrait focal length and the camera
-# of mi_face's synthetic corpora (docs/fitting.md).
+# of mi_face's synthetic corpora (docs/notes/fitting-log.md).
 DEFAULT_FOV_DEG = 25.0
 
 
@@ -45,7 +46,7 @@ def read_observations(images: list, landmark_files: list | None = None,
             raise ConfigError(f"{path}: {W}x{H} is too small to fit a face")
         focal = exif_focal_px(path) if fov_y_deg is None else None
         cam = Camera(W, H, focal * scale, focal * scale, W / 2, H / 2) if focal else \
-            Camera.from_fov(W, H, fov_y_deg or DEFAULT_FOV_DEG)
+            Camera.from_fov(W, H, DEFAULT_FOV_DEG if fov_y_deg is None else fov_y_deg)
         if camera is not None and cam != camera:
             raise ConfigError("all images of one fit must have the same size and focal length "
                               "(give --fov to use one field of view for all)")
@@ -68,8 +69,8 @@ def fit_detector(name: str, model):
     """The detector a fit of `model` uses: the backend `name`, or for "auto" MediaPipe's dense
     points when it is installed and the model has a correspondence for it (on path-traced ICT
     faces with eyes they take the default fit to 39 % of the mean face's error removed where
-    dlib's 68 points reach 16 %, at a twentieth of dlib's time; docs/fitting.md), else dlib's
-    68 points, else MediaPipe (whose points then need the model's correspondence:
+    dlib's 68 points reach 16 %, at a twentieth of dlib's time; docs/notes/fitting-log.md),
+    else dlib's 68 points, else MediaPipe (whose points then need the model's correspondence:
     `detector_correspondence` says how to make it); neither installed is one error saying how
     to install one."""
     from .. import detect
@@ -108,7 +109,7 @@ def detected_observation(obs: Observation, face, correspondence) -> Observation:
     """`obs` with a detected face's points: its dense points at the model's correspondence
     where it has them, *instead of* its 68 (a dense detector's 68 are its own mesh points
     picked by a map: they add that map's error and nothing else, measured in
-    docs/fitting.md), else its 68."""
+    docs/notes/fitting-log.md), else its 68."""
     dense = None if correspondence is None else dense_points(face, correspondence)
     confidence = face.confidence if dense is None else np.zeros(len(face.confidence))
     return dataclasses.replace(obs, landmarks=face.landmarks, confidence=confidence,

@@ -17,7 +17,7 @@ products and the SH-to-map projection in Dr.Jit (`PathEnergy.__call__`). The int
 boundary passes (the gradients of visibility discontinuities by projective sampling,
 `boundary_spp`) are off by default: on the benchmark they moved the shape away from the truth
 and disagreed with finite differences, where the interior gradient agrees with them
-(docs/fitting.md, "The path-traced stage").
+(docs/notes/fitting-log.md, "The path-traced stage").
 
 The photometric term sees only the face: the pixels where a camera ray from the starting fit
 hits its face area, eroded by `erode_px`, so that the silhouette against a background the model
@@ -27,7 +27,7 @@ between) keep the eyes, brows and highlights from pulling it either. The render 
 `max_size` pixels (a larger photo is averaged down by an integer factor). The stage stops at
 its time budget (`seconds`, counted from the end of the first iteration, which compiles the
 kernels) or after `iterations`. Several images of one person share identity and albedo, as in
-Opt. docs/fitting.md ("The path-traced stage") has what it costs and gains.
+Opt. docs/notes/fitting-log.md ("The path-traced stage") has what it costs and gains.
 """
 
 from __future__ import annotations

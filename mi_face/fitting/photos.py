@@ -25,7 +25,7 @@ import numpy as np
 from ..camera import Camera
 from ..data.images import IMAGE_SUFFIXES, area_resize, read_image
 from ..errors import LandmarkError, MiFaceError
-from ..fileio import atomic_write_text
+from ..fileio import atomic_write_text, output_names
 from .pipeline import FitSettings, Fitter, write_outputs
 from .stages import STAGES
 
@@ -113,7 +113,7 @@ def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_file
     correspondence = None if landmark_files else detector_correspondence(model, detector)
     fitters: dict[Camera, Fitter] = {}
     rows, tiles = [], []
-    names = _unique([f.stem for f in files])
+    names = output_names(files)
     bar = tqdm(total=len(files), unit="image", disable=not show_bar, leave=False)
     for i, (path, name) in enumerate(zip(files, names, strict=True)):
         t0 = time.perf_counter()
@@ -171,10 +171,6 @@ def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_file
 
         write_png(out / "contact_sheet.png", np.concatenate(tiles, 0))
     return summary
-
-
-def _unique(names: list[str]) -> list[str]:
-    return names if len(set(names)) == len(names) else [f"{n}_{i}" for i, n in enumerate(names)]
 
 
 def _tile_row(folder: Path, name: str, image: np.ndarray, landmarks: np.ndarray) -> np.ndarray:

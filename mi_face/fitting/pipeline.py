@@ -32,7 +32,7 @@ from .stages import STAGES, FitState
 
 # Refine is not a default stage: on every path-traced benchmark it changes the shape by a few
 # hundredths of a millimetre, and where the skin has colour detail it carves that detail into
-# the surface, worse than Opt's shape on 40-70 % of the cases (docs/fitting.md).
+# the surface, worse than Opt's shape on 40-70 % of the cases (docs/notes/fitting-log.md).
 DEFAULT_STAGES = ("landmarks", "opt")
 
 

@@ -19,7 +19,7 @@ OPT_WEIGHTS = LossWeights(photo=0.44, land=1.0, reg=0.01 / 255.0, beta=0.11, del
 
 # The code parts each phase of Opt changes: its pose-only steps, then its full steps.
 OPT_PHASES = {"pose": ("rotation", "translation", "gamma"),
-          "all": ("alpha", "delta", "beta", "rotation", "translation", "gamma")}
+              "all": ("alpha", "delta", "beta", "rotation", "translation", "gamma")}
 # Names a user gives Opt's parts by (`--opt-parts`), and the code parts they are.
 PART_NAMES = {"identity": ("alpha",), "expression": ("delta",), "albedo": ("beta",),
               "pose": ("rotation", "translation"), "light": ("gamma",)}
@@ -43,6 +43,18 @@ def opt_parts(names) -> tuple[str, ...]:
     return tuple(p for p in OPT_PHASES["all"] if p in parts)
 
 
+def part_names(parts) -> tuple[str, ...]:
+    """The user names (`PART_NAMES`) of code parts, the inverse of `opt_parts`."""
+    return tuple(n for n, ps in PART_NAMES.items() if set(ps) <= set(parts))
+
+
+# What Opt's full steps change by default: on real photos every shape change Opt made was
+# measured to do harm (AFLW2000-3D's 3D landmarks, a person's identity across frames, a real
+# scan; docs/notes/2026-12-25-real-faces.md), so the shape stays the landmark stage's and Opt
+# fits albedo, pose and light; `--opt-parts` gives it identity and expression back.
+DEFAULT_OPT_PARTS = opt_parts(("albedo", "pose", "light"))
+
+
 OPTIMIZERS = ("gn", "adam")
 # What Opt's decoder knows of occlusion (integrators/transfer.py): "off" (backface culling),
 # "camera" (+ a ray-cast camera visibility), "shadows" (+ the face's own shadows), "bounce"
@@ -62,7 +74,7 @@ class OptSettings:
     adam_iterations: int = 200
     samples: int | None = 2000  # face-area vertices per step (None: all)
     weights: LossWeights = OPT_WEIGHTS
-    parts: tuple = OPT_PHASES["all"]  # the code parts the full steps change
+    parts: tuple = DEFAULT_OPT_PARTS  # the code parts the full steps change
     visibility: str = "shadows"  # one of VISIBILITY
     # Cauchy weights on the photometric residuals, scale estimated per image (fitting/robust.py)
     robust: bool = True
@@ -70,7 +82,7 @@ class OptSettings:
     foreshortening: bool = False
     # Smooth skin-colour detail Opt may add to the albedo: K manifold harmonics of the face
     # area as melanin and blood changes (model.albedo.detail_basis); 0 = the albedo modes
-    # only. 24 balances faces with skin detail and without (docs/fitting.md).
+    # only. 24 balances faces with skin detail and without (docs/notes/fitting-log.md).
     albedo_detail: int = 24
     # The scale (px) of the image gradient in the Jacobian (fitting/gauss_newton.py): a
     # Gaussian of 1 px keeps the pixel noise out of J^T J; 0 = the bilinear interpolant's own.
@@ -102,7 +114,7 @@ class OptSettings:
 # 25 degrees, the face's landmarks 600 mm away: 266 mm), in the photo's pixels at the face's
 # depth (`landmark_frame_px`). Counted in the photo's own width instead, the same face framed
 # in a photo k times as wide weighed its landmarks 1/k^2 as much against the photometric term
-# (docs/fitting.md, "A face framed in a larger photo").
+# (docs/notes/fitting-log.md, "A face framed in a larger photo").
 FACE_FRAME_MM = 2 * 600.0 * math.tan(math.radians(12.5))
 
 
@@ -118,6 +130,10 @@ def landmark_frame_px(model, camera: Camera, x: np.ndarray, vertices: np.ndarray
     return camera.fx * FACE_FRAME_MM / max(depth, 1.0)
 
 
+# The landmark noise a fit assumes for a detector's 68 points (`--landmark-noise 4`): they are
+# 2.5-4 px off on path-traced faces (docs/notes/fitting-log.md, "How precise the landmarks
+# must be"); the dense points' own noise is calibrated apart (`fitting.dense`).
+DETECTED_NOISE_PX = 4.0
 # The landmark noise Opt's landmark weight stands for (FitSettings.sigma_px's default): a point
 # of noise sigma (a dense point, or one of 68 given as that noisy) enters Opt with confidence
 # (OPT_SIGMA_PX / sigma)^2 x its own.

@@ -1,4 +1,4 @@
-"""Robust data weights for Opt's photometric term (docs/fitting.md).
+"""Robust data weights for Opt's photometric term (docs/notes/fitting-log.md).
 
 What the SH-Lambertian model cannot explain (an eye, hair, a highlight, the background where
 the silhouette bleeds into it) leaves residuals far beyond the image's typical one, and under

@@ -351,12 +351,12 @@ def detail_basis(model, n_harmonics: int, log_rms: float = DETAIL_LOG_RMS):
     area: the K `manifold_harmonics` as changes of melanin and of blood (their log-reflectance
     directions, `MELANIN_DIRECTION`, `HAEMOGLOBIN_DIRECTION`), each relative to the mean albedo.
 
-    Appended to a model's albedo basis for Opt (`FitSettings.albedo_detail`), it lets the fit
+    Appended to a model's albedo basis for Opt (`OptSettings.albedo_detail`), it lets the fit
     explain smooth colour variation the albedo modes cannot (blotches, redness), which would
-    otherwise be explained by the shape (docs/fitting.md). The chromophores' directions rather
-    than free RGB: the colour changes skin shows. Melanin's is close to a change of brightness,
-    so these modes compete with shading; their prior, `log_rms` spread evenly over the modes,
-    sets the balance."""
+    otherwise be explained by the shape (docs/notes/fitting-log.md). The chromophores'
+    directions rather than free RGB: the colour changes skin shows. Melanin's is close to a
+    change of brightness, so these modes compete with shading; their prior, `log_rms` spread
+    evenly over the modes, sets the balance."""
     N, K = model.n_vertices, int(n_harmonics)
     face, phi = manifold_harmonics(model, K)
     sigma = np.full(2 * K, log_rms / np.sqrt(K))

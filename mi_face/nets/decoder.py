@@ -54,7 +54,7 @@ class CameraVisibility:
     nose, an ear's fold or a lip samples the pixel of the surface in front of it. On raster
     corpus images at the true codes those lanes are 15 % of the culled-visible ones and carry
     58 % of the squared photometric residual: a decoder without this mask trains the
-    networks to explain an occluder's colour with shape (docs/model_learning.md, "What the
+    networks to explain an occluder's colour with shape (docs/notes/model-learning-log.md, "What the
     decoders saw"). Only camera visibility: no shadows (no correction)."""
 
     def __init__(self, model):

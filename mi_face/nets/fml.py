@@ -45,8 +45,8 @@ SKINNING_NODES = 4  # nodes per vertex (Sumner et al. 2007 use k = 4)
 INITIAL_SCALE = {"identity": 1.0, "appearance": 0.05}
 # What the identity and appearance heads read: "branch", the thesis' identity branch on the
 # towers' mid-level features; "towers", the towers' own pooled features (those their code
-# head reads), averaged over the frames (docs/model_learning.md, "An identity read from the
-# towers").
+# head reads), averaged over the frames (docs/notes/model-learning-log.md, "An identity read
+# from the towers").
 IDENTITY_FEATURES = ("branch", "towers")
 # Learning-rate multipliers over the run's `lr` (config `fml_lr`).
 FML_LR = {"identity_branch": 1.0, "identity": 1.0, "appearance": 1.0}

@@ -20,6 +20,7 @@ from mi_face.fitting import (
 )
 from mi_face.fitting.adam import adam
 from mi_face.fitting.landmark_init import fit_landmarks
+from mi_face.fitting.problem import opt_parts, part_names
 from mi_face.integrators.point import code_tensor
 from mi_face.losses import image_tensor
 from mi_face.metrics import geometric_error
@@ -404,6 +405,10 @@ def test_opt_parts_choose_what_opt_changes(small, case):
     for part in ("alpha", "delta"):
         assert np.array_equal(lm[s[part]], opt[s[part]]), part
     assert not np.allclose(lm[s["beta"]], opt[s["beta"]])
+    # the default keeps the landmark stage's shape (measured on real faces, docs/fitting.md)
+    assert OptSettings().parts == keep.opt.parts
+    assert part_names(OptSettings().parts) == ("albedo", "pose", "light")
+    assert part_names(opt_parts(("identity", "expression"))) == ("identity", "expression")
     with pytest.raises(ConfigError, match="unknown Opt part"):
         OptSettings(parts=("nose",))
     with pytest.raises(ConfigError, match="at least one part"):
@@ -551,7 +556,8 @@ print("IMPORTED:" + ",".join(m for m in ("torch", "trimesh", "scipy.optimize", "
 
 def test_a_fit_imports_only_what_it_needs():
     """The landmark stage and Opt run without torch, trimesh or scipy's optimiser and dense
-    linear algebra: their imports cost a cold `mi-face fit` about 5 s (docs/fitting.md)."""
+    linear algebra: their imports cost a cold `mi-face fit` about 5 s
+    (docs/notes/fitting-log.md)."""
     import os
     import subprocess
     import sys
