@@ -135,17 +135,25 @@ def _lane_image(render: PointRender) -> mi.UInt32:
     return dr.arange(mi.UInt32, render.batch * render.per_image) // render.per_image
 
 
+def color_residuals(target: mi.TensorXf, uv: mi.Point2f, color: mi.Color3f,
+                    image: mi.UInt32) -> mi.Color3f:
+    """I(u_i) - c_i: the photometric term's residual of lanes at pixels `uv` with colours
+    `color` in target images `image` (eq. 4.8). The one definition: the energy reads it
+    through `photometric_residuals`, Gauss-Newton differentiates it for its rows."""
+    return bilinear(target, uv, image) - color
+
+
 def photometric_residuals(render: PointRender, target: mi.TensorXf,
                           off_frame: bool = False) -> mi.Color3f:
-    """I(u_i) - c_i per lane, zero where not visible; with `off_frame`, front-facing lanes
-    outside the image count too, against the clamped border colour."""
+    """`color_residuals` per lane, zero where not visible; with `off_frame`, front-facing
+    lanes outside the image count too, against the clamped border colour."""
     if target.shape[0] != render.batch:
         from .errors import ImageError
 
         raise ImageError(f"{target.shape[0]} target images for a batch of {render.batch}")
-    observed = bilinear(target, render.uv, _lane_image(render))
     mask = render.front if off_frame else render.visible
-    return dr.select(mask, observed - render.color, 0.0)
+    return dr.select(mask, color_residuals(target, render.uv, render.color,
+                                           _lane_image(render)), 0.0)
 
 
 def per_image_mean(values: mi.Float, render: PointRender, mask: mi.Bool) -> mi.Float:
@@ -201,6 +209,20 @@ def irls_weights(render: PointRender, target: mi.TensorXf, eps: float = 1e-4) ->
     return dr.rcp(dr.sqrt(dr.squared_norm(r) + eps * eps))
 
 
+def irls_row_scale(residuals: np.ndarray, visible: np.ndarray, w_photo: float, eps: float,
+                   lane_weights: np.ndarray | None = None) -> np.ndarray:
+    """(S,) the Gauss-Newton row scale of one image's photometric term at the residuals
+    (S, 3) of x_old: sqrt(w_photo l_i / |V| / (2 C_i)) on the visible lanes (0 elsewhere),
+    C_i = sqrt(||r_i||^2 + eps^2), l_i the lane weights. The square of the scaled residuals
+    majorises w_photo E_photo (||r|| <= ||r||^2 / (2 C) + C / 2) and touches it at x_old with
+    the same gradient: `irls_weights` with the factor 2 that keeps the term's weight beside
+    the squared landmark and prior terms (thesis eq. 4.11 has 1 / C_i)."""
+    C = np.sqrt((residuals ** 2).sum(1) + eps ** 2)
+    n_vis = max(int(visible.sum()), 1)
+    w = np.full(len(C), w_photo) if lane_weights is None else w_photo * lane_weights
+    return np.where(visible, np.sqrt(w / n_vis / (2 * C)), 0.0)
+
+
 def photometric_image(image: mi.TensorXf, target: mi.TensorXf, pixel_weights: mi.Float,
                       eps: float = 1e-4) -> mi.Float:
     """(1,) the l2,1 photometric term of eq. 4.8 over the pixels of a rendered image (H, W, 3)
@@ -219,12 +241,20 @@ def photometric_image(image: mi.TensorXf, target: mi.TensorXf, pixel_weights: mi
     return total / dr.maximum(dr.sum(dr.select(used, mi.Float(1.0), 0.0)), 1.0)
 
 
+def landmark_residuals(uv: mi.Point2f, targets_uv: mi.Point2f, confidence: mi.Float,
+                       width: float) -> mi.Point2f:
+    """sqrt(c_j) (u_kj - s_j) / W: the landmark term's residual rows in image-width units
+    (eq. 4.9 is their squared norm). The one definition: the energy sums their squares,
+    Gauss-Newton differentiates them for its rows."""
+    w = dr.opaque(mi.Float, float(width))  # not a literal: another image size, same kernel
+    return dr.sqrt(confidence) * (uv - targets_uv) / w
+
+
 def landmarks(render: PointRender, targets: LandmarkTargets, width: float) -> mi.Float:
     """(B,) sum_j c_j ||u_kj - s_j||^2 in image-width units (eq. 4.9)."""
     u = dr.gather(mi.Point2f, render.uv, targets.lanes)
-    w = dr.opaque(mi.Float, float(width))  # not a literal: another image size, same kernel
-    per = targets.confidence * dr.squared_norm(u - targets.uv) / (w * w)
-    return dr.block_sum(per, targets.per_image)
+    r = landmark_residuals(u, targets.uv, targets.confidence, width)
+    return dr.block_sum(dr.squared_norm(r), targets.per_image)
 
 
 def gradient_alignment(render: PointRender, target: mi.TensorXf,
@@ -350,6 +380,13 @@ def _per_image_sum(values: mi.Float, lanes: mi.UInt32, render: PointRender) -> m
     return out
 
 
+def prior_factors(w: LossWeights) -> dict[str, float]:
+    """The prior's weight per code part inside w_reg (eq. 4.10): E_reg = sum_part factor
+    ||part||^2. The one definition: `regulariser` sums them, Gauss-Newton's prior rows are
+    sqrt(w_reg factor) times the entries."""
+    return {"alpha": 1.0, "beta": w.beta, "delta": w.delta}
+
+
 def regulariser(x: mi.TensorXf, layout: CodeLayout, w: LossWeights = LossWeights()) -> mi.Float:
     """(B,) statistical prior (eq. 4.10) on the code batch x (B, size)."""
     s = layout.slices()
@@ -364,7 +401,8 @@ def regulariser(x: mi.TensorXf, layout: CodeLayout, w: LossWeights = LossWeights
         v = dr.gather(mi.Float, x.array, (i // k) * layout.size + part.start + i % k)
         return dr.block_sum(v * v, k)
 
-    return sumsq(s["alpha"]) + w.beta * sumsq(s["beta"]) + w.delta * sumsq(s["delta"])
+    return sum((f * sumsq(s[part]) for part, f in prior_factors(w).items()),
+               dr.zeros(mi.Float, B))
 
 
 def energy(render: PointRender, target: mi.TensorXf, w: LossWeights = LossWeights(), *,

@@ -1,12 +1,14 @@
 """Opt: analysis-by-synthesis by Gauss-Newton / Levenberg-Marquardt (thesis ch. 4.8).
 
-The energy of eq. 4.7 is written as a sum of squares F(x)^T F(x) (eq. 4.11): per visible
-(sampled) vertex the IRLS-weighted colour residual sqrt(w_photo / |V| / (2 C_i)) (I(u_i) - c_i)
-with C_i = ||I(u_i(x_old)) - c_i(x_old)||. The factor 2 (not in eq. 4.11) makes the square a
-majoriser of the l2,1 norm that touches it with the same gradient at x_old (||r|| <= ||r||^2 /
-(2 C) + C / 2), so the photometric term keeps its weight relative to the landmarks and the
-prior; with 1 / C_i it would count twice. Per landmark sqrt(w_land c_j) (u_kj - s_j) / W, and
-the prior rows sqrt(w_reg) alpha, sqrt(w_reg w_beta) beta, sqrt(w_reg w_delta) delta.
+The energy of eq. 4.7 is written as a sum of squares F(x)^T F(x) (eq. 4.11), each term's rows
+read from its one definition in `losses`: per visible (sampled) vertex the colour residual
+`losses.color_residuals` scaled by `losses.irls_row_scale` (sqrt(w_photo / |V| / (2 C_i)),
+C_i = ||I(u_i(x_old)) - c_i(x_old)||: the factor 2, not in eq. 4.11, makes the square a
+majoriser of the l2,1 norm that touches it with the same gradient at x_old, so the term keeps
+its weight beside the others), per landmark sqrt(w_land) `losses.landmark_residuals`, and the
+prior rows sqrt(w_reg factor) of each code entry (`losses.prior_factors`). The Jacobian of the
+residuals is taken by forward-mode AD through the same functions, so changing a term's
+definition changes the direction Opt steps in, not only the energy its step test evaluates.
 
 The Jacobian is exact but for one deliberate change: where the geometric columns read the
 image's gradient dI/du (a vertex moving across the image sees another colour), it is taken
@@ -36,6 +38,7 @@ import time
 
 import numpy as np
 
+from .. import losses
 from ..backend import device_array, dr, mi
 from ..camera import Camera, pose_to_camera
 from ..data.images import gaussian_blur
@@ -182,19 +185,17 @@ class GaussNewton:
         N, dm = self.model.n_vertices, self.integ.dm
         r0 = self.integ.render(code_tensor(lay, x), self.camera, ids[None],
                                occlusion=occlusion)
-        observed0 = bilinear(target, r0.uv, dr.zeros(mi.UInt32, S))
-        d0 = np.array(observed0 - r0.color).T
+        # Each term's rows from its one definition in `losses`: the photometric residuals
+        # scaled by their IRLS weights, the landmark residuals, the prior's entries.
+        d0 = np.array(losses.color_residuals(target, r0.uv, r0.color,
+                                             dr.zeros(mi.UInt32, S))).T
         vis0 = np.array(r0.visible)
-        C = np.sqrt((d0 ** 2).sum(1) + self.w.eps ** 2)
-        n_vis = max(int(vis0.sum()), 1)
-        w_photo = np.full(S, self.w.photo)
-        if lane_weights is not None:
-            w_photo *= lane_weights[0]
-        scale = np.where(vis0, np.sqrt(w_photo / n_vis / (2 * C)), 0.0) \
+        scale = losses.irls_row_scale(d0, vis0, self.w.photo, self.w.eps,
+                                      None if lane_weights is None else lane_weights[0]) \
             if irls_scale is None else irls_scale
         self.last_scale = scale
-        lm = None if lanes.landmark_targets is None else lanes.landmark_targets.arrays()
-        J_lm = 0 if lm is None else lm[1].shape[1]
+        lm = lanes.landmark_targets
+        J_lm = 0 if lm is None else lm.per_image
         M_photo = 3 * S
         J = np.zeros((M_photo + 2 * J_lm, len(free)))
         F = [(scale[:, None] * d0).T.ravel()]
@@ -229,14 +230,13 @@ class GaussNewton:
             self._geometric_columns(x, target if gradient_target is None else gradient_target,
                                     ids, geo, scale, lm, J, col, S, occlusion)
         if lm is not None:
-            uv_t, conf, lm_lanes = lm
-            wl = np.sqrt(self.w.land * conf[0]) / self.camera.width
-            u0 = np.array(r0.uv).T[lm_lanes[0]]
-            for c in range(2):
-                F.append(wl * (u0[:, c] - uv_t[0][:, c]))
+            targets = lanes.landmark_targets
+            r = losses.landmark_residuals(dr.gather(mi.Point2f, r0.uv, targets.lanes),
+                                          targets.uv, targets.confidence, self.camera.width)
+            F.append(np.sqrt(self.w.land) * np.array(r).ravel())  # x rows, then y rows
         # Prior rows on the free shape / albedo / expression entries.
         prior = np.zeros(lay.size)
-        factor = {"alpha": 1.0, "beta": self.w.beta, "delta": self.w.delta}
+        factor = losses.prior_factors(self.w)
         for part in prior_parts:
             prior[s[part]] = np.sqrt(self.w.reg * factor[part])
         pf = prior[free]
@@ -250,10 +250,12 @@ class GaussNewton:
 
             dF/dk = dF/d(v, m) d(v, m)/dk  (a shape column),   dF/dk directly (a pose column).
 
-        One forward-mode pass of the shading over 6 + n_pose copies of the S lanes gives the
-        local derivatives dF/d(v, m) and the pose columns; d(v, m)/dk along every basis row
-        is written out (`_shape_columns`). The shading is not re-run per mode: a shape
-        column costs the one-ring gathers of one basis row, not the whole decoder."""
+        One forward-mode pass over 6 + n_pose copies of the S lanes evaluates the terms'
+        residuals as `losses` defines them (`color_residuals`, `landmark_residuals` of the
+        landmark lanes `lm`) and gives their local derivatives dF/d(v, m) and the pose
+        columns; d(v, m)/dk along every basis row is written out (`_shape_columns`). The
+        shading is not re-run per mode: a shape column costs the one-ring gathers of one
+        basis row, not the whole decoder."""
         lay, s = self.layout, self.layout.slices()
         dm = self.integ.dm
         k_shape = dm.n_id + dm.n_exp
@@ -297,35 +299,52 @@ class GaussNewton:
                              self.camera, lay, C, S, 0,
                              occlusion=None if occlusion is None else
                              (*occlusion.device_arrays(), 0))  # every copy is the one image
-        diff = bilinear(target, out["uv"], dr.zeros(mi.UInt32, C * S)) - out["color"]
-        res = [diff.x, diff.y, diff.z, out["uv"].x, out["uv"].y]
+        diff = losses.color_residuals(target, out["uv"], out["color"],
+                                      dr.zeros(mi.UInt32, C * S))
+        res = [diff.x, diff.y, diff.z]
+        if lm is not None:  # the landmark lanes of every copy
+            J_lm = lm.per_image
+            at = dr.arange(mi.UInt32, C * J_lm)
+            pick = (at // J_lm) * S + dr.gather(mi.UInt32, lm.lanes, at % J_lm)
+            r_lm = losses.landmark_residuals(
+                dr.gather(mi.Point2f, out["uv"], pick), dr.gather(mi.Point2f, lm.uv, at % J_lm),
+                dr.gather(mi.Float, lm.confidence, at % J_lm), self.camera.width)
+            res += [r_lm.x, r_lm.y]
         dr.forward_to(*res, flags=KEEP_INTERIOR)
         # One kernel for all tangents: read one at a time, each would re-run the whole
         # forward pass (measured: three 19 ms kernels instead of one).
         grads = [dr.grad(r) for r in res]
         dr.eval(*grads)
-        G = np.stack([np.array(g).reshape(C, S) for g in grads]).transpose(2, 0, 1)  # S, 5, C
-        D = np.empty((S, 5, len(geo)))  # d output / d column, columns in the order of geo
-        D[:, :, len(shape_cols):] = G[:, :, n_local:]
-        if len(shape_cols):
-            D[:, :, :len(shape_cols)] = self._shape_columns(
-                V0.reshape(-1, 3), ids, shape_cols - s["alpha"].start, G[:, :, :6])
         cols = [col[int(k)] for k in (*shape_cols, *pose_cols)]
+        G = np.stack([np.array(g).reshape(C, S) for g in grads[:3]]).transpose(2, 0, 1)
+        D = self._columns(V0, ids, shape_cols - s["alpha"].start, G, n_local)  # S, 3, P
         for c in range(3):
             J[c * S:(c + 1) * S, cols] = scale[:, None] * D[:, c]
         if lm is not None:
-            lanes = lm[2][0]
-            J_lm = len(lanes)
-            wl = np.sqrt(self.w.land * lm[1][0]) / self.camera.width
+            lanes = np.array(lm.lanes).astype(np.int64)
+            G = np.stack([np.array(g).reshape(C, J_lm) for g in grads[3:]]).transpose(2, 0, 1)
+            D = self._columns(V0, ids[lanes], shape_cols - s["alpha"].start, G, n_local)
             for c in range(2):
-                J[3 * S + c * J_lm:3 * S + (c + 1) * J_lm, cols] = \
-                    wl[:, None] * D[lanes, 3 + c]
+                J[3 * S + c * J_lm:3 * S + (c + 1) * J_lm, cols] = np.sqrt(self.w.land) * D[:, c]
+
+    def _columns(self, V0: np.ndarray, ids: np.ndarray, modes: np.ndarray, G: np.ndarray,
+                 n_local: int) -> np.ndarray:
+        """(L, O, P) the derivatives of O residuals of L lanes on vertices `ids` along the
+        shape modes `modes`, then the pose entries, from their tangents G (L, O, C) over the
+        copies (6 local ones on (v, m) when there are shape modes, then one per pose
+        entry)."""
+        D = np.empty((len(ids), G.shape[1], len(modes) + G.shape[2] - n_local))
+        D[:, :, len(modes):] = G[:, :, n_local:]
+        if len(modes):
+            D[:, :, :len(modes)] = self._shape_columns(V0.reshape(-1, 3), ids, modes,
+                                                       G[:, :, :6])
+        return D
 
     def _shape_columns(self, V0: np.ndarray, ids: np.ndarray, modes: np.ndarray,
                        local: np.ndarray) -> np.ndarray:
-        """(S, 5, P): the five outputs' derivatives along the P basis rows `modes` at the
-        S lanes on vertices `ids`, from `local` (S, 5, 6), their derivatives w.r.t. the
-        lane's position v and unnormalised one-ring normal m, at the positions V0 (N, 3).
+        """(S, O, P): O residuals' derivatives along the P basis rows `modes` at the S lanes
+        on vertices `ids`, from `local` (S, O, 6), their derivatives w.r.t. the lane's
+        position v and unnormalised one-ring normal m, at the positions V0 (N, 3).
 
         With m = sum over the incident faces (v, a, c) of (p_a - v) x (p_c - v), moving the
         vertices by dp changes it by sum_u w_u x dp_u over the ring (v itself and its
@@ -334,10 +353,10 @@ class GaussNewton:
 
             dF_o/dk = E_k[v] . dF_o/dv + sum_u E_k[u] . (dF_o/dm x w_u),
 
-        a (5 x 3U) by (3U x P) product per lane with the basis rows of its ring's vertices;
+        an (O x 3U) by (3U x P) product per lane with the basis rows of its ring's vertices;
         lanes are grouped by ring size U, so no padding is multiplied."""
         ring, size, slot = self._rings
-        S, U = len(ids), ring.shape[1]
+        S, U, O = len(ids), ring.shape[1], local.shape[1]
         V0 = np.asarray(V0, np.float32)
         v = V0[ids]
         corner = self.integ.dm.corners_np[ids]  # (S, D, 2) the faces (v, a, c)
@@ -350,20 +369,20 @@ class GaussNewton:
         w = np.bincount((entry[..., None] + np.arange(3)).ravel(),
                         np.stack([-ec, ea], 2).ravel(), S * U * 3).reshape(S, U, 3)
         w[:, 0] = (ec - ea).sum(1)
-        # q_u = dF/dm x w_u (S, 5, U, 3), plus dF/dv at the lane's own vertex (u = 0)
+        # q_u = dF/dm x w_u (S, O, U, 3), plus dF/dv at the lane's own vertex (u = 0)
         a = local[:, :, None, 3:].astype(np.float32)
         w = w[:, None].astype(np.float32)
-        q = np.empty((S, 5, U, 3), np.float32)
+        q = np.empty((S, O, U, 3), np.float32)
         for k in range(3):
             i, j = (k + 1) % 3, (k + 2) % 3
             q[..., k] = a[..., i] * w[..., j] - a[..., j] * w[..., i]
         q[:, :, 0] += local[:, :, :3]
         basis = self._basis_by_vertex  # (N, 3, K)
-        out = np.empty((S, 5, basis.shape[2]), np.float32)
+        out = np.empty((S, O, basis.shape[2]), np.float32)
         for u in np.unique(size[ids]):
             at = np.flatnonzero(size[ids] == u)
             E = np.take(basis, ring[ids[at], :u], axis=0).reshape(len(at), 3 * u, -1)
-            out[at] = np.matmul(q[at, :, :u].reshape(len(at), 5, 3 * u), E)
+            out[at] = np.matmul(q[at, :, :u].reshape(len(at), O, 3 * u), E)
         return out if len(modes) == out.shape[2] and (modes == np.arange(len(modes))).all() \
             else out[:, :, modes]
 

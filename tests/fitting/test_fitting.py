@@ -338,6 +338,33 @@ def test_one_energy_definition_reaches_every_caller(small, case, monkeypatch):
         assert after[name] > before[name] * 1.05, name
 
 
+@pytest.mark.parametrize("term", ["color_residuals", "landmark_residuals"])
+def test_gauss_newton_steps_where_the_terms_definition_says(small, case, monkeypatch, term):
+    """Gauss-Newton reads each term's rows from its one definition in `losses`: a change to
+    that definition (here the residual doubled) changes the direction of Opt's step, not only
+    the energy its acceptance test evaluates (issue 43)."""
+    lay = small.layout()
+    f = fit_landmarks(small, CAM, case.landmarks, case.confidence)
+    obs = Observation(case.image, case.landmarks, case.confidence, f.vertices)
+    x = lay.join(f.code)
+    target = image_tensor(case.image)
+    free = np.arange(lay.size)
+
+    def step():
+        gn = GaussNewton(small, CAM, samples=300, seed=2)
+        lanes = gn.lanes(obs, x)
+        F, J = gn.linearise(x, target, lanes, free)
+        A = J.T @ J
+        return -np.linalg.solve(A + 1e-3 * np.diag(np.diag(A) + 1e-12), J.T @ F)
+
+    before = step()
+    calls = _spy(monkeypatch, term, factor=2.0)
+    after = step()
+    assert calls
+    cos = before @ after / (np.linalg.norm(before) * np.linalg.norm(after))
+    assert cos < 0.999, cos
+
+
 def test_opt_without_the_landmark_stage_uses_the_landmarks(small, case, monkeypatch):
     """`fit --stages opt` (e.g. from an encoder's start) keeps the landmark term: the model's
     landmark vertices with the contour slid at the start pose; the caller's observation is
