@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..fileio import output_folder, output_names
+from ..fileio import output_folder
 from .common import print_json, progress_printer
 from .fit_options import add_fit_options, settings_from_args
 
@@ -48,7 +47,7 @@ def register(sub) -> None:
 def cmd_fit(args) -> int:
     from ..fitting import Fitter
     from ..fitting.inputs import MAX_FIT_PX
-    from ..fitting.photos import fit_each, fit_people
+    from ..fitting.photos import fit_each, fit_people, read_people
     from ..model.importers import load_model
 
     if args.max_size is not None and (args.max_size < 0 or 0 < args.max_size < 16):
@@ -69,6 +68,11 @@ def cmd_fit(args) -> int:
             det = fit_detector(args.detector, model)
             if args.detector == "auto":
                 progress(f"detector: {det.name}")
+            if args.landmark_noise is not None and getattr(det, "dense", False):
+                progress(f"note: --landmark-noise sets the noise of 68 landmark points; "
+                         f"{det.name}'s dense points, which this fit uses instead, carry "
+                         "the noise measured for their correspondence, so it changes nothing "
+                         "here (give --detector dlib to fit 68 points)")
         if args.each:
             if args.init:
                 raise ConfigError("--init is not available with --each")
@@ -76,11 +80,15 @@ def cmd_fit(args) -> int:
                                args.face, args.fov, max_size, progress,
                                show_bar=not args.json)
         else:
-            people, camera = _people(args, det, max_size, progress, model)
+            people, camera = read_people(args.images, args.landmarks, det, model, args.face,
+                                         args.fov, max_size, progress)
             init = None
             if args.init:
-                # One person (checked by _people): a multi-level network's start is a model
-                # with the person's correctives folded in as well as its codes.
+                if len(people) > 1:
+                    raise ConfigError(f"--init starts one face, but {len(people)} were found; "
+                                      "pick one with --face K")
+                # A multi-level network's start is a model with the person's correctives
+                # folded in as well as its codes.
                 from ..nets.inference import predict_start
 
                 start = predict_start(args.init, model, camera,
@@ -109,25 +117,3 @@ def cmd_fit(args) -> int:
         print(f"wrote the fit of {len(summaries)} face(s) to {args.output}")
     return 0
 
-
-def _people(args, det, max_size, progress, model):
-    """The people of a (non-batch) run and their camera: one person from the given landmark
-    files, else the detected faces (`fitting.inputs.detected_people`), with a dense
-    detector's points at the model's correspondence."""
-    from ..fitting.inputs import detected_people, detector_correspondence, read_observations
-
-    observations, camera, scales = read_observations(args.images, args.landmarks, args.fov,
-                                                     max_size)
-    for path, scale in zip(args.images, scales, strict=True):
-        if scale != 1.0:
-            print(f"{path}: fitted at {camera.width}x{camera.height} (scale {scale:.3g}); "
-                  "the outputs are at that size", file=sys.stderr)
-    names = output_names(args.images)
-    if args.landmarks:
-        return [(names, observations)], camera
-    people = detected_people(observations, names, det, args.face, progress=progress,
-                             correspondence=detector_correspondence(model, det))
-    if args.init and len(people) > 1:
-        raise ConfigError(f"--init starts one face, but {len(people)} were found; pick one "
-                          "with --face K")
-    return people, camera

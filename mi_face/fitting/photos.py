@@ -1,5 +1,6 @@
-"""Fitting photos: the people of one run (`fit_people`) and a batch of photos, one person or
-more per image, in one process (`fit_each`, `mi-face fit --each`).
+"""Fitting photos: the people of some photos (`read_people`), the fits of one run's people
+(`fit_people`) and a batch of photos, one person or more per image, in one process
+(`fit_each`, `mi-face fit --each`).
 
 `fit_people` fits each person (output names, observations) of one camera and writes their
 files into one folder: `fit.json` for one person, else `NAME.fit.json` per person and a
@@ -30,6 +31,29 @@ from .pipeline import FitSettings, Fitter, write_outputs
 from .stages import STAGES
 
 TILE_PX = 160
+
+
+def read_people(images: list, landmark_files: list | None, detector, model,
+                face: int | None = None, fov_y_deg: float | None = None,
+                max_size: int | None = None, progress=print) -> tuple[list, Camera]:
+    """The people of photos fitted together, and their camera: one person (all the images)
+    with the given landmark files, else the detected faces (`inputs.detected_people`: every
+    face of one image, or face `face` of each of several), a dense detector's points at the
+    model's correspondence. Output names come from the files (`fileio.output_names`); photos
+    reduced to `max_size` are reported through `progress`."""
+    from .inputs import detected_people, detector_correspondence, read_observations
+
+    observations, camera, scales = read_observations(images, landmark_files, fov_y_deg,
+                                                     max_size)
+    for path, scale in zip(images, scales, strict=True):
+        if scale != 1.0:
+            progress(f"{path}: fitted at {camera.width}x{camera.height} (scale {scale:.3g}); "
+                     "the outputs are at that size")
+    names = output_names(images)
+    if landmark_files:
+        return [(names, observations)], camera
+    return detected_people(observations, names, detector, face, progress=progress,
+                           correspondence=detector_correspondence(model, detector)), camera
 
 
 def fit_people(fitter: Fitter, people: list, settings: FitSettings, out: Path,

@@ -222,10 +222,12 @@ def test_mediapipe_on_small_photos(shared_data, takeo):
 
 @needs_mediapipe
 def test_cli_fit_with_mediapipe_and_a_correspondence(tmp_path, takeo):
-    r = run("fit", takeo, "--detector", "mediapipe", "--iterations", 1, "-o", tmp_path / "f",
-            "--json")
+    r = run("fit", takeo, "--detector", "mediapipe", "--iterations", 1, "--landmark-noise", 4,
+            "-o", tmp_path / "f", "--json")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "f" / "takeo.face0.ply").is_file()
+    # the 68 points' noise does not reach the dense points, and the fit says so (issue 44)
+    assert "--landmark-noise sets the noise of 68 landmark points" in r.stderr
     r = run("detect", takeo, "--detector", "mediapipe", "-o", tmp_path / "d", "--json")
     assert r.returncode == 0, r.stderr
     face = json.loads((tmp_path / "d" / "takeo.face0.json").read_text())
