@@ -626,3 +626,49 @@ def test_bench_fit_with_the_whole_ict_head(tmp_path, ict_npz):
     assert res["head"] == "whole" and res["summary"]["exact"]["landmarks"]["geometric_mm"][0] > 0
     assert (tmp_path / "fit_ict_head-whole_iterations-1_samples-300_stages-landmarks"
             ".json").is_file()
+
+
+@pytest.mark.slow
+def test_fit_video_writes_every_export(tmp_path, shared_data):
+    """`mi-face fit CLIP` on a real clip's first frames: every file, the animation read back."""
+    pytest.importorskip("av")
+    pytest.importorskip("mediapipe")
+    clip = shared_data / "real" / "videos" / "d19.mp4"
+    if not clip.is_file():
+        pytest.skip(f"{clip} not present")
+    out = tmp_path / "out"
+    r = run("fit", clip, "--model", "ict", "--end", "8", "--keyframes", "3", "--stages",
+            "landmarks", "-o", out, "--json", env={"MI_FACE_DATA": str(shared_data)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads(r.stdout)
+    assert summary["frames_fitted"] == 8 and not summary["interrupted"]
+    for name in ("codes.npz", "blendshapes.csv", "animation.glb", "identity.ply",
+                 "identity.obj", "overlay.mp4", "contact_sheet.png", "clip.json"):
+        assert (out / name).is_file(), name
+    header = (out / "blendshapes.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["Timecode", "BlendShapeCount", "EyeBlinkLeft"] and len(header) == 63
+    pygltflib = pytest.importorskip("pygltflib")
+    g = pygltflib.GLTF2().load(str(out / "animation.glb"))
+    assert len(g.meshes[0].primitives[0].targets) == 53
+    assert g.accessors[g.animations[0].samplers[0].input].count == 8
+
+
+def test_fit_video_bad_input_is_one_line(tmp_path):
+    pytest.importorskip("av")
+    from mi_face.data.video import VideoWriter
+
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(range(256)) * 20)
+    r = run("fit", junk, "-o", tmp_path / "o1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "junk.mp4" in r.stderr
+    assert not (tmp_path / "o1").exists()
+    blank = tmp_path / "blank.mp4"
+    with VideoWriter(blank, 10, (128, 128)) as v:
+        for _ in range(5):
+            v.write(np.full((128, 128, 3), 0.3, np.float32))
+    r = run("fit", blank, "-o", tmp_path / "o2", "--detector", "dlib-hog")
+    assert r.returncode == 2 and "no face found in 5 frame" in r.stderr, r.stderr[-500:]
+    assert "Traceback" not in r.stderr and not (tmp_path / "o2").exists()
+    r = run("fit", blank, "-o", tmp_path / "o3", "--stride", "0")
+    assert r.returncode == 2 and "stride" in r.stderr

@@ -14,7 +14,7 @@ ROOT = Path(mi_face.__file__).parent
 LAYERS = [
     ("errors", "fileio", "resources", "backend", "data.color"),
     ("geometry", "code", "camera", "lighting", "model", "data.images", "data.landmarks2d",
-     "detect"),
+     "data.video", "detect"),
     ("integrators",),
     ("losses", "energy", "metrics", "data.synthetic", "data.head", "data.skin_detail",
      "data.corpus", "validation", "detect.measure"),

@@ -13,7 +13,10 @@ from .fit_options import add_fit_options, settings_from_args
 def register(sub) -> None:
     f = sub.add_parser("fit", help="reconstruct a face from image(s) by analysis-by-synthesis")
     f.add_argument("images", nargs="+", help="PNG/JPEG (sRGB) or EXR (linear) images of one "
-                   "person (with --each: images or folders, one or more people each)")
+                   "person (with --each: images or folders, one or more people each); or one "
+                   "video (mp4, mov, webm, mkv, avi) or folder of frames: one identity for "
+                   "the clip, expression and pose per frame, blendshape CSV, glTF animation "
+                   "and overlay video (pip install mi_face[video])")
     f.add_argument("--each", action="store_true", help="fit every image on its own, in one "
                    "process: OUT/NAME/ per image, summary.csv, contact_sheet.png")
     f.add_argument("--landmarks", nargs="+", help="one iBUG .pts, (68, 2) text or JSON file "
@@ -36,6 +39,16 @@ def register(sub) -> None:
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction "
                    "starts the fit (MoFA + Opt; the landmark stage starts from it too); a "
                    "multi-level network's correctives are folded into the fitted model")
+    v = f.add_argument_group("video (one clip or folder of frames)")
+    v.add_argument("--start", type=int, default=0, metavar="FRAME", help="first frame fitted "
+                   "(frame numbers from 0)")
+    v.add_argument("--end", type=int, metavar="FRAME", help="frame after the last fitted "
+                   "(default: the clip's end)")
+    v.add_argument("--stride", type=int, default=1, metavar="N", help="fit every N-th frame")
+    v.add_argument("--keyframes", type=int, default=16, metavar="N", help="frames spread over "
+                   "the clip whose landmarks (and images, for Opt) fit its one identity")
+    v.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4 and "
+                   "contact_sheet.png (the render of every frame)")
     f.add_argument("-o", "--output", required=True, help="output folder (written as a whole "
                    "when the fit ends)")
     f.add_argument("--overwrite", action="store_true", help="replace an output folder that "
@@ -58,6 +71,11 @@ def cmd_fit(args) -> int:
                           "--landmarks and a number >= 0")
     settings = settings_from_args(args, fit_focal=args.fit_focal)
     progress = progress_printer(args.json)
+    if not args.each and len(args.images) == 1:
+        from ..data.video import is_clip
+
+        if is_clip(args.images[0]):
+            return _fit_clip(args, settings, progress)
     with output_folder(args.output, args.overwrite) as out:  # checked and locked first
         model = load_model(args.model)
         max_size = MAX_FIT_PX if args.max_size is None else (args.max_size or None)
@@ -117,3 +135,35 @@ def cmd_fit(args) -> int:
         print(f"wrote the fit of {len(summaries)} face(s) to {args.output}")
     return 0
 
+
+
+def _fit_clip(args, settings, progress) -> int:
+    """`mi-face fit CLIP`: fitting.video's one identity for the clip and its exports."""
+    from ..data.video import open_clip
+    from ..fitting.inputs import fit_detector
+    from ..fitting.video import VideoSettings, fit_clip, write_clip_outputs
+    from ..model.importers import load_model
+
+    if args.landmarks or args.init or args.fit_focal:
+        raise ConfigError("a video is fitted from detected landmarks, with the camera of "
+                          "--fov: --landmarks, --init and --fit-focal are for photos")
+    max_size = 512 if args.max_size is None else (args.max_size or None)
+    video = VideoSettings(start=args.start, end=args.end, stride=args.stride,
+                          max_size=max_size, face=args.face or 0, keyframes=args.keyframes)
+    clip = open_clip(args.images[0])  # a bad file fails before the output folder exists
+    with output_folder(args.output, args.overwrite) as out:
+        model = load_model(args.model)
+        det = fit_detector(args.detector, model)
+        progress(f"{clip.path.name}: {clip.size[0]}x{clip.size[1]}, {clip.fps:g} frames/s, "
+                 f"{clip.count or 'unknown number of'} frames; detector: {det.name}")
+        fit = fit_clip(clip, model, det, video, settings, args.fov, progress,
+                       show_bar=not args.json)
+        summary = write_clip_outputs(out, model, clip, fit, video, settings, progress,
+                                     show_bar=not args.json, overlay=not args.no_overlay)
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"fitted {summary['frames_fitted']} frame(s) of {clip.path.name} into "
+              f"{args.output} ({summary['frames_missing']} without the face"
+              f"{', interrupted' if fit.interrupted else ''})")
+    return 130 if fit.interrupted else 0

@@ -91,6 +91,18 @@ class DlibDetector:
                               score=float(score), landmarks=pts, confidence=np.ones(len(pts))))
         return sorted(faces, key=lambda f: -f.size)
 
+    def landmarks_in(self, image: np.ndarray, box, score: float = 1.0) -> Face:
+        """The 68 points of the face in `box` (x0, y0, x1, y1) px, without detecting it: the
+        shape predictor from that box (what a tracker does between detections). The
+        predictor always answers; whether a face is there is the caller's to check."""
+        from ..data.color import linear_to_srgb8
+
+        rgb = np.ascontiguousarray(linear_to_srgb8(np.asarray(image)[..., :3]))
+        x0, y0, x1, y1 = (round(v) for v in box)
+        shape = self._predict(rgb, self._dlib.rectangle(x0, y0, x1 - 1, y1 - 1))
+        pts = np.array([[p.x, p.y] for p in shape.parts()], np.float64) + 0.5
+        return Face(box=tuple(float(v) for v in box), score=score, landmarks=pts,
+                    confidence=np.ones(len(pts)))
 
     def _confirmed(self, rgb: np.ndarray, box) -> bool:
         """Whether the CNN finds a face overlapping `box` in a crop around it."""

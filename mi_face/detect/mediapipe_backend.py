@@ -98,7 +98,6 @@ class MediaPipeDetector:
                 linear_to_srgb8(np.asarray(image)[..., :3])), min_score)
 
     def _detect(self, rgb: np.ndarray, min_score: float) -> list[Face]:
-        from PIL import Image
 
         H, W = rgb.shape[:2]
         found = []
@@ -112,28 +111,45 @@ class MediaPipeDetector:
             if score >= min_score and all(_iou(box, b) <= MATCH_IOU for b, _ in boxes):
                 boxes.append((box, score))
         faces = []
-        for (bx0, by0, bx1, by1), score in boxes:
-            cx, cy = (bx0 + bx1) / 2, (by0 + by1) / 2
-            side = CROP_SCALE * max(bx1 - bx0, by1 - by0)
-            x0, y0 = cx - side / 2, cy - side / 2
-            crop = Image.fromarray(rgb).transform(
-                (CROP_PX, CROP_PX), Image.Transform.EXTENT, (x0, y0, x0 + side, y0 + side),
-                Image.Resampling.BILINEAR)
-            meshes = self._mesh.process(np.asarray(crop)).multi_face_landmarks or []
-            if not meshes:
-                continue
-            # the mesh nearest the crop's centre is this box's face
-            points = [np.array([[p.x, p.y] for p in m.landmark]) for m in meshes]
-            unit = min(points, key=lambda q: np.linalg.norm(q.mean(0) - 0.5))
-            dense = np.array([x0, y0]) + unit * side
-            box = (*dense.min(0), *dense.max(0))
-            if any(_iou(box, f.box) > MATCH_IOU for f in faces):
-                continue  # two boxes of one face
-            ibug = dense[self._ibug] if self._ibug is not None else np.zeros((68, 2))
-            faces.append(Face(box=tuple(float(v) for v in box), score=score, landmarks=ibug,
-                              confidence=np.full(68, 1.0 if self._ibug is not None else 0.0),
-                              dense=dense))
+        for box, score in boxes:
+            face = self._mesh_in(rgb, box, score)
+            if face is None or any(_iou(face.box, f.box) > MATCH_IOU for f in faces):
+                continue  # no mesh, or two boxes of one face
+            faces.append(face)
         return sorted(faces, key=lambda f: -f.size)
+
+    def landmarks_in(self, image: np.ndarray, box, score: float = 1.0) -> Face | None:
+        """The face whose box is about `box` (x0, y0, x1, y1) px, without detecting it: the
+        mesh on a crop around the box (what a tracker does between detections); None where
+        the mesh finds no face there."""
+        from ..data.color import linear_to_srgb8
+
+        with _quiet_native_stderr():
+            return self._mesh_in(np.ascontiguousarray(
+                linear_to_srgb8(np.asarray(image)[..., :3])), box, score)
+
+    def _mesh_in(self, rgb: np.ndarray, box, score: float) -> Face | None:
+        """The mesh on a crop CROP_SCALE times the box, resized to CROP_PX; the mesh nearest
+        the crop's centre is the box's face."""
+        from PIL import Image
+
+        bx0, by0, bx1, by1 = box
+        cx, cy = (bx0 + bx1) / 2, (by0 + by1) / 2
+        side = CROP_SCALE * max(bx1 - bx0, by1 - by0)
+        x0, y0 = cx - side / 2, cy - side / 2
+        crop = Image.fromarray(rgb).transform(
+            (CROP_PX, CROP_PX), Image.Transform.EXTENT, (x0, y0, x0 + side, y0 + side),
+            Image.Resampling.BILINEAR)
+        meshes = self._mesh.process(np.asarray(crop)).multi_face_landmarks or []
+        if not meshes:
+            return None
+        points = [np.array([[p.x, p.y] for p in m.landmark]) for m in meshes]
+        unit = min(points, key=lambda q: np.linalg.norm(q.mean(0) - 0.5))
+        dense = np.array([x0, y0]) + unit * side
+        ibug = dense[self._ibug] if self._ibug is not None else np.zeros((68, 2))
+        return Face(box=tuple(float(v) for v in (*dense.min(0), *dense.max(0))), score=score,
+                    landmarks=ibug, confidence=np.full(68, 1.0 if self._ibug is not None
+                                                       else 0.0), dense=dense)
 
 
 def _iou(a, b) -> float:

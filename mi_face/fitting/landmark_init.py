@@ -59,6 +59,37 @@ class LandmarkFit:
     dropped: np.ndarray | None = None  # (J,) bool: outliers the robust fit left out
 
 
+@dataclass(frozen=True)
+class TemporalPrior:
+    """A random-walk prior that ties a video frame's pose and expression to the previous
+    frame's `code`: the rows (delta - delta_prev) / delta_step, (rotation - rotation_prev) /
+    rotation_step and (translation - translation_prev) / translation_step join the landmark
+    energy, each step the frame-to-frame change that counts as one standard deviation
+    (expression in prior units, radians, mm). Defaults (`fitting.video.VideoSettings`) are a
+    talking head's changes at 25-30 frames/s."""
+
+    code: object
+    delta_step: float
+    rotation_step: float
+    translation_step: float
+
+    def rows(self, p: np.ndarray, k_id: int) -> np.ndarray:
+        """The prior's residuals at parameters p = (rotation, translation, alpha[:k_id],
+        delta)."""
+        c = self.code
+        return np.concatenate([(p[:3] - c.rotation) / self.rotation_step,
+                               (p[3:6] - c.translation) / self.translation_step,
+                               (p[6 + k_id:] - c.delta) / self.delta_step])
+
+    def jacobian(self, size: int, k_id: int) -> np.ndarray:
+        n_exp = size - 6 - k_id
+        J = np.zeros((6 + n_exp, size))
+        J[:3, :3] = np.eye(3) / self.rotation_step
+        J[3:6, 3:6] = np.eye(3) / self.translation_step
+        J[6:, 6 + k_id:] = np.eye(n_exp) / self.delta_step
+        return J
+
+
 def slide_contour(model, camera: Camera, V: np.ndarray, rotation, translation,
                   pts: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """Per jaw landmark, the contour candidate that projects closest to its detection."""
@@ -87,13 +118,16 @@ def contour_landmark_vertices(model, camera: Camera, code, pts: np.ndarray,
 
 def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
                   sigma_px: float = 2.0, iterations: int = 3, shape: bool = True,
-                  code=None, warm: bool = False, dense=None) -> LandmarkFit:
+                  code=None, warm: bool = False, dense=None, identity: np.ndarray | None = None,
+                  temporal: TemporalPrior | None = None) -> LandmarkFit:
     """Pose (and identity + expression) from 68 detected landmarks; see the module docstring.
 
     `code` carries the other parts (albedo, light) through; with `warm` its pose, identity and
     expression start the solve. `dense` (`problem.DensePoints`) adds a dense detector's
     points at their fixed vertices, each weighted by its inverse variance relative to
-    `sigma_px`."""
+    `sigma_px`. `identity` (n_id,) holds the identity at a value found elsewhere (a video's,
+    fitted over many frames) and fits pose and expression alone; `temporal` adds its prior
+    towards the previous frame (`TemporalPrior`)."""
     layout = model.layout()
     if warm and code is None:
         raise ValueError("a warm start needs the code to start from")
@@ -110,7 +144,8 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         raise LandmarkError(f"only {int(used.sum())} usable landmarks (the model defines "
                             f"{int((model.landmarks >= 0).sum())}); at least 6 are needed")
     w = np.sqrt(confidence) / sigma_px
-    k_id, k_exp = model.n_id if shape else 0, model.n_exp if shape else 0
+    k_id, k_exp = model.n_id if shape and identity is None else 0, model.n_exp if shape else 0
+    fixed_alpha = np.zeros(model.n_id) if identity is None else np.asarray(identity, np.float64)
     lo = np.full(6 + k_id + k_exp, -np.inf)
     hi = np.full(6 + k_id + k_exp, np.inf)
     if model.expression_kind == "blendshape":
@@ -124,13 +159,16 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         key = ids.tobytes()
         if key not in rows:
             rows.clear()
-            rows[key] = (model.mean_shape[ids].astype(np.float64),
+            mean = model.mean_shape[ids].astype(np.float64)
+            if identity is not None:  # the held identity joins the mean
+                mean = mean + np.tensordot(fixed_alpha, model.id_basis[:, ids], 1)
+            rows[key] = (mean,
                          model.id_basis[:k_id, ids].astype(np.float64),
                          model.exp_basis[:k_exp, ids].astype(np.float64))
         return rows[key]
 
     def coefficients(p):
-        alpha = np.zeros(model.n_id)
+        alpha = fixed_alpha.copy()
         delta = np.zeros(model.n_exp)
         alpha[:k_id], delta[:k_exp] = p[6:6 + k_id], p[6 + k_id:]
         return alpha, delta
@@ -148,7 +186,8 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         V, _, _ = shape_of(p, ids)
         uv = camera.project_posed(V, p[:3], p[3:6])
         r = ((uv - pts[used]) * w[used, None]).ravel()
-        return np.concatenate([r, p[6:]])
+        extra = [] if temporal is None else [temporal.rows(p, k_id)]
+        return np.concatenate([r, p[6:], *extra])
 
     def jacobian(p, ids, pose_only=False):
         """Analytic in translation and the shape coefficients; in the three angles the chain
@@ -159,16 +198,19 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         P = V @ R.T + t
         z = np.maximum(P[:, 2], 1e-3)
         n = len(ids)
+        n_temporal = 0 if temporal is None or pose_only else 6 + k_exp
         dudP = np.zeros((n, 2, 3))
         dudP[:, 0, 0], dudP[:, 0, 2] = camera.fx / z, -camera.fx * P[:, 0] / z ** 2
         dudP[:, 1, 1], dudP[:, 1, 2] = camera.fy / z, -camera.fy * P[:, 1] / z ** 2
         dudP *= w[used, None, None]
-        J = np.zeros((2 * n, 6) if pose_only else (2 * n + len(p) - 6, len(p)))
+        J = np.zeros((2 * n, 6) if pose_only else (2 * n + len(p) - 6 + n_temporal, len(p)))
         J[: 2 * n, 3:6] = dudP.reshape(2 * n, 3)
         if k_id + k_exp and not pose_only:
             Bk = np.concatenate(basis_rows(ids)[1:]) @ R.T  # (K, n, 3) rotated modes
             J[: 2 * n, 6:] = np.einsum("nij,knj->nik", dudP, Bk).reshape(2 * n, -1)
-            J[2 * n:, 6:] = np.eye(len(p) - 6)
+            J[2 * n:2 * n + len(p) - 6, 6:] = np.eye(len(p) - 6)
+        if n_temporal:
+            J[2 * n + len(p) - 6:] = temporal.jacobian(len(p), k_id)
         for a in range(3):
             h = np.zeros(3)
             h[a] = 1e-6
@@ -215,7 +257,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         # A start in the wrong basin (an encoder off its training distribution): the cold
         # search from the mean face, and the better of the two fits.
         cold = fit_landmarks(model, camera, pts68, conf68, sigma_px, iterations, shape, start,
-                             dense=dense)
+                             dense=dense, identity=identity)
         fit = min(fit, cold, key=lambda f: f.rms_px)
     return fit
 
@@ -279,13 +321,15 @@ def check_landmark_set(pts: np.ndarray, confidence: np.ndarray, where: str = "la
 
 def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
                          sigma_px: float = 2.0, code=None, warm: bool = False,
-                         rounds: int = 3, where: str = "landmarks", dense=None) -> LandmarkFit:
+                         rounds: int = 3, where: str = "landmarks", dense=None,
+                         identity: np.ndarray | None = None,
+                         temporal: TemporalPrior | None = None) -> LandmarkFit:
     """`fit_landmarks` that survives outliers: a degenerate set is refused, points far outside
     the image are left out, then after each fit the points whose residual exceeds
     OUTLIER_SIGMAS times the robust residual scale (1.4826 x the median, at least sigma_px)
     are left out and the fit repeated. On landmarks without outliers it is `fit_landmarks`.
     With `dense` points the 68 and the dense points are screened alike (`LandmarkFit` arrays
-    cover both)."""
+    cover both). `identity` and `temporal` are `fit_landmarks`'."""
     n68 = len(pts)
     confidence = np.array(confidence, dtype=np.float64)
     dense_weight = None if dense is None else np.array(dense.weight, dtype=np.float64)
@@ -313,7 +357,8 @@ def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.
     for _ in range(rounds):
         f = fit_landmarks(model, camera, pts, confidence, sigma_px, code=code, warm=warm,
                           dense=None if dense is None else
-                          dataclasses.replace(dense, weight=dense_weight.copy()))
+                          dataclasses.replace(dense, weight=dense_weight.copy()),
+                          identity=identity, temporal=temporal)
         r = f.residual_px
         scale = max(sigma_px, 1.4826 * float(np.nanmedian(r)))
         out = f.used & (r > OUTLIER_SIGMAS * scale)
