@@ -668,6 +668,8 @@ TABLES = {
     "mesh_ae_fitting": mesh_ae_fitting,
     "real_ict": real_table("real_ict.json"),
     "real_levers": real_levers,
+    "video_mean": script_table("video", "video_ict_rounds0.json"),
+    "video_joint": script_table("video", "video_ict_rounds2.json"),
     "synthetic_opt_parts": lambda: opt_parts_default("_mediapipe_envbg_head-whole"),
 }
 

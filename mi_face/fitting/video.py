@@ -18,11 +18,11 @@ Here the clip is fitted in three steps:
    one prior): the MAP of the summed energy, FML's idea of one identity across frames
    (thesis ch. 6). Where the model is exact it lands nearer the truth
    (tests/fitting/test_video.py); on the real clips it made the identities of a clip's two
-   halves differ 2-5 times more (the detector's errors repeat from frame to frame, and the
-   summed energy's one prior lets them into the identity; docs/video.md), so it is not the
-   default. With "opt" in the stages, Opt then fits the keyframes as the several images of
-   one person (`pipeline.Fitter`: identity and albedo shared when its parts include them),
-   the clip takes its identity and albedo, and each frame the light of its nearest keyframe.
+   halves differ 2.4-4.4 times more (and the people 3.4 times more: docs/video.md), so the
+   default is the mean, one small identity that stays the same over a clip. With "opt" in
+   the stages, Opt then fits the keyframes as the several images of one person
+   (`pipeline.Fitter`: identity and albedo shared when its parts include them), the clip
+   takes its identity and albedo, and each frame the light of its nearest keyframe.
 3. Per frame, pose and expression from its landmarks with the identity held, started from
    the previous frame's and tied to it by a random-walk prior (`landmark_init.TemporalPrior`):
    a frame costs one small solve, and the expression does not shake where the landmarks do.
