@@ -61,14 +61,15 @@ class LandmarkFit:
 
 @dataclass(frozen=True)
 class TemporalPrior:
-    """A random-walk prior that ties a video frame's pose and expression to the previous
-    frame's `code`: the rows (delta - delta_prev) / delta_step, (rotation - rotation_prev) /
-    rotation_step and (translation - translation_prev) / translation_step join the landmark
-    energy, each step the frame-to-frame change that counts as one standard deviation
-    (expression in prior units, radians, mm). Defaults (`fitting.video.VideoSettings`) are a
-    talking head's changes at 25-30 frames/s."""
+    """A random-walk prior on a video's pose and expression, sum_t ||(x_t - x_t-1) / step||^2,
+    as it reaches one frame: the rows (delta - delta_n) / delta_step, (rotation - rotation_n) /
+    rotation_step and (translation - translation_n) / translation_step for each neighbouring
+    frame's code in `codes` (the previous frame's; in a smoothing sweep the next one's too, so
+    that the frame's solve is a Gauss-Seidel step of the clip's whole energy). Each step is the
+    frame-to-frame change that counts as one standard deviation (expression in prior units,
+    radians, mm); `fitting.video.VideoSettings` has a talking head's at 25-30 frames/s."""
 
-    code: object
+    codes: tuple
     delta_step: float
     rotation_step: float
     translation_step: float
@@ -76,10 +77,10 @@ class TemporalPrior:
     def rows(self, p: np.ndarray, k_id: int) -> np.ndarray:
         """The prior's residuals at parameters p = (rotation, translation, alpha[:k_id],
         delta)."""
-        c = self.code
-        return np.concatenate([(p[:3] - c.rotation) / self.rotation_step,
-                               (p[3:6] - c.translation) / self.translation_step,
-                               (p[6 + k_id:] - c.delta) / self.delta_step])
+        return np.concatenate([np.concatenate([(p[:3] - c.rotation) / self.rotation_step,
+                                               (p[3:6] - c.translation) / self.translation_step,
+                                               (p[6 + k_id:] - c.delta) / self.delta_step])
+                               for c in self.codes])
 
     def jacobian(self, size: int, k_id: int) -> np.ndarray:
         n_exp = size - 6 - k_id
@@ -87,7 +88,7 @@ class TemporalPrior:
         J[:3, :3] = np.eye(3) / self.rotation_step
         J[3:6, 3:6] = np.eye(3) / self.translation_step
         J[6:, 6 + k_id:] = np.eye(n_exp) / self.delta_step
-        return J
+        return np.concatenate([J] * len(self.codes))
 
 
 def slide_contour(model, camera: Camera, V: np.ndarray, rotation, translation,
@@ -198,7 +199,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         P = V @ R.T + t
         z = np.maximum(P[:, 2], 1e-3)
         n = len(ids)
-        n_temporal = 0 if temporal is None or pose_only else 6 + k_exp
+        n_temporal = 0 if temporal is None or pose_only else (6 + k_exp) * len(temporal.codes)
         dudP = np.zeros((n, 2, 3))
         dudP[:, 0, 0], dudP[:, 0, 2] = camera.fx / z, -camera.fx * P[:, 0] / z ** 2
         dudP[:, 1, 1], dudP[:, 1, 2] = camera.fy / z, -camera.fy * P[:, 1] / z ** 2
@@ -253,9 +254,12 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     residual[used] = err
     fit = LandmarkFit(code=code, vertices=np.where(used, vertices, -1),
                       rms_px=float(np.sqrt(np.mean(err ** 2))), used=used, residual_px=residual)
-    if warm and fit.rms_px > WARM_FALLBACK * _spread(pts[used]):
+    if warm and temporal is None and fit.rms_px > WARM_FALLBACK * _spread(pts[used]):
         # A start in the wrong basin (an encoder off its training distribution): the cold
-        # search from the mean face, and the better of the two fits.
+        # search from the mean face, and the better of the two fits. Not for a video frame
+        # tied to its neighbours: they are the start, and the cold fit, compared by its
+        # reprojection alone, would win by dropping the prior (measured: on small faces in
+        # profile every frame fell back, and the prior did nothing).
         cold = fit_landmarks(model, camera, pts68, conf68, sigma_px, iterations, shape, start,
                              dense=dense, identity=identity)
         fit = min(fit, cold, key=lambda f: f.rms_px)

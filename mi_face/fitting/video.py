@@ -24,8 +24,9 @@ Here the clip is fitted in three steps:
    (`pipeline.Fitter`: identity and albedo shared when its parts include them), the clip
    takes its identity and albedo, and each frame the light of its nearest keyframe.
 3. Per frame, pose and expression from its landmarks with the identity held, started from
-   the previous frame's and tied to it by a random-walk prior (`landmark_init.TemporalPrior`):
-   a frame costs one small solve, and the expression does not shake where the landmarks do.
+   the previous frame's and tied to it by a random-walk prior (`landmark_init.TemporalPrior`),
+   then `smoothing_sweeps` sweeps that tie each frame to both neighbours: a frame costs a few
+   small solves, and the face does not shake where the landmarks do.
 
 Ctrl-C in steps 1 or 3 keeps the frames finished so far.
 """
@@ -64,6 +65,8 @@ class VideoSettings:
     delta_step: float = 0.25
     rotation_step_deg: float = 2.0
     translation_step_mm: float = 5.0
+    # sweeps after the forward pass that tie each frame to the frame after it as well
+    smoothing_sweeps: int = 1
 
     def __post_init__(self):
         from ..data.video import check_range
@@ -71,9 +74,10 @@ class VideoSettings:
         check_range(self.start, self.end, self.stride)
         if self.max_size is not None and self.max_size < 64:
             raise ConfigError(f"the frame size must be at least 64 px, got {self.max_size}")
-        if self.face < 0 or self.keyframes < 1 or self.identity_rounds < 0:
-            raise ConfigError("--face must be >= 0, --keyframes >= 1 and the identity rounds "
-                              ">= 0")
+        if self.face < 0 or self.keyframes < 1 or min(self.identity_rounds,
+                                                        self.smoothing_sweeps) < 0:
+            raise ConfigError("--face must be >= 0, --keyframes >= 1, the identity rounds and "
+                              "smoothing sweeps >= 0")
         if not all(np.isfinite(v) and v > 0 for v in (
                 self.delta_step, self.rotation_step_deg, self.translation_step_mm)):
             raise ConfigError("the temporal prior's steps must be positive numbers")
@@ -320,44 +324,63 @@ def _photometric_keyframes(model, camera, tracked, keys, key_codes, alpha, fit_s
 
 def _per_frame(model, camera, tracked, alpha, settings: VideoSettings, fit_settings,
                show_bar: bool):
-    """Step 3: per tracked frame its code (identity held), with the temporal prior to the
-    previous frame where it is the one before; frames whose fit fails are reported."""
+    """Step 3: per tracked frame its code (identity held): a forward pass, each frame from
+    the previous one and tied to it, then `smoothing_sweeps` sweeps (backward, forward, ...)
+    that refit each frame tied to both neighbours: Gauss-Seidel on the clip's whole energy
+    (landmarks + the random-walk prior), so a frame is pulled by the frames after it too.
+    Frames whose fit fails are reported; a gap (a failed or missing frame) breaks the chain."""
     from tqdm import tqdm
 
     lay = model.layout()
-    frames, X, rms, missing = [], [], [], {}
-    prev, prev_index = None, None
+    n = len(tracked)
+    codes, rms, missing = [None] * n, [None] * n, {}
+    steps = (settings.delta_step, np.radians(settings.rotation_step_deg),
+             settings.translation_step_mm)
+
+    def linked(i: int, j: int) -> bool:
+        return 0 <= j < n and codes[j] is not None and \
+            abs(tracked[i].index - tracked[j].index) == settings.stride
+
+    def solve(i: int, start, neighbours):
+        obs = tracked[i].obs
+        temporal = TemporalPrior(tuple(copy.deepcopy(c) for c in neighbours), *steps) \
+            if neighbours else None
+        return fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
+                                    fit_settings.sigma_px, code=copy.deepcopy(start),
+                                    warm=start is not None, dense=obs.dense, identity=alpha,
+                                    temporal=temporal, where=f"frame {tracked[i].index}")
+
     stopped = False
-    bar = tqdm(total=len(tracked), unit="frame", desc="fitting", disable=not show_bar,
-               leave=False)
+    bar = tqdm(total=n * (1 + settings.smoothing_sweeps), unit="frame", desc="fitting",
+               disable=not show_bar, leave=False)
     try:
-        for t in tracked:
+        for i in range(n):
             bar.update()
-            obs = t.obs
-            temporal = None
-            if prev is not None and t.index - prev_index == settings.stride:
-                temporal = TemporalPrior(copy.deepcopy(prev), settings.delta_step,
-                                         np.radians(settings.rotation_step_deg),
-                                         settings.translation_step_mm)
+            prev = codes[i - 1] if linked(i, i - 1) else None
             try:
-                f = fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
-                                         fit_settings.sigma_px, code=copy.deepcopy(prev),
-                                         warm=prev is not None,
-                                         dense=obs.dense, identity=alpha, temporal=temporal,
-                                         where=f"frame {t.index}")
+                f = solve(i, prev, [prev] if prev is not None else [])
             except MiFaceError as e:
-                missing[t.index] = str(e)
-                prev = None
+                missing[tracked[i].index] = str(e)
                 continue
-            frames.append(t.index)
-            X.append(lay.join(f.code))
-            rms.append(f.rms_px)
-            prev, prev_index = f.code, t.index
+            codes[i], rms[i] = f.code, f.rms_px
+        for sweep in range(settings.smoothing_sweeps):
+            for i in (range(n - 1, -1, -1) if sweep % 2 == 0 else range(n)):
+                bar.update()
+                neighbours = [codes[j] for j in (i - 1, i + 1) if linked(i, j)]
+                if codes[i] is None or not neighbours:
+                    continue
+                try:
+                    f = solve(i, codes[i], neighbours)
+                except MiFaceError:
+                    continue  # keep the forward pass's code
+                codes[i], rms[i] = f.code, f.rms_px
     except KeyboardInterrupt:
         stopped = True
     finally:
         bar.close()
-    return frames, np.array(X).reshape(len(X), lay.size), rms, missing, stopped
+    done = [i for i in range(n) if codes[i] is not None]
+    X = np.array([lay.join(codes[i]) for i in done]).reshape(len(done), lay.size)
+    return [tracked[i].index for i in done], X, [rms[i] for i in done], missing, stopped
 
 
 CONTACT_TILES = 12  # frames on the contact sheet

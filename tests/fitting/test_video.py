@@ -41,7 +41,9 @@ def test_temporal_prior_rows_and_jacobian(small):
     prev = lay.default()
     prev.delta = np.linspace(-1, 1, small.n_exp)
     prev.rotation, prev.translation = np.array([0.1, -0.2, 0.05]), np.array([3.0, -2.0, 500.0])
-    prior = TemporalPrior(prev, 0.25, np.radians(2.0), 5.0)
+    nxt = copy.deepcopy(prev)
+    nxt.delta = nxt.delta[::-1]
+    prior = TemporalPrior((prev, nxt), 0.25, np.radians(2.0), 5.0)
     k_id = 2
     p = np.random.default_rng(1).standard_normal(6 + k_id + small.n_exp)
     J = prior.jacobian(len(p), k_id)
@@ -50,7 +52,7 @@ def test_temporal_prior_rows_and_jacobian(small):
                    for e in np.eye(len(p))], 1)
     np.testing.assert_allclose(J, fd, atol=1e-6)
     q = np.concatenate([prev.rotation, prev.translation, np.zeros(k_id), prev.delta])
-    assert np.allclose(prior.rows(q, k_id), 0)
+    assert np.allclose(prior.rows(q, k_id)[:6 + small.n_exp], 0)
 
 
 def test_identity_held_and_temporal_prior_in_the_landmark_fit(small):
@@ -64,7 +66,7 @@ def test_identity_held_and_temporal_prior_in_the_landmark_fit(small):
     free = fit_landmarks(small, CAM, pts[1], conf, code=copy.deepcopy(prev), warm=True,
                          identity=alpha)
     tied = fit_landmarks(small, CAM, pts[1], conf, code=copy.deepcopy(prev), warm=True,
-                         identity=alpha, temporal=TemporalPrior(prev, 1e-3, 1e-4, 1e-2))
+                         identity=alpha, temporal=TemporalPrior((prev,), 1e-3, 1e-4, 1e-2))
     assert np.abs(tied.code.delta - prev.delta).max() < 0.05 * \
         np.abs(free.code.delta - prev.delta).max()
 
