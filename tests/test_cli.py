@@ -292,6 +292,19 @@ def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):
             ckpt, "--stages", "landmarks,opt", "--iterations", 1, "--samples", 300,
             "-o", tmp_path / "f")
     assert r.returncode == 0, r.stderr
+    # A photo of another size than the encoder's: the face is framed for it (an encoder's
+    # 96x96 image size no longer refuses a 192x160 photo), with --each as well.
+    from mi_face.data.images import read_image, write_png
+    from mi_face.data.landmarks2d import read_landmarks, write_pts
+
+    big = np.zeros((160, 192, 3), np.float32)
+    big[20:116, 60:156] = read_image(fit_inputs / "face.png")
+    write_png(tmp_path / "big.png", big)
+    write_pts(tmp_path / "big.pts", read_landmarks(fit_inputs / "face.pts")[0] + [60, 20])
+    for each in ([], ["--each"]):
+        r = run("fit", *each, tmp_path / "big.png", "--landmarks", tmp_path / "big.pts",
+                "--init", ckpt, "--stages", "landmarks", "-o", tmp_path / f"big{len(each)}")
+        assert r.returncode == 0, r.stderr
     r = run("eval", tmp_path / "nope.pt", corpus)
     assert r.returncode == 2 and "no such checkpoint" in r.stderr
     # The encoder alone: the same predictions, a fraction of the size, no resuming from it.

@@ -119,10 +119,10 @@ def detector_study(files: list[Path], names: list[str], progress) -> dict:
 class PhotoFitter:
     """Detect and fit one photo (or frame) at a time, a `fitting.Fitter` kept per camera."""
 
-    def __init__(self, model, settings, detector):
+    def __init__(self, model, settings, detector, init=None):
         from ..fitting.inputs import detector_correspondence
 
-        self.model, self.settings, self.detector = model, settings, detector
+        self.model, self.settings, self.detector, self.init = model, settings, detector, init
         self.correspondence = detector_correspondence(model, detector)
         self._fitters: dict = {}
 
@@ -139,9 +139,18 @@ class PhotoFitter:
         if face is None:
             raise MiFaceError("no face found")
         obs = detected_observation(Observation(image), face, self.correspondence)
+        start = None
+        if self.init is not None:  # an encoder's prediction starts the fit (snapshot "init")
+            from ..nets.inference import predict_start
+
+            start = predict_start(self.init, self.model, camera, [obs])
+            if start.model is not self.model:
+                raise ConfigError("bench real --init takes MoFA encoders (a multi-level or "
+                                  "FML network changes the model per photo)")
         if camera not in self._fitters:
             self._fitters[camera] = Fitter(self.model, camera)
-        result = self._fitters[camera].fit([obs], self.settings, progress=lambda m: None)
+        result = self._fitters[camera].fit([obs], self.settings, progress=lambda m: None,
+                                           init=None if start is None else start.codes)
         return result, obs, camera
 
 
@@ -349,9 +358,10 @@ STUDIES = ("detectors", "aflw2000", "identity")
 
 def run(model, settings, detector_name: str = "auto", quick: bool = False,
         detectors: tuple = ("dlib", "mediapipe"), progress=print,
-        out: Path | None = None, studies: tuple = STUDIES) -> dict:
+        out: Path | None = None, studies: tuple = STUDIES, init=None) -> dict:
     """The `studies` (the module docstring); the result is written to `out` (JSON) when
-    given, atomically."""
+    given, atomically. `init`: a MoFA encoder checkpoint whose prediction starts every fit
+    (the stage tables gain its own row, "init")."""
     from ..detect import available
     from ..fitting.inputs import fit_detector
 
@@ -361,7 +371,8 @@ def run(model, settings, detector_name: str = "auto", quick: bool = False,
     real = real_data_dir()
     take = QUICK if quick else FULL
     t0 = time.perf_counter()
-    result = {"model": model.name, "quick": quick, "settings": dataclasses.asdict(settings)}
+    result = {"model": model.name, "quick": quick, "settings": dataclasses.asdict(settings),
+              "init": None if init is None else str(init)}
     if "detectors" in studies:
         photos = sorted((real / "faces300w").glob("*.jpg"))[:take["faces300w"]]
         installed = [d for d in detectors if d in available()]
@@ -369,7 +380,7 @@ def run(model, settings, detector_name: str = "auto", quick: bool = False,
         result["detectors"] = detector_study(photos, installed, progress)
     det = fit_detector(detector_name, model)
     result["detector"] = det.name
-    photo_fitter = PhotoFitter(model, settings, det)
+    photo_fitter = PhotoFitter(model, settings, det, init)
     if "aflw2000" in studies:
         files = sorted((real / "aflw2000").glob("*.jpg"))[:take["aflw2000"]]
         progress(f"{model.name}, {det.name}: {len(files)} AFLW2000-3D photos")

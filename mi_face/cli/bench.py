@@ -57,6 +57,8 @@ def register(sub) -> None:
     br.add_argument("--quick", action="store_true", help="a few items per study (a minute; "
                     "for CI), not the recorded results")
     add_fit_options(br)
+    br.add_argument("--init", help="a MoFA encoder checkpoint whose prediction starts every "
+                    "fit (the tables gain its own row; the JSON's name gains _init-NAME)")
     br.add_argument("-o", "--output", help="folder for real_<model>.json (the name gains "
                     "_quick and the fitting options given)")
     br.add_argument("--json", action="store_true")
@@ -122,11 +124,12 @@ def cmd_bench_real(args) -> int:
     studies = tuple(s.strip() for s in args.studies.split(",") if s.strip())
     tag = ("_quick" if args.quick else "") + \
         ("" if args.studies == STUDIES_DEFAULT else f"_{'+'.join(studies)}") + \
-        (f"_{args.detector}" if args.detector != "auto" else "") + settings_tag(args)
+        (f"_{args.detector}" if args.detector != "auto" else "") + settings_tag(args) + \
+        (f"_init-{Path(args.init).stem}" if args.init else "")
     out = Path(args.output) / f"real_{args.model.replace('/', '_')}{tag}.json" \
         if args.output else None
     res = run(model, settings, args.detector, args.quick, progress=progress, out=out,
-              studies=studies)
+              studies=studies, init=args.init)
     if args.json:
         print_json({k: v for k, v in res.items() if k != "rows"})
     else:

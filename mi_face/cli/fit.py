@@ -36,9 +36,12 @@ def register(sub) -> None:
                    "photo's EXIF 35 mm equivalent focal length, else 25)")
     f.add_argument("--max-size", type=int, metavar="PX", help="fit larger photos with their "
                    "longer side reduced to this (default 1024; 0: never)")
-    f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction "
-                   "starts the fit (MoFA + Opt; the landmark stage starts from it too); a "
-                   "multi-level network's correctives are folded into the fitted model")
+    f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction, "
+                   "each face framed as its training images were, starts the fit (MoFA + Opt; "
+                   "the landmark stage starts from it too); a multi-level network's "
+                   "correctives are folded into the fitted model. The committed encoder "
+                   "(benchmarks/results/mofa_ict_encoder_run_xz128k.pt) was trained on "
+                   "mi_face's synthetic ICT renders only")
     v = f.add_argument_group("video (one clip or folder of frames)")
     v.add_argument("--start", type=int, default=0, metavar="FRAME", help="first frame fitted "
                    "(frame numbers from 0)")
@@ -92,29 +95,32 @@ def cmd_fit(args) -> int:
                          "the noise measured for their correspondence, so it changes nothing "
                          "here (give --detector dlib to fit 68 points)")
         if args.each:
-            if args.init:
-                raise ConfigError("--init is not available with --each")
             summary = fit_each(args.images, out, model, settings, args.landmarks, det,
                                args.face, args.fov, max_size, progress,
-                               show_bar=not args.json)
+                               show_bar=not args.json, init=_encoder_start(args.init, model))
         else:
             people, camera = read_people(args.images, args.landmarks, det, model, args.face,
                                          args.fov, max_size, progress)
             init = None
             if args.init:
-                if len(people) > 1:
-                    raise ConfigError(f"--init starts one face, but {len(people)} were found; "
-                                      "pick one with --face K")
-                # A multi-level network's start is a model with the person's correctives
-                # folded in as well as its codes.
-                from ..nets.inference import predict_start
+                from ..nets.inference import Encoder
 
-                start = predict_start(args.init, model, camera,
-                                      [o.image for o in people[0][1]])
-                model = start.model
+                encoder = Encoder(args.init)
+                if encoder.changes_model:
+                    # a multi-level or FML network's start is also a model with the person's
+                    # correctives (or learned identity) folded in
+                    if len(people) > 1:
+                        raise ConfigError(f"--init with a multi-level or FML network starts "
+                                          f"one face, but {len(people)} were found; pick one "
+                                          "with --face K")
+                    start = encoder.predict(model, camera, people[0][1])
+                    model = start.model
 
-                def init(person):
-                    return start.codes
+                    def init(person):
+                        return start.codes
+                else:
+                    def init(person, fitted=model):
+                        return encoder.predict(fitted, camera, person).codes
 
             summaries, failed = fit_people(Fitter(model, camera), people, settings, out, init,
                                            progress)
@@ -167,3 +173,22 @@ def _fit_clip(args, settings, progress) -> int:
               f"{args.output} ({summary['frames_missing']} without the face"
               f"{', interrupted' if fit.interrupted else ''})")
     return 130 if fit.interrupted else 0
+
+
+def _encoder_start(checkpoint, model):
+    """For `fit --each --init`: (observations, camera) -> an encoder's start codes; None
+    without a checkpoint. MoFA encoders only: a multi-level or FML network changes the model
+    per person, which one run over many people does not."""
+    if not checkpoint:
+        return None
+    from ..nets.inference import Encoder
+
+    encoder = Encoder(checkpoint)
+    if encoder.changes_model:
+        raise ConfigError("--each --init takes a MoFA encoder; a multi-level or FML network "
+                          "folds each person into the model: fit those people one at a time")
+
+    def start(person, camera):
+        return encoder.predict(model, camera, person).codes
+
+    return start

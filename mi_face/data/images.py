@@ -94,6 +94,26 @@ def area_resize(img: np.ndarray, width: int, height: int) -> np.ndarray:
         (width, height), Image.Resampling.BOX), dtype=np.float32) for c in range(3)], -1)
 
 
+def resample_square(img: np.ndarray, origin, side: float, size: int) -> np.ndarray:
+    """(size, size, 3) float32: the square of `side` px with its top-left corner at `origin`
+    (x, y) in continuous pixel coordinates, resampled bilinearly (zeros outside the image).
+    A square much larger than `size` is first averaged down, so that the bilinear taps do not
+    skip pixels."""
+    from PIL import Image
+
+    reduce = int(side // (2 * size))
+    if reduce >= 2:
+        H, W = img.shape[:2]
+        img = area_resize(img, max(1, W // reduce), max(1, H // reduce))
+        origin, side = (origin[0] / reduce, origin[1] / reduce), side / reduce
+    x0, y0 = origin
+    return np.stack([np.asarray(Image.fromarray(np.ascontiguousarray(img[..., c], np.float32))
+                                .transform((size, size), Image.Transform.EXTENT,
+                                           (x0, y0, x0 + side, y0 + side),
+                                           Image.Resampling.BILINEAR), np.float32)
+                     for c in range(3)], -1)
+
+
 def gaussian_blur(img: np.ndarray, sigma_px: float) -> np.ndarray:
     """(H, W, C) image convolved with a Gaussian of `sigma_px` pixels (separable, taps out to
     3 sigma, edges extended); float32. Written out in numpy: scipy.ndimage's import alone

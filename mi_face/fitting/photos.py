@@ -122,9 +122,11 @@ def image_files(paths: list) -> list[Path]:
 
 def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_files=None,
              detector=None, face: int | None = None, fov_y_deg: float | None = None,
-             max_size: int | None = None, progress=print, show_bar: bool = True) -> dict:
+             max_size: int | None = None, progress=print, show_bar: bool = True,
+             init=None) -> dict:
     """Fit every image of `paths` (files or folders) as other people (see the module
-    docstring); returns the summary written as summary.json."""
+    docstring); returns the summary written as summary.json. `init(observations, camera)`
+    gives a person's start codes (an encoder's prediction: `mi-face fit --each --init`)."""
     from tqdm import tqdm
 
     from .inputs import MAX_FIT_PX, detected_people, detector_correspondence, read_observations
@@ -155,8 +157,9 @@ def fit_each(paths: list, out: Path, model, settings: FitSettings, landmark_file
             fitter = fitters[camera]
             folder = out / name
             folder.mkdir(parents=True, exist_ok=True)
-            summaries, failed = fit_people(fitter, people, settings, folder,
-                                           progress=lambda m: None)
+            summaries, failed = fit_people(
+                fitter, people, settings, folder, progress=lambda m: None,
+                init=None if init is None else (lambda person, cam=camera: init(person, cam)))
         except MiFaceError as e:
             rows.append({"image": str(path), "face": "", "status": f"not fitted: {e}",
                          "landmark_rms_px": "", "seconds": round(time.perf_counter() - t0, 3)})

@@ -74,7 +74,7 @@ class FitResult:
     vertices: list  # per image (N, 3) model-frame vertices (refined when Refine ran)
     log: list = field(default_factory=list)  # per stage: name, seconds, ...; then the total
     landmark_vertices: list = field(default_factory=list)  # per image (68,) or None
-    # stage -> (x (B, size), vertices list, albedo list)
+    # stage -> (x (B, size), vertices list, albedo list); "init" first: the given start
     snapshots: dict = field(default_factory=dict)
     # per image (N, 3): the fitted albedo, the code's modes plus Opt's skin-colour detail
     albedo: list = field(default_factory=list)
@@ -162,6 +162,8 @@ class Fitter:
                          used=[dataclasses.replace(o, sigma_px=settings.sigma_px)
                                for o in observations], warm=init is not None)
         log, snapshots = [], {}
+        if init is not None:  # the start, so that what a stage adds to it can be measured
+            snapshots["init"] = (X.copy(), state.shapes(model), state.albedos(model))
         t_all = time.perf_counter()
         if "landmarks" not in settings.stages:
             # Without the landmark stage's correspondences, the model's landmark vertices

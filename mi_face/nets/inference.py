@@ -7,6 +7,14 @@ over the person's images), so that the landmark stage and Opt start from, and re
 of, the final level. An FML network (`nets.fml`) reads all the person's images at once (its
 multi-frame identity branch) and its learned identity and appearance become the fitted
 model's mean shape and albedo; the fit's own identity and albedo modes refine on top.
+
+A photo of any size is framed as the network's training images were (`Framing`): the face's
+landmarks are moved and scaled so that they sit where, and spread as far as, the mean face's
+do at the training corpus's mean pose (frontal, 600 mm in front of the network's camera), the
+crop is resampled to the network's size, and the prediction is mapped back: its landmark
+vertices, projected by the network's camera, are carried to the photo by the inverse of the
+crop, and its pose is refitted to them through the photo's camera (shape held). Images of
+exactly the network's size without landmarks (its own renders) go in as they are.
 """
 
 from __future__ import annotations
@@ -31,31 +39,116 @@ class Start:
     model: object
 
 
-def predict_start(checkpoint, model, camera: Camera, images: list[np.ndarray]) -> Start:
-    """The start of a fit of the images (H, W, 3) linear RGB (one person) from the network
-    of `checkpoint`; refused when it was trained for another model or image size. A network
-    trained on the model's first identity modes (`identity_modes`) predicts zeros for the
-    others."""
-    from .fml import FMLNet, frame_model
-    from .multilevel import MultiLevelNet
+# The training corpus's mean pose (`data.synthetic.make_case`: frontal on average, 560-640 mm).
+TRAINING_DEPTH_MM = 600.0
 
-    net, net_model, net_camera, _ = load_encoder(checkpoint)
-    fml = isinstance(net, FMLNet)
+
+@dataclass(frozen=True)
+class Framing:
+    """The similarity that takes a photo's pixels to the network's: u_net = scale (u_photo -
+    photo_centre) + net_centre."""
+
+    scale: float
+    photo_centre: np.ndarray
+    net_centre: np.ndarray
+
+    @classmethod
+    def of(cls, model, net_camera: Camera, landmarks: np.ndarray, used: np.ndarray) -> Framing:
+        """The framing that puts the `used` landmarks (68, 2) px where the mean face's
+        landmarks are, as far apart, at the corpus's mean pose."""
+        on = used & (model.landmarks >= 0)
+        if on.sum() < 6:
+            raise ConfigError("--init frames the face by its landmarks, but fewer than 6 of "
+                              "them are usable")
+        ref = net_camera.project_posed(model.mean_shape[model.landmarks[on]], np.zeros(3),
+                                       np.array([0.0, 0.0, TRAINING_DEPTH_MM]))
+        pts = np.asarray(landmarks, np.float64)[on]
+
+        def spread(q):
+            return float(np.linalg.norm(q - q.mean(0), axis=1).mean())
+
+        return cls(spread(ref) / max(spread(pts), 1e-6), pts.mean(0), ref.mean(0))
+
+    def to_photo(self, uv_net: np.ndarray) -> np.ndarray:
+        return (np.asarray(uv_net) - self.net_centre) / self.scale + self.photo_centre
+
+    def to_net(self, uv_photo: np.ndarray) -> np.ndarray:
+        return self.scale * (np.asarray(uv_photo) - self.photo_centre) + self.net_centre
+
+    def crop(self, image: np.ndarray, net_camera: Camera) -> np.ndarray:
+        """The photo resampled to the network's (square) image."""
+        from ..data.images import resample_square
+
+        origin = self.to_photo(np.zeros(2))
+        return resample_square(image, origin, net_camera.width / self.scale, net_camera.width)
+
+
+class Encoder:
+    """A `mi-face train` checkpoint loaded once, predicting starts for many photos."""
+
+    def __init__(self, checkpoint):
+        from .fml import FMLNet
+        from .multilevel import MultiLevelNet
+
+        self.net, self.net_model, self.camera, _ = load_encoder(checkpoint)
+        self.fml = isinstance(self.net, FMLNet)
+        self.multilevel = isinstance(self.net, MultiLevelNet)
+        if self.camera.width != self.camera.height:
+            raise ConfigError("--init: the encoder's images are not square")
+
+    @property
+    def changes_model(self) -> bool:
+        """Whether a start folds the person into the model (multi-level and FML networks)."""
+        return self.fml or self.multilevel
+
+    def predict(self, model, camera: Camera, observations: list) -> Start:
+        """See `predict_start`."""
+        return _predict(self, model, camera, observations)
+
+
+def predict_start(checkpoint, model, camera: Camera, observations: list) -> Start:
+    """The start of a fit of the observations (`fitting.Observation`: linear RGB images of one
+    person, with their landmarks) from the network of `checkpoint`, each face framed as the
+    network's training images were (see the module docstring); refused when the network was
+    trained for another model, or when an image neither has landmarks nor the network's size.
+    A network trained on the model's first identity modes (`identity_modes`) predicts zeros
+    for the others."""
+    return Encoder(checkpoint).predict(model, camera, observations)
+
+
+def _predict(encoder: Encoder, model, camera: Camera, observations: list) -> Start:
+    from .fml import frame_model
+
+    net, net_model, net_camera, fml = encoder.net, encoder.net_model, encoder.camera, \
+        encoder.fml
     _check_leading_modes(net_model, model)
     if fml:
         net_model = frame_model(net_model)
-    if (net_camera.width, net_camera.height) != (camera.width, camera.height):
-        raise ConfigError(f"--init: the encoder expects {net_camera.width}x"
-                          f"{net_camera.height} images")
+    framings, images = [], []
+    for obs in observations:
+        if obs.landmarks is None:
+            if (net_camera.width, net_camera.height) != (camera.width, camera.height):
+                raise ConfigError(f"--init on a {camera.width}x{camera.height} image needs "
+                                  "the face's landmarks to frame it (detected, or "
+                                  f"--landmarks); the encoder reads {net_camera.width}x"
+                                  f"{net_camera.height} images")
+            framings.append(None)
+            images.append(obs.image)
+            continue
+        used = np.isfinite(obs.landmarks).all(1) & (
+            (obs.confidence > 0) | (obs.dense is not None))
+        f = Framing.of(model, net_camera, obs.landmarks, used)
+        framings.append(f)
+        images.append(f.crop(obs.image, net_camera))
     with torch.no_grad():
         x = torch.from_numpy(np.stack(images).astype(np.float32)).permute(0, 3, 1, 2)
         out = net(x.contiguous(), len(images)) if fml else net(x.contiguous())
     lay = net_model.layout()
-    codes = (out.final(lay) if isinstance(net, MultiLevelNet) else out.frames if fml
+    codes = (out.final(lay) if encoder.multilevel else out.frames if fml
              else out).double().numpy()
     codes = _with_leading_modes(codes, lay, model.layout())
-    if not (fml or isinstance(net, MultiLevelNet)):
-        return Start(codes, model)
+    if not encoder.changes_model:
+        return Start(_posed_in_photo(model, net_camera, camera, codes, framings), model)
     N = model.n_vertices
     shape = out.vertex_offset.double().numpy().reshape(-1, N, 3).mean(0)
     albedo = out.albedo.double().numpy().reshape(-1, N, 3).mean(0) if fml else \
@@ -63,7 +156,42 @@ def predict_start(checkpoint, model, camera: Camera, images: list[np.ndarray]) -
     personal = dataclasses.replace(
         model, name=f"{model.name}+{'fml' if fml else 'correctives'}",
         mean_shape=model.mean_shape + shape, albedo_mean=np.clip(albedo, 0.0, 1.0))
-    return Start(codes, personal)
+    return Start(_posed_in_photo(personal, net_camera, camera, codes, framings), personal)
+
+
+def _posed_in_photo(model, net_camera: Camera, camera: Camera, codes: np.ndarray,
+                    framings: list) -> np.ndarray:
+    """The codes with each framed image's pose refitted through the photo's camera to where
+    its landmark vertices land in the photo (see the module docstring): Gauss-Newton on the
+    six pose parameters, the shape held."""
+    from ..fitting.landmark_init import least_squares_in_box
+
+    lay = model.layout()
+    out = codes.copy()
+    ids = model.landmarks[model.landmarks >= 0]
+    for b, framing in enumerate(framings):
+        if framing is None:
+            continue
+        c = lay.split(codes[b])
+        V = model.shape(c.alpha, c.delta)[ids]
+        target = framing.to_photo(net_camera.project_posed(V, c.rotation, c.translation))
+
+        def residuals(q, V=V, target=target):
+            return (camera.project_posed(V, q[:3], q[3:]) - target).ravel()
+
+        def jacobian(q, h=1e-6):
+            return np.stack([(residuals(q + h * e) - residuals(q - h * e)) / (2 * h)
+                             for e in np.eye(6)], 1)
+
+        # start: the same rotation, the depth that gives the face its size in the photo
+        z = c.translation[2] / framing.scale * camera.fx / net_camera.fx
+        centre = target.mean(0)
+        q0 = np.concatenate([c.rotation, [(centre[0] - camera.cx) * z / camera.fx,
+                                          (centre[1] - camera.cy) * z / camera.fy, z]])
+        q = least_squares_in_box(residuals, jacobian, q0, np.full(6, -np.inf),
+                                 np.full(6, np.inf))
+        out[b] = lay.join(dataclasses.replace(c, rotation=q[:3], translation=q[3:]))
+    return out
 
 
 def _check_leading_modes(net_model, model) -> None:

@@ -228,10 +228,12 @@ def test_fml_trains_resumes_evaluates_and_starts_a_fit(frames_corpus, tmp_path, 
     towers, *_ = load_encoder(tmp_path / "towers" / "checkpoint.pt")
     assert towers.identity_features == "towers" and not hasattr(towers, "identity_branch")
 
+    from mi_face.fitting import Observation
     from mi_face.nets.inference import predict_start
 
     images = list(Corpus(frames_corpus).get([0, 1])["images"])
-    start = predict_start(tmp_path / "a" / "checkpoint.pt", builtin, camera, images)
+    start = predict_start(tmp_path / "a" / "checkpoint.pt", builtin, camera,
+                          [Observation(i) for i in images])
     with torch.no_grad():
         out = net(torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).contiguous(), 2)
     assert start.codes.shape == (2, builtin.layout().size)

@@ -233,11 +233,13 @@ def test_multilevel_training_resumes_exactly_evaluates_both_levels_and_starts_a_
     # A fit's start: codes in the full model's layout (the modes past 5 zero), the model with
     # the image's correctives folded in.
     from mi_face.data.corpus import Corpus
+    from mi_face.fitting import Observation
     from mi_face.nets.inference import predict_start
 
     net, _, camera, _ = load_encoder(tmp_path / "a" / "checkpoint.pt")
     image = Corpus(corpus).get([0])["images"][0]
-    start = predict_start(tmp_path / "a" / "checkpoint.pt", builtin, camera, [image])
+    start = predict_start(tmp_path / "a" / "checkpoint.pt", builtin, camera,
+                          [Observation(image)])
     with torch.no_grad():
         out = net(torch.from_numpy(image[None]).permute(0, 3, 1, 2).contiguous())
     alpha = builtin.layout().slices()["alpha"]
