@@ -685,3 +685,21 @@ def test_fit_video_bad_input_is_one_line(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "o2").exists()
     r = run("fit", blank, "-o", tmp_path / "o3", "--stride", "0")
     assert r.returncode == 2 and "stride" in r.stderr
+
+
+def test_corpus_of_photos_and_bad_sources(tmp_path, fit_inputs):
+    pytest.importorskip("dlib")
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(fit_inputs / "face.png", src / "face.png")
+    shutil.copy(fit_inputs / "face.pts", src / "face.pts")
+    r = run("corpus", "--photos", src, "--size", 64, "-o", tmp_path / "c")
+    assert r.returncode == 0 and "corpus of 1 real faces" in r.stdout, r.stdout + r.stderr
+    assert json.loads((tmp_path / "c" / "manifest.json").read_text())["renderer"] == "photos"
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "a.jpg").write_bytes(b"junk")
+    (junk / "b.mp4").write_bytes(b"junk" * 100)
+    r = run("corpus", "--photos", junk, "-o", tmp_path / "j")
+    assert r.returncode == 2 and "no usable face in 2 source" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr

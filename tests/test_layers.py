@@ -14,10 +14,10 @@ ROOT = Path(mi_face.__file__).parent
 LAYERS = [
     ("errors", "fileio", "resources", "backend", "data.color"),
     ("geometry", "code", "camera", "lighting", "model", "data.images", "data.landmarks2d",
-     "data.video", "detect"),
+     "data.video", "data.framing", "detect"),
     ("integrators",),
     ("losses", "energy", "metrics", "data.synthetic", "data.head", "data.skin_detail",
-     "data.corpus", "validation", "detect.measure"),
+     "data.corpus", "data.photo_corpus", "validation", "detect.measure"),
     ("fitting",),
     ("nets",),
     ("bench",),

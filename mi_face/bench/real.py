@@ -61,10 +61,12 @@ def real_data_dir() -> Path:
 def read_300w_points(path: Path) -> np.ndarray:
     """(68, 2) points of a 300-W markup file (68 lines `x y`, pixel origin 1) in mi_face's
     continuous pixel coordinates (pixel centres at +0.5)."""
-    pts = np.loadtxt(path, comments=("version", "n_points", "{", "}"))
+    from ..data.landmarks2d import read_landmarks
+
+    pts = read_landmarks(path)[0]
     if pts.shape != (68, 2):
         raise MiFaceError(f"{path}: expected 68 points, got {pts.shape}")
-    return pts - 0.5
+    return pts
 
 
 def nearest_face(faces: list, truth: np.ndarray):

@@ -6,8 +6,17 @@ from __future__ import annotations
 def register(sub) -> None:
     from ..data.corpus import RENDERERS
 
-    c = sub.add_parser("corpus", help="render a synthetic training corpus (resumable)")
+    c = sub.add_parser("corpus", help="render a synthetic training corpus, or (--photos) "
+                       "build one of real faces (resumable)")
     c.add_argument("-o", "--output", required=True)
+    c.add_argument("--photos", nargs="+", metavar="PATH", help="real faces instead of "
+                   "rendered ones: images, folders (searched recursively) and videos; each "
+                   "face detected (or read from NAME.pts beside its image), framed as the "
+                   "synthetic faces are and cropped to --size (docs/mofa.md)")
+    c.add_argument("--detector", default="dlib", help="with --photos: the face detector "
+                   "(dlib: the most accurate 68 points; dlib-hog, mediapipe)")
+    c.add_argument("--video-stride", type=int, default=10, help="with --photos: every N-th "
+                   "frame of a video")
     c.add_argument("--images", type=int, default=256)
     c.add_argument("--model", default="builtin")
     c.add_argument("--size", type=int, default=240)
@@ -28,6 +37,17 @@ def register(sub) -> None:
 def cmd_corpus(args) -> int:
     from ..data.corpus import generate
 
+    if args.photos:
+        from ..data.photo_corpus import build
+        from ..detect import detector
+
+        m = build(args.photos, args.output, args.model, detector(args.detector), args.size,
+                  args.shard_size, args.video_stride)
+        c = m["counts"]
+        print(f"corpus of {m['images']} real faces from {len(m['sources'])} sources in "
+              f"{args.output} ({c['no_face']} without a face, {c['unreadable']} unreadable, "
+              f"{c['cut_off']} faces cut off)")
+        return 0
     m = generate(args.output, args.images, args.model, args.size, args.spp, args.shard_size,
                  args.seed, args.workers, envmaps=not args.sh_only, renderer=args.renderer,
                  frames=args.frames)

@@ -49,11 +49,18 @@ def read_landmarks(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _read_pts(p: Path) -> np.ndarray:
+    """An iBUG .pts file: its points between '{' and '}' after the `version` and `n_points`
+    header; or, as some copies of 300-W have them, the `x y` lines alone."""
     text = p.read_text(encoding="utf-8", errors="replace")
-    if "{" not in text or "}" not in text:
+    if "{" in text and "}" in text:
+        body = text[text.index("{") + 1: text.rindex("}")]
+    elif "{" in text or "}" in text or "version" in text:
         raise LandmarkError(f"{p}: an iBUG .pts file needs its points between '{{' and '}}'")
-    body = text[text.index("{") + 1: text.rindex("}")]
+    else:
+        body = text
     rows = [line.split() for line in body.splitlines() if line.strip()]
+    if not rows or any(len(r) != 2 for r in rows):
+        raise LandmarkError(f"{p}: a .pts file holds one `x y` pair per line")
     return np.array(rows, dtype=np.float64)
 
 

@@ -48,6 +48,10 @@ from .encoders import PART_LR
 @dataclass
 class TrainConfig:
     data: str | list = ""  # corpus folder (mi-face corpus), or a list of them read as one
+    # with a list of data: each batch item drawn from corpus k with probability
+    # data_weights[k] / sum (a real-photo corpus mixed with a rendered one); empty: every
+    # image of all of them alike
+    data_weights: list = field(default_factory=list)
     val_data: str = ""  # optional held-out corpus
     out: str = "train_out"
     model: str = ""  # default: the corpus' model
@@ -107,6 +111,15 @@ class TrainConfig:
     def check(self) -> None:
         if not self.data:
             raise ConfigError("config: `data` (a corpus folder) is required")
+        if self.data_weights:
+            n = 1 if isinstance(self.data, str) else len(self.data)
+            w = np.asarray(self.data_weights, dtype=float)
+            if len(w) != n or not np.all(np.isfinite(w)) or (w < 0).any() or w.sum() <= 0:
+                raise ConfigError(f"config: data_weights needs one weight >= 0 per corpus of "
+                                  f"data ({n}), not all zero")
+            if self.network == "fml":
+                raise ConfigError("config: data_weights is for the mofa and multilevel "
+                                  "networks (FML's batches are people)")
         if self.network not in NETWORKS:
             raise ConfigError(f"config: network must be {' or '.join(NETWORKS)}, not "
                               f"{self.network!r}")
@@ -251,6 +264,10 @@ def build(cfg: TrainConfig):
     model, camera, encoder = _networks(cfg, corpus.manifest)
     if corpus.get([0])["codes"].shape[1] != corpus_model(cfg, corpus.manifest).layout().size:
         raise ConfigError(f"the corpus was made for another model ({corpus.manifest['model']})")
+    if cfg.supervised_identity and any(p.manifest.get("renderer") == "photos"
+                                       for p in corpus.parts):
+        raise ConfigError("config: supervised_identity needs true codes, which a corpus of "
+                          "real photos (mi-face corpus --photos) does not have")
     return corpus, model, camera, encoder, make_decoder(cfg, model, camera)
 
 
@@ -346,6 +363,16 @@ def batch_indices(cfg: TrainConfig, step: int, n: int) -> np.ndarray:
             0, n, cfg.batch_size)
 
 
+def weighted_indices(cfg: TrainConfig, step: int, corpus) -> np.ndarray:
+    """Step `step`'s batch with `data_weights`: per item a corpus drawn by its weight, then
+    an image of it drawn uniformly (a function of the step alone, as `batch_indices`)."""
+    rng = np.random.default_rng([cfg.seed, step, 1])
+    w = np.asarray(cfg.data_weights, dtype=float)
+    parts = rng.choice(len(w), cfg.batch_size, p=w / w.sum())
+    sizes = np.diff(corpus.offsets)
+    return corpus.offsets[parts] + (rng.random(cfg.batch_size) * sizes[parts]).astype(int)
+
+
 def training_batch(cfg: TrainConfig, corpus, step: int, width: int, rank: int = 0,
                    world: int = 1) -> dict:
     """Process `rank`'s share of step `step`'s augmented batch. The augmentation is drawn for
@@ -354,7 +381,8 @@ def training_batch(cfg: TrainConfig, corpus, step: int, width: int, rank: int = 
     copies of one share's draws. For FML the batch is `batch_size` people with all their
     frames (consecutive rows), shared out by person."""
     frames = corpus.manifest.get("frames", 1) if cfg.network == "fml" else 1
-    people = batch_indices(cfg, step, len(corpus) // frames)
+    people = weighted_indices(cfg, step, corpus) if cfg.data_weights else \
+        batch_indices(cfg, step, len(corpus) // frames)
     rows = (people[:, None] * frames + np.arange(frames)).ravel()
     b = augment(corpus.get(rows), cfg.seed, step, width, cfg.mirror, cfg.shift, cfg.gain)
     mine = (np.arange(len(rows)) // frames) % world == rank

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from mi_face.camera import Camera
+from mi_face.data.framing import TRAINING_DEPTH_MM, Framing
 from mi_face.fitting.landmark_init import fit_landmarks
-from mi_face.nets.inference import TRAINING_DEPTH_MM, Framing, _posed_in_photo
+from mi_face.nets.inference import _posed_in_photo
 
 NET = Camera.from_fov(240, 240, 25)
 
