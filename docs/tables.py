@@ -667,6 +667,9 @@ TABLES = {
     "mesh_ae_ict": lambda: mesh_ae("ict"),
     "mesh_ae_fitting": mesh_ae_fitting,
     "real_ict": real_table("real_ict.json"),
+    "real_ict_init": real_table(
+        "real_ict_aflw2000+identity_init-mofa_ict_encoder_run_xz128k.json"),
+    "mofa_real": script_table("mofa_real", "mofa_real.json"),
     "real_levers": real_levers,
     "video_mean": script_table("video", "video_ict_rounds0.json"),
     "video_joint": script_table("video", "video_ict_rounds2.json"),

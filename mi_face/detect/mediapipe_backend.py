@@ -80,6 +80,11 @@ class MediaPipeDetector:
             # range (small faces), whose boxes are merged
             self._finders = [solutions.face_detection.FaceDetection(
                 min_detection_confidence=MIN_CONFIDENCE, model_selection=k) for k in (0, 1)]
+            # Each graph's first run starts its inference calculators, which log warnings
+            # from their own threads; run them once here, while descriptor 2 is quiet.
+            blank = np.zeros((CROP_PX, CROP_PX, 3), np.uint8)
+            for graph in (*self._finders, self._mesh):
+                graph.process(blank)
         self._ibug = ibug_from_mesh()
 
     def detect(self, image: np.ndarray, min_score: float = 0.0) -> list[Face]:
