@@ -307,6 +307,8 @@ def test_corpus_train_resume_eval_and_fit_init(tmp_path, fit_inputs):
         assert r.returncode == 0, r.stderr
     r = run("eval", tmp_path / "nope.pt", corpus)
     assert r.returncode == 2 and "no such checkpoint" in r.stderr
+    r = run("eval", ckpt, corpus, "--images", 0)  # was NaN for every measure, exit 0
+    assert r.returncode == 2 and "at least 1" in r.stderr
     # The encoder alone: the same predictions, a fraction of the size, no resuming from it.
     enc = tmp_path / "encoder.pt"
     r = run("export-encoder", ckpt, "-o", enc)

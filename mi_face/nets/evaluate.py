@@ -79,9 +79,15 @@ def _base_codes(out) -> np.ndarray:
 
 def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
              batch: int = 8, truth_model=None) -> dict:
+    from ..errors import ConfigError
     from .fml import FMLNet
     from .multilevel import MultiLevelNet
 
+    if n_images is not None and n_images < 1:
+        raise ConfigError(f"--images must be at least 1, got {n_images}")
+    if corpus.manifest.get("renderer") == "photos":
+        raise ConfigError("a corpus of real photos has no true codes to measure against; "
+                          "measure real faces with `mi-face bench real --init CHECKPOINT`")
     if isinstance(encoder, FMLNet):
         return evaluate_fml(encoder, model, camera, corpus, n_images, truth_model)
     truth_model = model if truth_model is None else truth_model
