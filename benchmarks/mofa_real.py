@@ -55,10 +55,10 @@ def corpora(work: Path, n_synthetic: int, n_val: int) -> dict:
 def train_run(work: Path, name: str, data, steps: int, weights=None) -> Path:
     from mi_face.nets.train import TrainConfig, train
 
-    cfg = TrainConfig(data=[str(d) for d in data], out=str(work / name), steps=steps,
+    cfg = TrainConfig(data=[str(d) for d in data], out=str(work / f"run_{name}"), steps=steps,
                       init=str(COMMITTED), validate_every=10 ** 9,
                       data_weights=list(weights or []), **SETTINGS)
-    ckpt = work / name / "checkpoint.pt"
+    ckpt = work / f"run_{name}" / "checkpoint.pt"
     done = ckpt.is_file() and __import__("torch").load(
         ckpt, weights_only=False, map_location="cpu")["step"] >= steps
     if not done:

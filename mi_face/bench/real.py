@@ -408,11 +408,15 @@ def _mm(v) -> str:
 
 def table(result: dict) -> str:
     """The benchmark's tables (markdown), one per study it ran."""
-    lines = ["| detector | NME (300-W) | median | found | s / photo |", "|---|---|---|---|---|"]
-    for name, d in result.get("detectors", {}).items():
-        lines.append(f"| {name} | {_pct(d['nme_mean'])} | {_pct(d['nme_median'])} | "
-                     f"{d['found']:.0%} of {d['photos']} | {d['seconds_per_photo']:.2f} |")
-    lines += ["", "| stage | 2D NME (68) | 3D NME (51 inner) | worse than before |",
+    lines = []
+    if result.get("detectors"):
+        lines += ["| detector | NME (300-W) | median | found | s / photo |",
+                  "|---|---|---|---|---|"]
+        for name, d in result["detectors"].items():
+            lines.append(f"| {name} | {_pct(d['nme_mean'])} | {_pct(d['nme_median'])} | "
+                         f"{d['found']:.0%} of {d['photos']} | {d['seconds_per_photo']:.2f} |")
+        lines.append("")
+    lines += ["| stage | 2D NME (68) | 3D NME (51 inner) | worse than before |",
               "|---|---|---|---|"]
     for stage, s in result.get("aflw2000", {"summary": {}})["summary"].items():
         worse = s.get("worse_than_before")

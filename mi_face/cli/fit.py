@@ -39,9 +39,10 @@ def register(sub) -> None:
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction, "
                    "each face framed as its training images were, starts the fit (MoFA + Opt; "
                    "the landmark stage starts from it too); a multi-level network's "
-                   "correctives are folded into the fitted model. The committed encoder "
-                   "(benchmarks/results/mofa_ict_encoder_run_xz128k.pt) was trained on "
-                   "mi_face's synthetic ICT renders only")
+                   "correctives are folded into the fitted model. Committed encoders: "
+                   "benchmarks/results/mofa_ict_encoder_run_xz128k.pt (synthetic ICT renders "
+                   "only) and mofa_ict_encoder_mixed_300w.pt (also the 300-W photos: research "
+                   "use only, see the .md beside it)")
     v = f.add_argument_group("video (one clip or folder of frames)")
     v.add_argument("--start", type=int, default=0, metavar="FRAME", help="first frame fitted "
                    "(frame numbers from 0)")
