@@ -54,6 +54,8 @@ def main() -> int:
     ap.add_argument("--clips", nargs="+")
     ap.add_argument("--identity-rounds", type=int, help="VideoSettings.identity_rounds "
                     "(default: its default); the file gets the suffix _rounds<N>")
+    ap.add_argument("--init", type=Path, help="a MoFA encoder: the clips' identity from its "
+                    "predictions (fit CLIP --init); the file gets the suffix _init-NAME")
     ap.add_argument("--output", type=Path, default=Path(__file__).parent / "results")
     args = ap.parse_args()
 
@@ -75,8 +77,17 @@ def main() -> int:
         paths = [p for p in paths if p.stem in args.clips]
     video = VideoSettings(end=args.frames) if args.identity_rounds is None else \
         VideoSettings(end=args.frames, identity_rounds=args.identity_rounds)
+    init = None
+    if args.init:
+        from mi_face.nets.inference import Encoder
+
+        encoder = Encoder(args.init)
+
+        def init(observations, camera):
+            return encoder.predict(model, camera, observations).codes
     landmarks_only = FitSettings(stages=("landmarks",))
     face = model.face_mask
+    lay = model.layout()
     rows, identities = [], {}
 
     def acceleration(posed: list) -> float:
@@ -90,10 +101,12 @@ def main() -> int:
     for path in paths:
         clip = open_clip(path)
         t0 = time.perf_counter()
-        fit = fit_clip(clip, model, det, video, landmarks_only, progress=lambda m: None)
+        fit = fit_clip(clip, model, det, video, landmarks_only, progress=lambda m: None,
+                       init=init)
         t_land = time.perf_counter() - t0
         t0 = time.perf_counter()
-        fit_photo = fit_clip(clip, model, det, video, FitSettings(), progress=lambda m: None)
+        fit_photo = fit_clip(clip, model, det, video, FitSettings(), progress=lambda m: None,
+                             init=init)
         t_photo = time.perf_counter() - t0
         n = len(fit.frames)
         identities[path.stem] = fit.animation.alpha
@@ -106,14 +119,19 @@ def main() -> int:
         for frame in clip.frames(0, args.frames, 1, video.max_size):
             f, _ = tracker(frame.image)
             if f is not None:
-                obs.append(detected_observation(Observation(frame.image[:1, :1]), f, corr))
+                obs.append(detected_observation(Observation(
+                    frame.image if init else frame.image[:1, :1]), f, corr))
                 images.append(frame)
         half = len(obs) // 2
         alphas = []
         for part in (obs[:half], obs[half:]):
-            keys = _keyframe_picks(len(part), video.keyframes)
-            alphas.append(fit_identity(model, fit.camera, [part[k] for k in keys],
-                                       rounds=video.identity_rounds)[0])
+            keys = [part[k] for k in _keyframe_picks(len(part), video.keyframes)]
+            if init:  # as fit_clip: the encoder over every frame of the half
+                alphas.append(np.mean([lay.split(x).alpha
+                                       for x in init(part, fit.camera)], 0))
+            else:
+                alphas.append(fit_identity(model, fit.camera, keys,
+                                           rounds=video.identity_rounds)[0])
         halves = geometric_error(model, model.shape(alphas[0]), model.shape(alphas[1]))
         # independent per-frame fits: the landmark stage alone on each frame, cold
         singles = []
@@ -175,7 +193,8 @@ def main() -> int:
     print(f"\nmean: halves {summary['identity_halves_mm']:.3f} mm, between people "
           f"{summary['between_person_mm']:.3f} mm (min {summary['between_person_min_mm']:.3f})"
           f", jitter {summary['jitter_mm']:.3f} / {summary['per_frame_jitter_mm']:.3f} mm")
-    tag = "" if args.identity_rounds is None else f"_rounds{args.identity_rounds}"
+    tag = ("" if args.identity_rounds is None else f"_rounds{args.identity_rounds}") + \
+        (f"_init-{args.init.stem}" if args.init else "")
     out = args.output / f"video_{args.model}{tag}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"model": args.model, "frames": args.frames,

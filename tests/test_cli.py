@@ -666,6 +666,16 @@ def test_fit_video_writes_every_export(tmp_path, shared_data):
     g = pygltflib.GLTF2().load(str(out / "animation.glb"))
     assert len(g.meshes[0].primitives[0].targets) == 53
     assert g.accessors[g.animations[0].samplers[0].input].count == 8
+    # the clip's identity from the committed encoder
+    from pathlib import Path
+
+    encoder = Path(__file__).parents[1] / "benchmarks" / "results" / \
+        "mofa_ict_encoder_run_xz128k.pt"
+    r = run("fit", clip, "--model", "ict", "--end", "4", "--keyframes", "2", "--stages",
+            "landmarks", "--no-overlay", "--init", encoder, "-o", tmp_path / "init", "--json",
+            env={"MI_FACE_DATA": str(shared_data)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout)["frames_fitted"] == 4
 
 
 def test_fit_video_bad_input_is_one_line(tmp_path):

@@ -39,7 +39,8 @@ def register(sub) -> None:
     f.add_argument("--init", help="a `mi-face train` checkpoint: its encoder's prediction, "
                    "each face framed as its training images were, starts the fit (MoFA + Opt; "
                    "the landmark stage starts from it too); a multi-level network's "
-                   "correctives are folded into the fitted model. Committed encoders: "
+                   "correctives are folded into the fitted model; for a video, the clip's "
+                   "identity is the mean of the encoder's over its frames. Committed encoders: "
                    "benchmarks/results/mofa_ict_encoder_run_xz128k.pt (synthetic ICT renders "
                    "only) and mofa_ict_encoder_mixed_300w.pt (also the 300-W photos: research "
                    "use only, see the .md beside it)")
@@ -151,9 +152,9 @@ def _fit_clip(args, settings, progress) -> int:
     from ..fitting.video import VideoSettings, fit_clip, write_clip_outputs
     from ..model.importers import load_model
 
-    if args.landmarks or args.init or args.fit_focal:
+    if args.landmarks or args.fit_focal:
         raise ConfigError("a video is fitted from detected landmarks, with the camera of "
-                          "--fov: --landmarks, --init and --fit-focal are for photos")
+                          "--fov: --landmarks and --fit-focal are for photos")
     max_size = 512 if args.max_size is None else (args.max_size or None)
     video = VideoSettings(start=args.start, end=args.end, stride=args.stride,
                           max_size=max_size, face=args.face or 0, keyframes=args.keyframes)
@@ -164,7 +165,7 @@ def _fit_clip(args, settings, progress) -> int:
         progress(f"{clip.path.name}: {clip.size[0]}x{clip.size[1]}, {clip.fps:g} frames/s, "
                  f"{clip.count or 'unknown number of'} frames; detector: {det.name}")
         fit = fit_clip(clip, model, det, video, settings, args.fov, progress,
-                       show_bar=not args.json)
+                       show_bar=not args.json, init=_encoder_start(args.init, model))
         summary = write_clip_outputs(out, model, clip, fit, video, settings, progress,
                                      show_bar=not args.json, overlay=not args.no_overlay)
     if args.json:
@@ -177,7 +178,8 @@ def _fit_clip(args, settings, progress) -> int:
 
 
 def _encoder_start(checkpoint, model):
-    """For `fit --each --init`: (observations, camera) -> an encoder's start codes; None
+    """For `fit --each --init` and `fit CLIP --init`: (observations, camera) -> an encoder's
+    codes; None
     without a checkpoint. MoFA encoders only: a multi-level or FML network changes the model
     per person, which one run over many people does not."""
     if not checkpoint:
@@ -186,8 +188,9 @@ def _encoder_start(checkpoint, model):
 
     encoder = Encoder(checkpoint)
     if encoder.changes_model:
-        raise ConfigError("--each --init takes a MoFA encoder; a multi-level or FML network "
-                          "folds each person into the model: fit those people one at a time")
+        raise ConfigError("--init with --each or a video takes a MoFA encoder; a multi-level "
+                          "or FML network folds each person into the model: fit photos of "
+                          "one person without --each")
 
     def start(person, camera):
         return encoder.predict(model, camera, person).codes

@@ -118,9 +118,11 @@ def _camera(size: tuple[int, int], fov_y_deg: float | None) -> Camera:
 
 def fit_clip(clip, model, detector, settings: VideoSettings = VideoSettings(),
              fit_settings=None, fov_y_deg: float | None = None, progress=print,
-             show_bar: bool = False) -> ClipFit:
+             show_bar: bool = False, init=None) -> ClipFit:
     """Fit the clip's face (see the module docstring); a clip in which the face is never
-    found is a LandmarkError."""
+    found is a LandmarkError. `init(observations, camera)`: an encoder's codes for the
+    keyframes (`mi-face fit CLIP --init`); the clip's identity is then the mean of their
+    identities instead of the landmark fits' (the landmarks still fit pose and expression)."""
     from ..data.video import scaled_size
     from .pipeline import FitSettings
 
@@ -138,8 +140,14 @@ def fit_clip(clip, model, detector, settings: VideoSettings = VideoSettings(),
     t0 = time.perf_counter()
     pool = [k for k, t in enumerate(tracked) if _has_image(t)]
     keys = [pool[i] for i in _keyframe_picks(len(pool), settings.keyframes)]
-    alpha, key_codes = fit_identity(model, camera, [tracked[k].obs for k in keys],
-                                    fit_settings.sigma_px, settings.identity_rounds)
+    key_obs = [tracked[k].obs for k in keys]
+    if init is None:
+        alpha, key_codes = fit_identity(model, camera, key_obs, fit_settings.sigma_px,
+                                        settings.identity_rounds)
+    else:
+        alpha, key_codes = _encoder_identity(model, camera, key_obs, init,
+                                             fit_settings.sigma_px,
+                                             [tracked[k].obs for k in pool])
     seconds["identity"] = time.perf_counter() - t0
     lay = model.layout()
     albedo, key_x = model.albedo(None), None
@@ -255,20 +263,21 @@ def _landmark_rows(model, obs: Observation, fit, sigma_px: float):
 
 
 def fit_identity(model, camera: Camera, observations: list, sigma_px: float = 2.0,
-                 rounds: int = 2, iterations: int = 3):
-    """One identity for the landmarks of several frames of one person: the landmark stage's
-    MAP energy summed over the frames with one alpha and one prior (step 2 of the module
-    docstring). Returns alpha (n_id,) and per frame its code (pose and expression at that
-    identity). Frames whose landmarks no face explains are left out; none left is a
-    LandmarkError."""
+                 rounds: int = 0, iterations: int = 3):
+    """One identity for the landmarks of several frames of one person (step 2 of the module
+    docstring): the mean of the frames' own landmark fits, then `rounds` rounds of the
+    summed energy's MAP (one alpha, one prior). Returns alpha (n_id,) and per frame its code
+    (pose and expression at that identity), None for a frame whose landmarks no face
+    explains; none explained is a LandmarkError."""
     from ..camera import pose_to_camera
 
-    fits, used_obs = [], []
+    fits, used_obs, kept = [], [], []
     for k, obs in enumerate(observations):
         try:
             fits.append(fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
                                              sigma_px, dense=obs.dense, where=f"keyframe {k}"))
             used_obs.append(obs)
+            kept.append(k)
         except LandmarkError:
             continue
     if not fits:
@@ -299,9 +308,33 @@ def fit_identity(model, camera: Camera, observations: list, sigma_px: float = 2.
                 H += J.T @ J
                 g += J.T @ r
             alpha = alpha - np.linalg.solve(H, g)
-    for f in fits:
+    codes = [None] * len(observations)
+    for k, f in zip(kept, fits, strict=True):
         f.code.alpha = alpha.copy()
-    return alpha, [f.code for f in fits]
+        codes[k] = f.code
+    return alpha, codes
+
+
+def _encoder_identity(model, camera: Camera, observations: list, init, sigma_px: float,
+                      pool: list):
+    """The mean of an encoder's identities over every frame whose image was kept (`pool`:
+    up to KEPT_PER_KEYFRAME per keyframe; an encoder's frame-to-frame noise averages out over
+    more frames, and a prediction costs milliseconds), and each keyframe's pose and
+    expression fitted to its landmarks from the encoder's code with that identity held."""
+    lay = model.layout()
+    alpha = np.mean([lay.split(x).alpha for x in np.atleast_2d(init(pool, camera))], 0)
+    codes = [lay.split(x) for x in np.atleast_2d(init(observations, camera))]
+    out = []
+    for k, (obs, c) in enumerate(zip(observations, codes, strict=True)):
+        try:
+            out.append(fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
+                                            sigma_px, code=c, warm=True, dense=obs.dense,
+                                            identity=alpha, where=f"keyframe {k}").code)
+        except LandmarkError:
+            out.append(None)
+    if all(c is None for c in out):
+        raise LandmarkError("no keyframe's landmarks could be fitted")
+    return alpha, out
 
 
 def _photometric_keyframes(model, camera, tracked, keys, key_codes, alpha, fit_settings,
@@ -311,7 +344,8 @@ def _photometric_keyframes(model, camera, tracked, keys, key_codes, alpha, fit_s
     from .pipeline import Fitter
 
     lay = model.layout()
-    picks = [(k, c) for k, c in zip(keys, key_codes, strict=False) if _has_image(tracked[k])]
+    picks = [(k, c) for k, c in zip(keys, key_codes, strict=True)
+             if c is not None and _has_image(tracked[k])]
     X0 = np.stack([lay.join(dataclasses.replace(c, alpha=alpha)) for _, c in picks])
     stages = tuple(s for s in fit_settings.stages if s != "landmarks")
     result = Fitter(model, camera).fit([tracked[k].obs for k, _ in picks],

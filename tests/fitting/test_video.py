@@ -83,6 +83,7 @@ def test_one_identity_over_frames(small):
     errors = []
     for rounds in (0, 2):
         found, per_frame = fit_identity(small, CAM, obs, rounds=rounds)
+        assert len(per_frame) == len(obs)
         assert all(np.array_equal(c.alpha, found) for c in per_frame)
         errors.append(geometric_error(small, small.shape(found), truth))
     assert errors[0] < 0.8 * geometric_error(small, small.mean_shape.astype(float), truth)
@@ -187,3 +188,30 @@ def test_kept_images_stay_bounded(small, clip_folder):
     kept = [k for k, t in enumerate(tracked) if _has_image(t)]
     assert len(kept) <= KEPT_PER_KEYFRAME + 1 and kept[0] == 0
     assert len(set(np.diff(kept))) == 1  # evenly spread
+
+
+def test_clip_identity_from_an_encoder(small, clip_folder):
+    """With `init` (an encoder's codes for the keyframes) the clip's identity is the mean of
+    their identities; pose and expression still come from each frame's landmarks."""
+    from mi_face.data.video import open_clip
+    from mi_face.fitting import FitSettings
+
+    folder, alpha, codes, pts = clip_folder
+    lay = small.layout()
+    seen = []
+
+    def encoder(observations, camera):
+        seen.append(len(observations))
+        out = []
+        for k, _ in enumerate(observations):
+            c = copy.deepcopy(codes[0])
+            c.alpha = alpha + (0.1 if k % 2 else -0.1)  # noisy around the truth
+            out.append(lay.join(c))
+        return np.stack(out)
+
+    fit = fit_clip(open_clip(folder), small, ScriptedDetector(pts),
+                   VideoSettings(max_size=None, keyframes=4), FitSettings(stages=("landmarks",)),
+                   fov_y_deg=25, progress=lambda m: None, init=encoder)
+    assert seen == [8, 4]  # the identity from every kept frame, then the keyframes' codes
+    np.testing.assert_allclose(fit.animation.alpha, alpha, atol=1e-9)
+    assert max(fit.landmark_rms_px) < 0.5
