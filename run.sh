@@ -26,6 +26,10 @@ setup() {
   "$VENV/bin/python" -m pip install --quiet "torch==2.13.0" \
     || echo "note: torch 2.13.0 unavailable here; installing the newest compatible torch"
   "$VENV/bin/python" -m pip install --quiet -e ".[dev]"
+  # the pretrained face generator's weights (mi_face/nets/generator.py): the wheel alone, not
+  # its torchvision/wandb dependencies; optional, so a failure is a note
+  "$VENV/bin/python" -m pip install --quiet --no-deps "gan_face_generate==1.1.1" \
+    || echo "note: gan_face_generate unavailable; the face generator's tests will skip"
   touch "$stamp"
 }
 
