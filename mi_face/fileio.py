@@ -200,3 +200,24 @@ def check_output_file(path: str | os.PathLike, overwrite: bool = False) -> Path:
         raise OutputError(f"{path} exists; pass --overwrite to replace it")
     writable_parent(path)
     return path
+
+
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM (a batch system's stop, `kill`) raises KeyboardInterrupt in the main thread
+    while the block runs, so a long job stops as on Ctrl-C: keeping what it finished."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)

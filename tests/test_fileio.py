@@ -152,3 +152,19 @@ def test_output_folders_that_are_links_or_hold_the_working_folder_are_refused(tm
     with pytest.raises(OutputError, match="is a file, not a folder"):
         check_results_folder(tmp_path / "file.json")
     assert check_results_folder(tmp_path / "new" / "results").is_dir()  # created
+
+
+def test_sigterm_interrupts_like_ctrl_c():
+    import os
+    import signal
+
+    import pytest
+
+    from mi_face.fileio import sigterm_interrupts
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt), sigterm_interrupts():
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(10 ** 6):  # Python runs the handler between bytecodes
+            pass
+    assert signal.getsignal(signal.SIGTERM) == before

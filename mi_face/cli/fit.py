@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..fileio import output_folder
+from ..fileio import output_folder, sigterm_interrupts
 from .common import print_json, progress_printer
 from .fit_options import add_fit_options, settings_from_args
 
@@ -164,10 +164,11 @@ def _fit_clip(args, settings, progress) -> int:
         det = fit_detector(args.detector, model)
         progress(f"{clip.path.name}: {clip.size[0]}x{clip.size[1]}, {clip.fps:g} frames/s, "
                  f"{clip.count or 'unknown number of'} frames; detector: {det.name}")
-        fit = fit_clip(clip, model, det, video, settings, args.fov, progress,
-                       show_bar=not args.json, init=_encoder_start(args.init, model))
-        summary = write_clip_outputs(out, model, clip, fit, video, settings, progress,
-                                     show_bar=not args.json, overlay=not args.no_overlay)
+        with sigterm_interrupts():  # SIGTERM keeps the finished frames, as Ctrl-C does
+            fit = fit_clip(clip, model, det, video, settings, args.fov, progress,
+                           show_bar=not args.json, init=_encoder_start(args.init, model))
+            summary = write_clip_outputs(out, model, clip, fit, video, settings, progress,
+                                         show_bar=not args.json, overlay=not args.no_overlay)
     if args.json:
         print_json(summary)
     else:

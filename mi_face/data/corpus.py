@@ -23,13 +23,12 @@ from __future__ import annotations
 
 import json
 import zipfile
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError, OutputError
-from ..fileio import atomic_path, atomic_write_text, folder_lock
+from ..fileio import atomic_path, atomic_write_text, folder_lock, sigterm_interrupts
 
 FORMAT = "mi_face.corpus"
 RENDERERS = ("path", "raster")  # the `data.synthetic.make_case` kinds a corpus renders with
@@ -131,33 +130,13 @@ def _generate(root: Path, n_images, model_spec, size, spp, shard_size, seed, wor
         import multiprocessing as mp
 
         # A Pool, not an executor: leaving its block by an exception (Ctrl-C, or SIGTERM from a
-        # batch system, see _sigterm_interrupts) terminates the workers, where an executor
+        # batch system, see fileio.sigterm_interrupts) terminates the workers, where an executor
         # waits for every queued shard and a killed parent leaves its workers rendering on.
-        with _sigterm_interrupts(), mp.get_context("spawn").Pool(workers) as pool:
+        with sigterm_interrupts(), mp.get_context("spawn").Pool(workers) as pool:
             for k in pool.imap_unordered(_render_shard, jobs):
                 done += 1
                 progress(f"  shard {k} done ({done}/{n_shards})")
     return manifest
-
-
-@contextmanager
-def _sigterm_interrupts():
-    """SIGTERM raises KeyboardInterrupt (in the main thread) while the block runs."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 def _shard_state(p: Path, n: int) -> str:

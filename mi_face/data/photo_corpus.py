@@ -31,7 +31,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import ConfigError, ImageError, LandmarkError, OutputError
-from ..fileio import atomic_path, atomic_write_text, folder_lock
+from ..fileio import atomic_path, atomic_write_text, folder_lock, sigterm_interrupts
 from .corpus import FORMAT, shard_path
 
 MIN_FACE_PX = 64
@@ -150,7 +150,7 @@ def build(paths: list, out_dir, model_spec: str = "ict", detector=None, size: in
                 "shard_size": shard_size, "video_stride": video_stride,
                 "detector": getattr(detector, "name", None),
                 "sources": [str(f) for f in files]}
-    with folder_lock(root):
+    with folder_lock(root), sigterm_interrupts():  # SIGTERM stops as Ctrl-C: resumable
         mpath, ppath = root / "manifest.json", root / "progress.json"
         if mpath.is_file():
             old = json.loads(mpath.read_text())
