@@ -675,6 +675,7 @@ TABLES = {
     "video_mean": script_table("video", "video_ict_rounds0.json"),
     "video_joint": script_table("video", "video_ict_rounds2.json"),
     "video_init": script_table("video", "video_ict_init-mofa_ict_encoder_run_xz128k.json"),
+    "video_command": script_table("video_command", "video_command.json"),
     "synthetic_opt_parts": lambda: opt_parts_default("_mediapipe_envbg_head-whole"),
 }
 
