@@ -159,8 +159,12 @@ def load_manifest(root) -> dict:
     if not p.is_file():
         raise ConfigError(f"{root}: not a corpus folder (no manifest.json); generate one with "
                           "`mi-face corpus`")
-    m = json.loads(p.read_text())
-    if m.get("format") != FORMAT:
+    try:
+        m = json.loads(p.read_text())
+    except (ValueError, UnicodeDecodeError):
+        raise ConfigError(f"{p}: not readable JSON (damaged?); render the corpus again into "
+                          "a new folder") from None
+    if not isinstance(m, dict) or m.get("format") != FORMAT:
         raise ConfigError(f"{p}: not an mi_face corpus manifest")
     return m
 
@@ -188,8 +192,19 @@ class Corpus:
 
     def _load(self, k: int) -> dict:
         if k not in self._cache:
-            with np.load(shard_path(self.root, k)) as z:
-                shard = {name: z[name] for name in z.files}
+            path = shard_path(self.root, k)
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    shard = {name: z[name] for name in z.files}
+                missing = {"images", "codes", "landmarks", "confidence", "masks"} - set(shard)
+            except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+                missing = None
+            if missing is None or missing:
+                again = "build it again (mi-face corpus --photos)" if \
+                    self.manifest.get("renderer") == "photos" else \
+                    "rerun `mi-face corpus` with the same settings to render it again"
+                raise ConfigError(f"{path} is damaged (truncated, unreadable or incomplete); "
+                                  f"{again}")
             size = sum(a.nbytes for a in shard.values())
             while self._cache and size * (len(self._cache) + 1) > self.cache_bytes:
                 self._cache.pop(next(iter(self._cache)))

@@ -85,6 +85,10 @@ def evaluate(encoder, model, camera, corpus, n_images: int | None = None,
 
     if n_images is not None and n_images < 1:
         raise ConfigError(f"--images must be at least 1, got {n_images}")
+    size = corpus.manifest.get("size")
+    if size is not None and (size, size) != (camera.width, camera.height):
+        raise ConfigError(f"the encoder reads {camera.width}x{camera.height} images, the "
+                          f"corpus holds {size}x{size}; evaluate on a corpus of its size")
     if corpus.manifest.get("renderer") == "photos":
         raise ConfigError("a corpus of real photos has no true codes to measure against; "
                           "measure real faces with `mi-face bench real --init CHECKPOINT`")

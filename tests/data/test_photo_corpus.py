@@ -137,3 +137,35 @@ def test_detected_faces_and_training_mixes_by_weight(tmp_path, photos):
     for bad in ([1], [1, -1], [0, 0]):
         with pytest.raises(ConfigError, match="data_weights"):
             TrainConfig(data=cfg.data, data_weights=bad).check()
+
+
+def test_damaged_corpora_are_one_error(tmp_path, photos, builtin):
+    """A garbage manifest, a truncated shard, a shard holding objects: one ConfigError each
+    (`mi-face train` and `eval` print it as one line), never a traceback."""
+    import shutil
+
+    from mi_face.nets.evaluate import evaluate
+
+    build([photos], tmp_path / "c", "builtin", NoFaces(), size=64, shard_size=8,
+          progress=lambda s: None)
+    bad = tmp_path / "bad_manifest"
+    shutil.copytree(tmp_path / "c", bad)
+    (bad / "manifest.json").write_text("garbage{")
+    with pytest.raises(ConfigError, match="not readable JSON"):
+        Corpus(bad)
+    cut = tmp_path / "cut"
+    shutil.copytree(tmp_path / "c", cut)
+    data = (cut / "shard_00000.npz").read_bytes()
+    (cut / "shard_00000.npz").write_bytes(data[: len(data) // 3])
+    with pytest.raises(ConfigError, match="damaged"):
+        Corpus(cut).get([0])
+    objects = tmp_path / "objects"
+    shutil.copytree(tmp_path / "c", objects)
+    np.savez(objects / "shard_00000.npz", images=np.array([object()], dtype=object))
+    with pytest.raises(ConfigError, match="damaged"):
+        Corpus(objects).get([0])
+    # an encoder of another image size, and a corpus without truth, are refused by eval
+    with pytest.raises(ConfigError, match="reads 32x32"):
+        evaluate(None, builtin, Camera.from_fov(32, 32, 25), Corpus(tmp_path / "c"))
+    with pytest.raises(ConfigError, match="no true codes"):
+        evaluate(None, builtin, Camera.from_fov(64, 64, 25), Corpus(tmp_path / "c"))
