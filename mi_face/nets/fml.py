@@ -68,8 +68,13 @@ def deformation_graph(model, nodes: int = 521) -> DeformationGraph:
     (`model.cache`: the decimation takes about 20 s)."""
     import scipy.sparse as sp
 
+    from ..errors import ConfigError
     from ..model.cache import cached_arrays
 
+    # the graph decimates the mesh: at most a quarter of its vertices stay nodes
+    if not 4 <= nodes <= model.n_vertices // 4:
+        raise ConfigError(f"graph_nodes must be between 4 and {model.n_vertices // 4} for "
+                          f"{model.name} ({model.n_vertices} vertices), got {nodes}")
     key = b"".join(np.ascontiguousarray(a).tobytes() for a in (
         model.mean_shape, model.triangles, np.array([nodes, SKINNING_NODES])))
     out = cached_arrays("deformation_graph", key, lambda: _graph(model, nodes))

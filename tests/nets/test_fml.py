@@ -242,3 +242,12 @@ def test_fml_trains_resumes_evaluates_and_starts_a_fit(frames_corpus, tmp_path, 
         ).reshape(-1, 3), atol=1e-4)
     assert np.allclose(start.model.albedo_mean, np.clip(out.albedo[0].numpy().reshape(-1, 3),
                                                         0, 1), atol=1e-5)
+
+
+def test_graph_nodes_out_of_range_is_one_error(small):
+    from mi_face.errors import ConfigError
+    from mi_face.nets.fml import deformation_graph
+
+    for nodes in (3, small.n_vertices):
+        with pytest.raises(ConfigError, match="graph_nodes must be between 4 and"):
+            deformation_graph(small, nodes)
