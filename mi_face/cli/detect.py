@@ -23,8 +23,14 @@ def register(sub) -> None:
     d.set_defaults(func=cmd_detect)
 
 
+# Photos are detected with their longer side at most this (px): the detectors work on smaller
+# copies anyway, and an 8000 px photo read whole took 5.1 GB; the points are reported in the
+# photo's own pixels.
+DETECT_READ_PX = 4096
+
+
 def cmd_detect(args) -> int:
-    from ..data.images import read_image, write_png
+    from ..data.images import read_image_bounded, write_png
     from ..data.landmarks2d import write_pts
     from ..detect import detector
     from ..detect.overlay import detection_overlay
@@ -35,9 +41,11 @@ def cmd_detect(args) -> int:
         det = detector(args.detector)
         report = []
         for path, name in zip(args.images, output_names(args.images), strict=True):
-            image = read_image(path)
-            faces = det.detect(image)
-            entry = {"image": str(path), "size": [image.shape[1], image.shape[0]],
+            image, scale = read_image_bounded(path, DETECT_READ_PX)
+            found = det.detect(image)  # at the read size, for the overlay
+            faces = [f.scaled(1 / scale) for f in found]
+            entry = {"image": str(path), "size": [round(image.shape[1] / scale),
+                                                  round(image.shape[0] / scale)],
                      "faces": []}
             for k, f in enumerate(faces):
                 stem = f"{name}.face{k}"
@@ -50,8 +58,8 @@ def cmd_detect(args) -> int:
                 entry["faces"].append({"file": f"{stem}.pts", **{
                     k_: v for k_, v in face.items() if k_ not in ("landmarks", "dense")}})
             # the overlay is an sRGB picture already: written as it is, not re-encoded
-            write_png(out / f"{name}_detect.png", _linear(detection_overlay(image, faces,
-                                                                            MIN_FACE_PX)))
+            write_png(out / f"{name}_detect.png", _linear(detection_overlay(
+                image, found, MIN_FACE_PX * scale)))
             report.append(entry)
             if not args.json:
                 print(f"{path}: {len(faces)} face(s)" + "".join(

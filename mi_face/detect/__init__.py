@@ -45,6 +45,12 @@ class Face:
     confidence: np.ndarray
     dense: np.ndarray | None = None
 
+    def scaled(self, s: float) -> Face:
+        """The face in an image scaled by `s` (continuous pixel coordinates scale exactly)."""
+        return Face(box=tuple(float(v) * s for v in self.box), score=self.score,
+                    landmarks=self.landmarks * s, confidence=self.confidence,
+                    dense=None if self.dense is None else self.dense * s)
+
     @property
     def size(self) -> float:
         """The box's side (px): the geometric mean of its width and height."""

@@ -69,3 +69,10 @@ def test_no_face_at_all():
     assert tracker(0) == (None, "lost") and tracker(1) == (None, "lost")
     # face K that is not in the frame is not there yet
     assert FaceTracker(Scripted([[face_at(50, 50)]]), face=2)(0) == (None, "lost")
+
+
+def test_face_scaled():
+    f = face_at(100, 50)
+    g = f.scaled(0.5)
+    np.testing.assert_allclose(g.landmarks, f.landmarks * 0.5)
+    assert g.box == tuple(v * 0.5 for v in f.box) and g.size == 0.5 * f.size
