@@ -169,6 +169,8 @@ def output_folder(target: str | os.PathLike, overwrite: bool = False) -> Iterato
     before the work whose outputs it will hold."""
     target = check_output_folder(target, overwrite)
     with folder_lock(target):
+        # again under the lock: a run that held it until just now may have filled the target
+        check_output_folder(target, overwrite)
         for stale in _stale_temporaries(target):  # left by a killed run; we hold the lock
             shutil.rmtree(stale, ignore_errors=True)
         try:

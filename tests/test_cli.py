@@ -715,3 +715,26 @@ def test_corpus_of_photos_and_bad_sources(tmp_path, fit_inputs):
     r = run("corpus", "--photos", junk, "-o", tmp_path / "j")
     assert r.returncode == 2 and "no usable face in 2 source" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_sigterm_cleans_up_like_ctrl_c(tmp_path, fit_inputs):
+    """A batch system's SIGTERM stops `fit --each` as Ctrl-C does: exit 130, no hidden
+    temporary folder or lock left beside the output."""
+    import signal
+    import time
+
+    src = tmp_path / "in"
+    src.mkdir()
+    for k in range(30):
+        shutil.copy(fit_inputs / "face.png", src / f"f{k:02d}.png")
+    p = subprocess.Popen([sys.executable, "-m", "mi_face.cli", "fit", "--each", str(src),
+                          "--detector", "dlib-hog", "-o", str(tmp_path / "out")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(tmp_path.glob(".out.tmp-*")):
+        time.sleep(0.2)  # until the run has started writing
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "interrupted" in err, err[-1000:]
+    assert not list(tmp_path.glob(".out*")) and not (tmp_path / "out").exists()

@@ -28,9 +28,13 @@ def build_parser() -> argparse.ArgumentParser:
 def run_reporting_errors(func, prog: str = "mi-face") -> int:
     """func()'s exit code, with a user's mistake (`MiFaceError`) or Ctrl-C printed as one
     line under the program's name instead of a traceback: for `mi-face` and the scripts in
-    benchmarks/ alike."""
+    benchmarks/ alike. SIGTERM (a batch system's stop, `kill`) stops a command as Ctrl-C does,
+    so its temporary output folder and lock are cleaned up the same way."""
+    from ..fileio import sigterm_interrupts
+
     try:
-        return func()
+        with sigterm_interrupts():
+            return func()
     except MiFaceError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return e.exit_code
