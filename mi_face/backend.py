@@ -139,10 +139,7 @@ def _cached_probe(path: str, origin: str) -> LLVMLibrary | None:
         return None
     key = f"{real}:{st.st_size}:{int(st.st_mtime)}"
     cache_path = _cache_file()
-    try:
-        cache = json.loads(cache_path.read_text())
-    except (OSError, ValueError):
-        cache = {}
+    cache = _read_probes(cache_path)
     if key in cache:
         v = cache[key]
         return LLVMLibrary(path, tuple(v) if v else None, origin)
@@ -153,11 +150,30 @@ def _cached_probe(path: str, origin: str) -> LLVMLibrary | None:
     try:
         cache_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = cache_path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(cache))
+        tmp.write_text(json.dumps({"probes": cache, "check": _probes_check(cache)}))
         os.replace(tmp, cache_path)
     except OSError:
         pass
     return LLVMLibrary(path, lib.version, origin)
+
+
+def _probes_check(probes: dict) -> str:
+    import hashlib
+
+    return hashlib.blake2b(json.dumps(probes, sort_keys=True).encode()).hexdigest()
+
+
+def _read_probes(path: Path) -> dict:
+    """The cached probes, or none when the file is missing, damaged or changed since it was
+    written (a version edited by hand steered Dr.Jit to a library it then could not load)."""
+    try:
+        data = json.loads(path.read_text())
+        probes = data["probes"]
+        if isinstance(probes, dict) and data["check"] == _probes_check(probes):
+            return probes
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return {}
 
 
 _INSTALL_HINT = (

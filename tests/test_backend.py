@@ -112,3 +112,22 @@ def test_device_arrays_are_aligned_copies():
     assert t.shape == (2, 3, 4)
     assert np.array_equal(np.array(device_array(mi.UInt32, np.arange(5))), np.arange(5))
     assert np.array(device_array(mi.Bool, [True, False])).tolist() == [True, False]
+
+
+def test_llvm_probe_cache_is_checked(tmp_path, monkeypatch):
+    """A cached probe edited by hand (LLVM 15 claimed for the library in use) is not
+    believed: the library is probed again."""
+    import json
+
+    monkeypatch.setenv("MI_FACE_CACHE", str(tmp_path))
+    lib = backend.find_llvm()
+    first = backend._cached_probe(lib.path, "test")
+    data = json.loads((tmp_path / "llvm.json").read_text())
+    key = next(iter(data["probes"]))
+    data["probes"][key] = [15, 0, 0]
+    (tmp_path / "llvm.json").write_text(json.dumps(data))
+    probes = []
+    real = backend.probe_llvm
+    monkeypatch.setattr(backend, "probe_llvm", lambda p: probes.append(p) or real(p))
+    again = backend._cached_probe(lib.path, "test")
+    assert probes and again.version == first.version and again.version[0] >= 16

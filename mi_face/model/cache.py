@@ -43,17 +43,54 @@ def _path(kind: str, key: bytes) -> Path:
     return cache_dir() / f"{kind}_{h.hexdigest()[:16]}.npz"
 
 
+def _seal_path(path: Path) -> Path:
+    return path.with_name(path.name + ".b2")
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.blake2b()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _sealed(path: Path) -> bool:
+    """Whether the cache file is complete and unchanged since it was written."""
+    try:
+        return _seal_path(path).read_text().strip() == _digest(path)
+    except OSError:
+        return False
+
+
+def _seal(path: Path) -> None:
+    from ..fileio import atomic_write_text
+
+    atomic_write_text(_seal_path(path), _digest(path))
+
+
+def _forget(path: Path) -> None:
+    path.unlink(missing_ok=True)
+    _seal_path(path).unlink(missing_ok=True)
+
+
 def cached_model(kind: str, inputs: list[str], build: Callable[[], FaceModel]) -> FaceModel:
     """The model `build()` makes, from the cache when an earlier call made it."""
     path = _path(kind, "\0".join([kind, *inputs]).encode())
     if path.is_file():
-        try:
-            return FaceModel.load(path)
-        except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, never trusted
-            path.unlink(missing_ok=True)
+        if _sealed(path):
+            try:
+                return FaceModel.load(path)
+            except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, never trusted
+                pass
+        _forget(path)
     model = build()
     try:
-        model.save(path)
+        from ..fileio import atomic_path
+
+        with atomic_path(path) as tmp:
+            model.save(tmp)
+        _seal(path)
     except OSError:  # a read-only cache: the model is still good, only not kept
         pass
     return model
@@ -64,16 +101,20 @@ def cached_arrays(kind: str, key: bytes, build: Callable[[], dict]) -> dict:
     the same `key` (bytes that identify the inputs) made them."""
     path = _path(kind, kind.encode() + b"\0" + key)
     if path.is_file():
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, never trusted
-            path.unlink(missing_ok=True)
+        if _sealed(path):
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    return {k: z[k] for k in z.files}
+            except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, never trusted
+                pass
+        _forget(path)
     arrays = build()
-    tmp = path.with_suffix(".tmp.npz")
     try:
-        np.savez(tmp, **arrays)
-        tmp.replace(path)
+        from ..fileio import atomic_path
+
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **arrays)
+        _seal(path)
     except OSError:  # a read-only cache: the arrays are still good, only not kept
-        tmp.unlink(missing_ok=True)
+        pass
     return arrays

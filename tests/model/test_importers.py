@@ -393,3 +393,46 @@ def test_import_model_dispatch(tmp_path):
     assert m.n_id == 4
     with pytest.raises(ModelFileError, match="unknown unit"):
         import_model("bfm2009", p, units="furlong")
+
+
+def test_caches_are_sealed_and_rebuilt_when_changed(tmp_path, monkeypatch):
+    """A cache file whose bytes changed after it was written (an edited or damaged array, a
+    model with its mean shape scaled) is rebuilt, not used."""
+    import numpy as np
+
+    from mi_face.model import cache
+
+    monkeypatch.setenv("MI_FACE_CACHE", str(tmp_path))
+    calls = []
+
+    def build():
+        calls.append(1)
+        return {"rows": np.arange(10)}
+
+    a = cache.cached_arrays("texels_test", b"k", build)
+    b = cache.cached_arrays("texels_test", b"k", build)
+    assert len(calls) == 1 and np.array_equal(a["rows"], b["rows"])
+    (path,) = [p for p in tmp_path.glob("texels_test_*.npz")]
+    np.savez(path, rows=np.arange(10) + 10 ** 6)  # valid npz, out-of-range rows
+    c = cache.cached_arrays("texels_test", b"k", build)
+    assert len(calls) == 2 and np.array_equal(c["rows"], np.arange(10))
+    path.with_name(path.name + ".b2").unlink()  # no seal: not trusted either
+    cache.cached_arrays("texels_test", b"k", build)
+    assert len(calls) == 3
+
+    from mi_face.model.builtin import builtin_model
+
+    small = builtin_model().truncated(2, 2, 2)
+    models = []
+
+    def build_model():
+        models.append(1)
+        return small
+
+    cache.cached_model("m_test", ["x"], build_model)
+    (mpath,) = list(tmp_path.glob("m_test_*.npz"))
+    import dataclasses
+
+    dataclasses.replace(small, mean_shape=small.mean_shape * 1.3).save(mpath)
+    got = cache.cached_model("m_test", ["x"], build_model)
+    assert len(models) == 2 and np.allclose(got.mean_shape, small.mean_shape)
