@@ -264,6 +264,11 @@ def build(cfg: TrainConfig):
     model, camera, encoder = _networks(cfg, corpus.manifest)
     if corpus.get([0])["codes"].shape[1] != corpus_model(cfg, corpus.manifest).layout().size:
         raise ConfigError(f"the corpus was made for another model ({corpus.manifest['model']})")
+    frames = corpus.manifest.get("frames", 1) if cfg.network == "fml" else 1
+    if cfg.batch_size > len(corpus) // frames and not cfg.data_weights:
+        what = "people" if frames > 1 else "images"
+        raise ConfigError(f"config: batch_size = {cfg.batch_size}, but the corpus has "
+                          f"{len(corpus) // frames} {what}; a batch draws each once")
     if cfg.supervised_identity and any(p.manifest.get("renderer") == "photos"
                                        for p in corpus.parts):
         raise ConfigError("config: supervised_identity needs true codes, which a corpus of "

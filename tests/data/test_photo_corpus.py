@@ -169,3 +169,12 @@ def test_damaged_corpora_are_one_error(tmp_path, photos, builtin):
         evaluate(None, builtin, Camera.from_fov(32, 32, 25), Corpus(tmp_path / "c"))
     with pytest.raises(ConfigError, match="no true codes"):
         evaluate(None, builtin, Camera.from_fov(64, 64, 25), Corpus(tmp_path / "c"))
+
+
+def test_a_batch_larger_than_the_corpus_is_refused(tmp_path, photos):
+    from mi_face.nets.train import TrainConfig
+    from mi_face.nets.train import build as build_run
+
+    build([photos], tmp_path / "c", "builtin", NoFaces(), size=64, progress=lambda s: None)
+    with pytest.raises(ConfigError, match="batch_size = 6, but the corpus has 5 images"):
+        build_run(TrainConfig(data=str(tmp_path / "c"), batch_size=6))
