@@ -58,8 +58,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     mi.Bitmap) still do; on any error the temporary file is removed and `path` is untouched.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
+                                   suffix=path.suffix)
+    except OSError as e:
+        raise OutputError(f"cannot write {path}: {e.strerror}") from None
     os.close(fd)
     try:
         yield Path(tmp)
@@ -160,6 +164,14 @@ def writable_parent(path: Path) -> None:
         raise OutputError(f"cannot create {path.parent}: {e.strerror}") from None
     if not os.access(path.parent, os.W_OK | os.X_OK):
         raise OutputError(f"cannot write to {path.parent}: permission denied")
+    # access() answers for permissions only (root passes it for /proc, a read-only mount
+    # passes it too): a file actually made there is the proof
+    try:
+        fd, probe = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.probe-")
+    except OSError as e:
+        raise OutputError(f"cannot write to {path.parent}: {e.strerror}") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 @contextlib.contextmanager

@@ -168,3 +168,21 @@ def test_sigterm_interrupts_like_ctrl_c():
         for _ in range(10 ** 6):  # Python runs the handler between bytecodes
             pass
     assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_unwritable_places_are_output_errors_before_work():
+    """/proc passes access() for root but takes no files: one OutputError, never a
+    FileNotFoundError traceback after the work (render -o /proc/x.png did that)."""
+    from pathlib import Path
+
+    import pytest
+
+    from mi_face.errors import OutputError
+    from mi_face.fileio import atomic_write_text, check_output_file
+
+    if not Path("/proc/self").exists():
+        pytest.skip("no /proc here")
+    with pytest.raises(OutputError, match="cannot write"):
+        check_output_file("/proc/x.png")
+    with pytest.raises(OutputError, match="cannot write"):
+        atomic_write_text("/proc/x.json", "{}")
