@@ -43,11 +43,12 @@ def test_missing_input_is_one_line(tmp_path, script, args):
 
 
 def test_mofa_synthetic_runs_the_experiment_end_to_end(tmp_path):
-    # The smallest experiment: corpora of 4 + 2 images, 2 steps, then the results JSON with
-    # the settings, the scores before and after and the validation curve.
+    # The smallest experiment: corpora of 6 + 2 images (a batch of 5 draws each image once),
+    # 2 steps, then the results JSON with the settings, the scores before and after and the
+    # validation curve.
     import json
 
-    r = _run("mofa_synthetic.py", "--model", "builtin", "--train", 4, "--val", 2, "--steps", 2,
+    r = _run("mofa_synthetic.py", "--model", "builtin", "--train", 6, "--val", 2, "--steps", 2,
              "--size", 64, "--spp", 4, "--workers", 1, "--width", 8, "--part-lr",
              "translation_z", 1, "-o", tmp_path / "mofa", "--run", "tiny")
     assert r.returncode == 0, r.stderr[-2000:]
