@@ -64,7 +64,13 @@ def main() -> int:
     from mi_face.fitting import FitSettings, Fitter
     from mi_face.fitting.inputs import detected_observation, detector_correspondence, fit_detector
     from mi_face.fitting.landmark_init import fit_landmarks_robust
-    from mi_face.fitting.video import VideoSettings, _keyframe_picks, fit_clip, fit_identity
+    from mi_face.fitting.video import (
+        VideoSettings,
+        _keyframe_picks,
+        encoder_identity,
+        fit_clip,
+        fit_identity,
+    )
     from mi_face.metrics import geometric_error
     from mi_face.model.animation import Animation
     from mi_face.model.importers import load_model
@@ -87,7 +93,6 @@ def main() -> int:
             return encoder.predict(model, camera, observations).codes
     landmarks_only = FitSettings(stages=("landmarks",))
     face = model.face_mask
-    lay = model.layout()
     rows, identities = [], {}
 
     def acceleration(posed: list) -> float:
@@ -126,9 +131,8 @@ def main() -> int:
         alphas = []
         for part in (obs[:half], obs[half:]):
             keys = [part[k] for k in _keyframe_picks(len(part), video.keyframes)]
-            if init:  # as fit_clip: the encoder over every frame of the half
-                alphas.append(np.mean([lay.split(x).alpha
-                                       for x in init(part, fit.camera)], 0))
+            if init:  # as fit_clip: the encoder over the half, the keyframes' landmarks
+                alphas.append(encoder_identity(model, fit.camera, keys, part, init)[0])
             else:
                 alphas.append(fit_identity(model, fit.camera, keys,
                                            rounds=video.identity_rounds)[0])

@@ -120,7 +120,8 @@ def contour_landmark_vertices(model, camera: Camera, code, pts: np.ndarray,
 def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray,
                   sigma_px: float = 2.0, iterations: int = 3, shape: bool = True,
                   code=None, warm: bool = False, dense=None, identity: np.ndarray | None = None,
-                  temporal: TemporalPrior | None = None) -> LandmarkFit:
+                  temporal: TemporalPrior | None = None,
+                  identity_prior: np.ndarray | None = None) -> LandmarkFit:
     """Pose (and identity + expression) from 68 detected landmarks; see the module docstring.
 
     `code` carries the other parts (albedo, light) through; with `warm` its pose, identity and
@@ -128,7 +129,9 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     points at their fixed vertices, each weighted by its inverse variance relative to
     `sigma_px`. `identity` (n_id,) holds the identity at a value found elsewhere (a video's,
     fitted over many frames) and fits pose and expression alone; `temporal` adds its prior
-    towards the previous frame (`TemporalPrior`)."""
+    towards the previous frame (`TemporalPrior`); `identity_prior` (n_id,) moves the identity
+    prior's mean from the mean face to it (||alpha - identity_prior||^2: an encoder's
+    prediction as the prior, MoFA's estimate refined by the landmarks)."""
     layout = model.layout()
     if warm and code is None:
         raise ValueError("a warm start needs the code to start from")
@@ -147,6 +150,9 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
     w = np.sqrt(confidence) / sigma_px
     k_id, k_exp = model.n_id if shape and identity is None else 0, model.n_exp if shape else 0
     fixed_alpha = np.zeros(model.n_id) if identity is None else np.asarray(identity, np.float64)
+    prior_mean = np.zeros(k_id + k_exp)
+    if identity_prior is not None and k_id:
+        prior_mean[:k_id] = np.asarray(identity_prior, np.float64)[:k_id]
     lo = np.full(6 + k_id + k_exp, -np.inf)
     hi = np.full(6 + k_id + k_exp, np.inf)
     if model.expression_kind == "blendshape":
@@ -188,7 +194,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         uv = camera.project_posed(V, p[:3], p[3:6])
         r = ((uv - pts[used]) * w[used, None]).ravel()
         extra = [] if temporal is None else [temporal.rows(p, k_id)]
-        return np.concatenate([r, p[6:], *extra])
+        return np.concatenate([r, p[6:] - prior_mean, *extra])
 
     def jacobian(p, ids, pose_only=False):
         """Analytic in translation and the shape coefficients; in the three angles the chain
@@ -261,7 +267,7 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         # reprojection alone, would win by dropping the prior (measured: on small faces in
         # profile every frame fell back, and the prior did nothing).
         cold = fit_landmarks(model, camera, pts68, conf68, sigma_px, iterations, shape, start,
-                             dense=dense, identity=identity)
+                             dense=dense, identity=identity, identity_prior=identity_prior)
         fit = min(fit, cold, key=lambda f: f.rms_px)
     return fit
 
@@ -327,7 +333,8 @@ def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.
                          sigma_px: float = 2.0, code=None, warm: bool = False,
                          rounds: int = 3, where: str = "landmarks", dense=None,
                          identity: np.ndarray | None = None,
-                         temporal: TemporalPrior | None = None) -> LandmarkFit:
+                         temporal: TemporalPrior | None = None,
+                         identity_prior: np.ndarray | None = None) -> LandmarkFit:
     """`fit_landmarks` that survives outliers: a degenerate set is refused, points far outside
     the image are left out, then after each fit the points whose residual exceeds
     OUTLIER_SIGMAS times the robust residual scale (1.4826 x the median, at least sigma_px)
@@ -362,7 +369,8 @@ def fit_landmarks_robust(model, camera: Camera, pts: np.ndarray, confidence: np.
         f = fit_landmarks(model, camera, pts, confidence, sigma_px, code=code, warm=warm,
                           dense=None if dense is None else
                           dataclasses.replace(dense, weight=dense_weight.copy()),
-                          identity=identity, temporal=temporal)
+                          identity=identity, temporal=temporal,
+                          identity_prior=identity_prior)
         r = f.residual_px
         scale = max(sigma_px, 1.4826 * float(np.nanmedian(r)))
         out = f.used & (r > OUTLIER_SIGMAS * scale)

@@ -120,9 +120,9 @@ def fit_clip(clip, model, detector, settings: VideoSettings = VideoSettings(),
              fit_settings=None, fov_y_deg: float | None = None, progress=print,
              show_bar: bool = False, init=None) -> ClipFit:
     """Fit the clip's face (see the module docstring); a clip in which the face is never
-    found is a LandmarkError. `init(observations, camera)`: an encoder's codes for the
-    keyframes (`mi-face fit CLIP --init`); the clip's identity is then the mean of their
-    identities instead of the landmark fits' (the landmarks still fit pose and expression)."""
+    found is a LandmarkError. `init(observations, camera)`: an encoder's codes
+    (`mi-face fit CLIP --init`); the clip's identity is then `encoder_identity`'s, the
+    encoder's mean identity as the keyframes' landmark prior."""
     from ..data.video import scaled_size
     from .pipeline import FitSettings
 
@@ -145,9 +145,9 @@ def fit_clip(clip, model, detector, settings: VideoSettings = VideoSettings(),
         alpha, key_codes = fit_identity(model, camera, key_obs, fit_settings.sigma_px,
                                         settings.identity_rounds)
     else:
-        alpha, key_codes = _encoder_identity(model, camera, key_obs, init,
-                                             fit_settings.sigma_px,
-                                             [tracked[k].obs for k in pool])
+        alpha, key_codes = encoder_identity(model, camera, key_obs,
+                                            [tracked[k].obs for k in pool], init,
+                                            fit_settings.sigma_px)
     seconds["identity"] = time.perf_counter() - t0
     lay = model.layout()
     albedo, key_x = model.albedo(None), None
@@ -315,26 +315,31 @@ def fit_identity(model, camera: Camera, observations: list, sigma_px: float = 2.
     return alpha, codes
 
 
-def _encoder_identity(model, camera: Camera, observations: list, init, sigma_px: float,
-                      pool: list):
-    """The mean of an encoder's identities over every frame whose image was kept (`pool`:
-    up to KEPT_PER_KEYFRAME per keyframe; an encoder's frame-to-frame noise averages out over
-    more frames, and a prediction costs milliseconds), and each keyframe's pose and
-    expression fitted to its landmarks from the encoder's code with that identity held."""
+def encoder_identity(model, camera: Camera, observations: list, pool: list, init,
+                     sigma_px: float = 2.0):
+    """One identity for a clip from an encoder and the landmarks: the mean of the encoder's
+    identities over the `pool` frames (up to KEPT_PER_KEYFRAME per keyframe: its
+    frame-to-frame noise averages out, a prediction costs milliseconds) becomes the prior mean
+    of each keyframe's landmark fit (`fit_landmarks(identity_prior=...)`: MoFA's estimate
+    refined by the landmarks), and the clip's identity is the mean of those fits. Returns it
+    and per keyframe its code (None where its landmarks no face explains)."""
     lay = model.layout()
-    alpha = np.mean([lay.split(x).alpha for x in np.atleast_2d(init(pool, camera))], 0)
-    codes = [lay.split(x) for x in np.atleast_2d(init(observations, camera))]
-    out = []
-    for k, (obs, c) in enumerate(zip(observations, codes, strict=True)):
+    prior = np.mean([lay.split(x).alpha for x in np.atleast_2d(init(pool, camera))], 0)
+    fits = []
+    for k, obs in enumerate(observations):
         try:
-            out.append(fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
-                                            sigma_px, code=c, warm=True, dense=obs.dense,
-                                            identity=alpha, where=f"keyframe {k}").code)
+            fits.append(fit_landmarks_robust(model, camera, obs.landmarks, obs.confidence,
+                                             sigma_px, dense=obs.dense, identity_prior=prior,
+                                             where=f"keyframe {k}").code)
         except LandmarkError:
-            out.append(None)
-    if all(c is None for c in out):
+            fits.append(None)
+    kept = [c for c in fits if c is not None]
+    if not kept:
         raise LandmarkError("no keyframe's landmarks could be fitted")
-    return alpha, out
+    alpha = np.mean([c.alpha for c in kept], 0)
+    for c in kept:
+        c.alpha = alpha.copy()
+    return alpha, fits
 
 
 def _photometric_keyframes(model, camera, tracked, keys, key_codes, alpha, fit_settings,

@@ -191,8 +191,10 @@ def test_kept_images_stay_bounded(small, clip_folder):
 
 
 def test_clip_identity_from_an_encoder(small, clip_folder):
-    """With `init` (an encoder's codes for the keyframes) the clip's identity is the mean of
-    their identities; pose and expression still come from each frame's landmarks."""
+    """With `init` (an encoder's codes) the encoder's mean identity over the kept frames is
+    the prior mean of the keyframes' landmark fits: a prediction at the truth keeps the fits
+    there, one far off is pulled back by the landmarks; pose and expression come from each
+    frame's landmarks."""
     from mi_face.data.video import open_clip
     from mi_face.fitting import FitSettings
 
@@ -200,18 +202,37 @@ def test_clip_identity_from_an_encoder(small, clip_folder):
     lay = small.layout()
     seen = []
 
-    def encoder(observations, camera):
-        seen.append(len(observations))
-        out = []
-        for k, _ in enumerate(observations):
-            c = copy.deepcopy(codes[0])
-            c.alpha = alpha + (0.1 if k % 2 else -0.1)  # noisy around the truth
-            out.append(lay.join(c))
-        return np.stack(out)
+    def encoder_at(offset):
+        def encoder(observations, camera):
+            seen.append(len(observations))
+            out = []
+            for k, _ in enumerate(observations):
+                c = copy.deepcopy(codes[0])
+                c.alpha = alpha + offset + (0.1 if k % 2 else -0.1)  # noise around it
+                out.append(lay.join(c))
+            return np.stack(out)
+        return encoder
 
-    fit = fit_clip(open_clip(folder), small, ScriptedDetector(pts),
-                   VideoSettings(max_size=None, keyframes=4), FitSettings(stages=("landmarks",)),
-                   fov_y_deg=25, progress=lambda m: None, init=encoder)
-    assert seen == [8, 4]  # the identity from every kept frame, then the keyframes' codes
-    np.testing.assert_allclose(fit.animation.alpha, alpha, atol=1e-9)
-    assert max(fit.landmark_rms_px) < 0.5
+    truth = small.shape(alpha)
+    errors = {}
+    for offset in (0.0, 1.5):
+        fit = fit_clip(open_clip(folder), small, ScriptedDetector(pts),
+                       VideoSettings(max_size=None, keyframes=4),
+                       FitSettings(stages=("landmarks",)), fov_y_deg=25,
+                       progress=lambda m: None, init=encoder_at(offset))
+        assert max(fit.landmark_rms_px) < 0.5
+        errors[offset] = geometric_error(small, small.shape(fit.animation.alpha), truth)
+    assert seen == [8, 8]  # once per clip, over every kept frame
+    prior_error = geometric_error(small, small.shape(alpha + 1.5), truth)
+    assert errors[0.0] < 0.2 and errors[1.5] < 0.5 * prior_error
+
+
+def test_identity_prior_moves_the_landmark_fit(small):
+    alpha, codes, pts = frames_of_one_person(small, 1, seed=6)
+    conf = (small.landmarks >= 0).astype(float)
+    noisy = pts[0] + np.random.default_rng(0).normal(0, 3.0, pts[0].shape)
+    truth = small.shape(alpha)
+    plain = fit_landmarks(small, CAM, noisy, conf)
+    primed = fit_landmarks(small, CAM, noisy, conf, identity_prior=alpha)
+    assert geometric_error(small, small.shape(primed.code.alpha), truth) < \
+        geometric_error(small, small.shape(plain.code.alpha), truth)
