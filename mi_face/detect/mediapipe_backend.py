@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import INSTALL_HINT_DENSE, DetectorMissing, Face
+from . import INSTALL_HINT_DENSE, DetectorMissing, Face, box_iou
 
 MAP_FILE = Path(__file__).with_name("mediapipe_ibug68.json")
 MESH_POINTS = 478
@@ -113,12 +113,12 @@ class MediaPipeDetector:
                                (b.ymin + b.height) * H), float(d.score[0])))
         boxes = []
         for box, score in sorted(found, key=lambda d: -d[1]):
-            if score >= min_score and all(_iou(box, b) <= MATCH_IOU for b, _ in boxes):
+            if score >= min_score and all(box_iou(box, b) <= MATCH_IOU for b, _ in boxes):
                 boxes.append((box, score))
         faces = []
         for box, score in boxes:
             face = self._mesh_in(rgb, box, score)
-            if face is None or any(_iou(face.box, f.box) > MATCH_IOU for f in faces):
+            if face is None or any(box_iou(face.box, f.box) > MATCH_IOU for f in faces):
                 continue  # no mesh, or two boxes of one face
             faces.append(face)
         return sorted(faces, key=lambda f: -f.size)
@@ -157,8 +157,3 @@ class MediaPipeDetector:
                                                        else 0.0), dense=dense)
 
 
-def _iou(a, b) -> float:
-    x0, y0, x1, y1 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
-    inter = max(0.0, x1 - x0) * max(0.0, y1 - y0)
-    area = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / max(area, 1e-9)

@@ -27,7 +27,7 @@ import dataclasses
 
 import numpy as np
 
-from . import Face
+from . import Face, box_iou
 
 MAX_SCALE_STEP = 1.5
 MAX_SHIFT_STEP = 1.0
@@ -43,11 +43,6 @@ def _points(face: Face) -> np.ndarray:
     return face.landmarks[face.confidence > 0] if face.dense is None else face.dense
 
 
-def _iou(a, b) -> float:
-    x0, y0, x1, y1 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
-    inter = max(0.0, x1 - x0) * max(0.0, y1 - y0)
-    area = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / area if area > 0 else 0.0
 
 
 class FaceTracker:
@@ -109,8 +104,8 @@ class FaceTracker:
         alike = [f for f in faces if 1 / MAX_SCALE_STEP < _side(f.box) / side < MAX_SCALE_STEP]
         if not alike:
             return None
-        best = max(alike, key=lambda f: _iou(f.box, self._box))
-        if _iou(best.box, self._box) > 0:
+        best = max(alike, key=lambda f: box_iou(f.box, self._box))
+        if box_iou(best.box, self._box) > 0:
             return best
         return min(alike, key=lambda f: np.linalg.norm(_centre(f.box) - _centre(self._box)))
 

@@ -91,6 +91,15 @@ class TemporalPrior:
         return np.concatenate([J] * len(self.codes))
 
 
+def projection_jacobian(camera: Camera, P: np.ndarray) -> np.ndarray:
+    """(n, 2, 3) d(u, v)/dP of the pinhole projection at camera-frame points P (n, 3)."""
+    z = np.maximum(P[:, 2], 1e-3)
+    J = np.zeros((len(P), 2, 3))
+    J[:, 0, 0], J[:, 0, 2] = camera.fx / z, -camera.fx * P[:, 0] / z ** 2
+    J[:, 1, 1], J[:, 1, 2] = camera.fy / z, -camera.fy * P[:, 1] / z ** 2
+    return J
+
+
 def slide_contour(model, camera: Camera, V: np.ndarray, rotation, translation,
                   pts: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """Per jaw landmark, the contour candidate that projects closest to its detection."""
@@ -203,13 +212,9 @@ def fit_landmarks(model, camera: Camera, pts: np.ndarray, confidence: np.ndarray
         V, _, _ = shape_of(p, ids)
         R, t = pose_to_camera(p[:3], p[3:6])
         P = V @ R.T + t
-        z = np.maximum(P[:, 2], 1e-3)
         n = len(ids)
         n_temporal = 0 if temporal is None or pose_only else (6 + k_exp) * len(temporal.codes)
-        dudP = np.zeros((n, 2, 3))
-        dudP[:, 0, 0], dudP[:, 0, 2] = camera.fx / z, -camera.fx * P[:, 0] / z ** 2
-        dudP[:, 1, 1], dudP[:, 1, 2] = camera.fy / z, -camera.fy * P[:, 1] / z ** 2
-        dudP *= w[used, None, None]
+        dudP = projection_jacobian(camera, P) * w[used, None, None]
         J = np.zeros((2 * n, 6) if pose_only else (2 * n + len(p) - 6 + n_temporal, len(p)))
         J[: 2 * n, 3:6] = dudP.reshape(2 * n, 3)
         if k_id + k_exp and not pose_only:

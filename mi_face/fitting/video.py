@@ -42,7 +42,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import ConfigError, LandmarkError, MiFaceError
-from .landmark_init import TemporalPrior, fit_landmarks_robust
+from .landmark_init import TemporalPrior, fit_landmarks_robust, projection_jacobian
 from .problem import Observation
 
 
@@ -293,16 +293,9 @@ def fit_identity(model, camera: Camera, observations: list, sigma_px: float = 2.
             H, g = np.eye(model.n_id), alpha.copy()
             for ids, pts, w, code in rows:
                 R, t = pose_to_camera(code.rotation, code.translation)
-                V = model.shape(alpha, code.delta)[ids]
-                P = V @ R.T + t
-                z = np.maximum(P[:, 2], 1e-3)
-                uv = np.stack([camera.fx * P[:, 0] / z + camera.cx,
-                               camera.fy * P[:, 1] / z + camera.cy], 1)
-                r = ((uv - pts) * w[:, None]).ravel()
-                dudP = np.zeros((len(ids), 2, 3))
-                dudP[:, 0, 0], dudP[:, 0, 2] = camera.fx / z, -camera.fx * P[:, 0] / z ** 2
-                dudP[:, 1, 1], dudP[:, 1, 2] = camera.fy / z, -camera.fy * P[:, 1] / z ** 2
-                dudP *= w[:, None, None]
+                P = model.shape(alpha, code.delta)[ids] @ R.T + t
+                r = ((camera.project(P) - pts) * w[:, None]).ravel()
+                dudP = projection_jacobian(camera, P) * w[:, None, None]
                 B = model.id_basis[:, ids].astype(np.float64) @ R.T  # (n_id, n, 3)
                 J = np.einsum("nij,knj->nik", dudP, B).reshape(2 * len(ids), -1)
                 H += J.T @ J
