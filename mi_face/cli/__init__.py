@@ -11,9 +11,23 @@ import os
 import sys
 
 from ..errors import MiFaceError
-from . import bench, corpus, demo, detect, doctor, fit, mesh_ae, model, render, train, validate
+from . import (
+    bench,
+    corpus,
+    demo,
+    detect,
+    doctor,
+    edit,
+    fit,
+    mesh_ae,
+    model,
+    render,
+    train,
+    validate,
+)
 
-COMMANDS = (doctor, model, render, detect, fit, bench, corpus, train, mesh_ae, validate, demo)
+COMMANDS = (doctor, model, render, detect, fit, bench, corpus, train, mesh_ae, validate, edit,
+            demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

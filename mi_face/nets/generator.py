@@ -52,7 +52,16 @@ class FaceGenerator(nn.Module):
         self.latent = latent
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return self.main(z.reshape(len(z), self.latent, 1, 1))
+        return self.from_coarse(self.coarse(z))
+
+    def coarse(self, z: torch.Tensor) -> torch.Tensor:
+        """The first block's features (B, 8 width, 4, 4) of latents z: the coarsest layout of
+        the face, where PIE's extended embedding adds its residual (`nets.pie`)."""
+        return self.main[:3](z.reshape(len(z), self.latent, 1, 1))
+
+    def from_coarse(self, h: torch.Tensor) -> torch.Tensor:
+        """The images (B, 3, SIZE, SIZE) of first-block features h."""
+        return self.main[3:](h)
 
 
 def weights_file() -> Path:
