@@ -32,6 +32,8 @@ def test_help(script):
     ("landmark_precision.py", ["--val", "{missing}"]),
     ("fml_identity_signal.py", ["--run", "{missing}"]),
     ("corrective_sampling.py", ["{missing}"]),
+    ("stylerig.py", ["--rig", "{missing}"]),
+    ("pie.py", ["--rig", "{missing}"]),
 ])
 def test_missing_input_is_one_line(tmp_path, script, args):
     missing = tmp_path / "missing"

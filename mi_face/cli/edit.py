@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from ..fileio import output_folder
-from .common import print_json
+from .common import print_json, progress_printer
 
 DEFAULT_RIG = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / \
     "stylerig_rignet.pt"
@@ -54,6 +54,11 @@ def register(sub) -> None:
                     "the corpus (those the detector finds are kept)")
     rt.add_argument("--batch-size", type=int, default=4)
     rt.add_argument("--lr", type=float, default=3e-3)
+    rt.add_argument("--network", choices=("anchored", "linear"), default="anchored",
+                    help="anchored (the identity at the source's reading) or the chapter's "
+                    "linear RigNet")
+    rt.add_argument("--keep", type=float, help="weight of the reader's change in what an "
+                    "edit keeps (default 0.1; 0: the chapter's losses only)")
     rt.add_argument("-o", "--output", required=True, help="the run's folder")
     rt.add_argument("--resume", action="store_true", help="continue the run in the folder")
     rt.add_argument("--overwrite", action="store_true", help="start the folder's run over")
@@ -90,8 +95,6 @@ def parse_edits(args, model) -> list:
 
 
 def cmd_edit(args) -> int:
-    import torch
-
     from ..nets.generator import latents
     from ..nets.rig_edits import edit_latents, mix_latents, write_edits
     from ..nets.stylerig import load_rig
@@ -121,10 +124,17 @@ def cmd_edit(args) -> int:
         else:
             from ..nets.pie import embed_photo
 
+            from ..data.images import write_png
+            from ..nets.generator import to_linear
+            from ..nets.rig_edits import upsampled
+
             emb, target, history = embed_photo(rig, args.image, args.face, args.pie_steps,
-                                               progress=print)
+                                               progress=progress_printer(args.json))
             result = edit_latents(rig, emb.z, edits, draw=lambda z: emb.images(rig, z))
-            write_edits(tmp, rig, result, names=[Path(args.image).stem])
+            stem = Path(args.image).stem
+            write_edits(tmp, rig, result, names=[stem])
+            # the photo as the generator frames it: what the embedding reproduces
+            write_png(tmp / f"{stem}_photo.png", upsampled(to_linear(target.generated)[0]))
             emb.save(tmp / "embedding.pt", history)
         report = (tmp / "edits.json").read_text()
     if args.json:
@@ -132,15 +142,16 @@ def cmd_edit(args) -> int:
     else:
         print(f"{len(result.sources)} face(s), {len(edits)} edit(s) -> {args.output}/ "
               "(contact_sheet.png, edits.json)")
-    del torch
     return 0
 
 
 def cmd_rig_train(args) -> int:
     from ..nets.stylerig import RigConfig, train_rignet
 
+    given = {"keep": args.keep} if args.keep is not None else {}
     cfg = RigConfig(out=args.output, encoder=args.encoder, steps=args.steps,
-                    corpus_size=args.corpus_size, batch_size=args.batch_size, lr=args.lr)
+                    corpus_size=args.corpus_size, batch_size=args.batch_size, lr=args.lr,
+                    network=args.network, **given)
     summary = train_rignet(cfg, resume=args.resume, overwrite=args.overwrite)
     print(f"trained {summary['steps']} steps in {summary['seconds']:.1f} s on "
           f"{summary['corpus']} faces; checkpoint {summary['checkpoint']}")

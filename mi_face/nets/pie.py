@@ -46,8 +46,12 @@ MAX_PHOTO_PX = 1024  # photos are embedded from at most this many pixels a side
 
 @dataclass(frozen=True)
 class PIEConfig:
-    """Iterations of the two stages, Adam's rate, and the weights of the energy's terms
-    (mi_face's own: the chapter's are for 1024^2 images summed in 0-255)."""
+    """Iterations of the two stages, Adam's rate, and the weights of the energy's terms. The
+    chapter's weights are for 1024^2 images summed in 0-255, where the synthesis and the
+    modification terms come out of the same size; mi_face's are set to the same balance (on
+    a portrait, at the end, synthesis 6.2 against edit, invariance and recognition 4.6: at a
+    tenth of these synthesis weights the embedding reproduced the photo 6 dB worse,
+    docs/notes/stylerig-log.md)."""
 
     latent_steps: int = 200  # stage 1: z (the chapter: 2000 in W)
     extended_steps: int = 100  # stage 2: z and the residual r (the chapter: 1000 in W+)
@@ -55,14 +59,15 @@ class PIEConfig:
     residual_lr: float = 0.01
     hierarchical: bool = True  # False: both stages' iterations in the extended space
     terms: str = "all"  # or "synthesis": E_syn (+ E_prior) only (Image2StyleGAN)
-    pixel: float = 10.0
-    perceptual: float = 1.0
+    pixel: float = 300.0
+    perceptual: float = 30.0
     identity: float = 0.01
     edit: float = 1.0
     invariance: float = 1.0
     recognition: float = 0.05
     prior: float = 1.0
     edits_per_step: int = 2  # faces v drawn per iteration
+    starts: int = 64  # prior latents tried as the start: the one whose face is nearest wins
     seed: int = 0
 
     def check(self) -> None:
@@ -71,8 +76,8 @@ class PIEConfig:
             raise ConfigError("PIE needs at least one iteration")
         if self.terms not in ("all", "synthesis"):
             raise ConfigError(f"PIE terms: 'all' or 'synthesis', not {self.terms!r}")
-        if self.edits_per_step < 1:
-            raise ConfigError("PIE: edits_per_step must be at least 1")
+        if self.edits_per_step < 1 or self.starts < 1:
+            raise ConfigError("PIE: edits_per_step and starts must be at least 1")
 
 
 @dataclass(frozen=True)
@@ -231,7 +236,7 @@ def embed(rig: Rig, target: PortraitTarget, corpus: RigCorpus, cfg: PIEConfig = 
     ident = np.concatenate([corpus.codes[:, s["alpha"]], corpus.codes[:, s["beta"]]], 1)
     scale = torch.from_numpy(np.maximum(ident.std(0), 1e-6)).float()
     loss = RigLoss(rig.config, rig.reader.model, rig.reader.camera)
-    emb = Embedding(torch.zeros(1, LATENT), torch.zeros(1, *_coarse_shape(rig)))
+    emb = Embedding(best_start(rig, cfg, target), torch.zeros(1, *_coarse_shape(rig)))
     stages = [("latent", cfg.latent_steps), ("extended", cfg.extended_steps)] \
         if cfg.hierarchical else [("extended", cfg.latent_steps + cfg.extended_steps)]
     history, step = [], 0
@@ -260,6 +265,19 @@ def embed(rig: Rig, target: PortraitTarget, corpus: RigCorpus, cfg: PIEConfig = 
             if progress and step % 50 == 0:
                 progress(f"  PIE {stage} {step}: E {float(total.detach()):.4f}")
     return Embedding(emb.z.detach(), emb.residual.detach()), history
+
+
+def best_start(rig: Rig, cfg: PIEConfig, target: PortraitTarget) -> torch.Tensor:
+    """(1, LATENT): of `cfg.starts` prior latents (seed `cfg.seed`), the one whose face has
+    the lowest synthesis energy (the DCGAN's z = 0, off the prior's typical shell, draws no
+    face to start from)."""
+    from .generator import latents
+
+    z = latents(cfg.starts, cfg.seed)
+    with torch.no_grad():
+        e = torch.stack([synthesis_energy(rig, cfg, rig.reader.generator(z[k:k + 1]), target)
+                         for k in range(len(z))])
+    return z[int(e.argmin())][None].clone()
 
 
 def _coarse_shape(rig: Rig) -> tuple[int, ...]:

@@ -153,19 +153,17 @@ def upsampled(images: np.ndarray, factor: int = 4) -> np.ndarray:
 
 
 def reconstruction(rig: Rig, code: np.ndarray, face: np.ndarray) -> np.ndarray:
-    """(H, W, 3): the reader's face model render of `code` over the face (64, 64, 3) as the
-    reader sees it (the view)."""
+    """(H, W, 3): the reader's face model render of `code` over the face (64, 64, 3) linear
+    RGB as the reader sees it (the view)."""
+    from ..data.color import linear_to_srgb
     from ..integrators.render import render_fitted
 
     reader = rig.reader
     model = reader.model
     c = model.layout().split(code)
     render = render_fitted(model, code, model.shape(c.alpha, c.delta), reader.camera, "raster")
+    srgb = torch.from_numpy(linear_to_srgb(face).astype(np.float32)).permute(2, 0, 1)[None]
     with torch.no_grad():
-        srgb = torch.from_numpy(face).permute(2, 0, 1)[None].float()
-        from ..data.color import linear_to_srgb
-
-        srgb = torch.from_numpy(linear_to_srgb(face).astype(np.float32)).permute(2, 0, 1)[None]
         view = reader.view(2 * srgb - 1)[0].numpy()
     covered = render.sum(-1, keepdims=True) > 0
     return np.where(covered, render, view).astype(np.float32)

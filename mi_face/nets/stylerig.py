@@ -327,7 +327,7 @@ class RigConfig:
     batch_size: int = 4  # (w, v) pairs per step; each edits all components both ways
     lr: float = 1e-3  # Adam (the chapter: AdaDelta at 0.01)
     rec: float = 1.0
-    keep: float = 1.0  # the reading-space consistency term (`keep_loss`; 0: the chapter's)
+    keep: float = 0.1  # the reading-space consistency term (`keep_loss`; 0: the chapter's)
     photo: dict = field(default_factory=lambda: {"pose": 0.15, "expression": 0.15,
                                                  "light": 5.0})
     land: dict = field(default_factory=lambda: {"pose": 10.0, "expression": 57.1,

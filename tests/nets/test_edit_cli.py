@@ -49,8 +49,8 @@ def test_edit_a_portrait(rig_file, tmp_path, shared_data):
     out = tmp_path / "portrait"
     assert main(["edit", str(photo), "--yaw", "15", "--pie-steps", "2", "1",
                  "--rig", str(rig_file), "-o", str(out)]) == 0
-    for name in ("einstein.png", "einstein_pose_yaw+15.png", "embedding.pt",
-                 "contact_sheet.png"):
+    for name in ("einstein.png", "einstein_photo.png", "einstein_pose_yaw+15.png",
+                 "embedding.pt", "contact_sheet.png"):
         assert (out / name).is_file(), name
 
 
@@ -91,3 +91,4 @@ def test_rig_train_and_eval(tmp_path, capsys):
     assert main(["rig", "eval", str(run / "checkpoint.pt"), "--latents", "3"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report["pose"]) == {"pitch", "yaw"} and np.isfinite(report["identity_spread_mm"])
+

@@ -84,12 +84,16 @@ def test_energy_terms_and_embedding(rig, tmp_path):
     _, only = pie_energy(rig, PIEConfig(terms="synthesis"), emb, target, loss, v, "pose",
                          torch.ones(113))
     assert set(only) == {"syn", "prior"}
-    # the hierarchical optimisation from z = 0 lowers the energy of a generated face
-    cfg = PIEConfig(latent_steps=6, extended_steps=3, edits_per_step=1)
+    # the hierarchical optimisation: z, then z and the residual
+    cfg = PIEConfig(latent_steps=6, extended_steps=3, edits_per_step=1, starts=4)
     emb2, history = embed(rig, target, rig.faces, cfg)
     assert [h["stage"] for h in history] == ["latent"] * 6 + ["extended"] * 3
-    assert history[-1]["syn"] < history[0]["syn"]
+    assert all(np.isfinite(h["energy"]) for h in history)
     assert float(emb2.residual.abs().sum()) > 0
+    # fitted to the pixels alone, the face comes nearer the photo's
+    pixels = embed(rig, target, rig.faces, dataclasses.replace(cfg, terms="synthesis",
+                                                               latent_steps=20))[1]
+    assert pixels[-1]["syn"] < 0.7 * pixels[0]["syn"]
     assert not emb2.z.requires_grad
     path = tmp_path / "e.pt"
     emb2.save(path, history)
@@ -119,10 +123,19 @@ def test_portrait_target_frames_a_photo(rig):
 
 def test_bad_input(tmp_path):
     for bad in (dict(latent_steps=0, extended_steps=0), dict(terms="nope"),
-                dict(edits_per_step=0)):
+                dict(edits_per_step=0), dict(starts=0)):
         with pytest.raises(ConfigError):
             PIEConfig(**bad).check()
     junk = tmp_path / "e.pt"
     torch.save({"other": 1}, junk)
     with pytest.raises(ConfigError, match="not a PIE embedding"):
         Embedding.load(junk)
+
+
+def test_the_start_is_the_nearest_prior_face(rig):
+    from mi_face.nets.pie import best_start
+
+    cfg = PIEConfig(starts=5, seed=2)
+    z = latents(5, 2)
+    target = generated_target(rig, z[3:4])
+    torch.testing.assert_close(best_start(rig, cfg, target), z[3:4])
