@@ -31,7 +31,8 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--detector", default="dlib")
     ap.add_argument("--encoders", nargs="+", type=Path, default=[
-        RESULTS / "mofa_ict_encoder_run_xz128k.pt", RESULTS / "mofa_ict_encoder_mixed_300w.pt"])
+        RESULTS / "mofa_ict_encoder_run_xz128k.pt", RESULTS / "mofa_ict_encoder_mixed_300w.pt",
+        RESULTS / "mofa_ict_encoder_generator.pt"])
     ap.add_argument("--output", type=Path, default=RESULTS / "generator_reading.json")
     args = ap.parse_args()
 

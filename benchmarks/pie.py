@@ -43,8 +43,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rig", type=Path, default=RESULTS / "stylerig_rignet.pt")
     ap.add_argument("--photos", nargs="+", type=Path)
-    ap.add_argument("--steps", type=int, nargs=2, default=[200, 100])
-    ap.add_argument("--output", type=Path, default=RESULTS / "pie.json")
+    ap.add_argument("--steps", type=int, nargs=2, default=[100, 50])
+    ap.add_argument("-o", "--output", type=Path, default=RESULTS / "pie.json")
     args = ap.parse_args()
     photos = args.photos or default_photos()
     if not photos:
@@ -184,4 +184,6 @@ def table(result: dict) -> str:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from mi_face.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, Path(__file__).name))

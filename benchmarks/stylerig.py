@@ -27,7 +27,7 @@ def main() -> int:
     ap.add_argument("--latents", type=int, default=96)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--optimised-steps", type=int, default=150, help="0: skip the reference")
-    ap.add_argument("--output", type=Path, default=RESULTS / "stylerig.json")
+    ap.add_argument("-o", "--output", type=Path, default=RESULTS / "stylerig.json")
     args = ap.parse_args()
 
     import torch
@@ -43,20 +43,28 @@ def main() -> int:
 
     t0 = time.perf_counter()
     result = {"latents": args.latents, "seed": args.seed, "rigs": {}}
-    corpus = None
+    corpora: dict = {}  # per reader: the held-out faces' readings are the reader's
     for path in args.rig:
         rig = load_rig(path)
-        if corpus is None:
-            corpus = build_rig_corpus(rig.reader, args.latents, args.seed)
-            result["faces"] = len(corpus)
+        key = rig.reader.encoder_path
+        if key not in corpora:
+            corpora[key] = build_rig_corpus(rig.reader, args.latents, args.seed)
+        corpus = corpora[key]
         t = time.perf_counter()
         report = measure_rig(rig, corpus, args.seed)
         report["seconds"] = time.perf_counter() - t
         report["network"] = rig.config.network
+        report["keep"] = rig.config.keep
+        report["reader"] = Path(key).stem
         report["steps"] = int(torch.load(path, weights_only=True)["step"])
         result["rigs"][path.stem] = report
-    reader, lay = rig.reader, rig.reader.layout
+        if path == args.rig[0]:
+            first, first_corpus = rig, corpus
+    result["faces"] = len(first_corpus)
+    reader, lay = first.reader, first.reader.layout
     if args.optimised_steps:
+        corpus = first_corpus
+        spread = result["rigs"][args.rig[0].stem]["identity_spread_mm"]
         ref = {}
         for axis in POSE_AXES:
             targets = pose_targets(corpus.codes, lay, args.seed, axis)
@@ -64,9 +72,9 @@ def main() -> int:
                 read = optimised_pose_edits(reader, corpus.z, corpus.codes, targets,
                                             corpus.codes.std(0), keep, args.optimised_steps)
                 ref[f"{axis}, keep {keep:g}"] = pose_report(
-                    reader.model, lay, corpus.codes, targets, None, None,
-                    report["identity_spread_mm"], read=read)
-        result["optimised"] = {"steps": args.optimised_steps, **ref}
+                    reader.model, lay, corpus.codes, targets, None, None, spread, read=read)
+        result["optimised"] = {"steps": args.optimised_steps, "reader": Path(
+            reader.encoder_path).stem, **ref}
     result["seconds"] = time.perf_counter() - t0
     args.output.write_text(json.dumps(result, indent=1))
     print(table(result))
@@ -76,7 +84,8 @@ def main() -> int:
 
 def table(result: dict) -> str:
     lines = [f"{result['faces']} held-out faces (of {result['latents']} latents, seed "
-             f"{result['seed']}); pose: one angle set in +-30 deg, the other kept", "",
+             f"{result['seed']}); pose: one angle set in +-30 deg, the other kept; each "
+             "rig's edits read by its own reader", "",
              "| edits by | pose edit | within 5 deg | median pitch / yaw error | identity "
              "moved / spread | other parts moved (expression, light) |",
              "|---|---|---|---|---|---|"]
@@ -89,9 +98,10 @@ def table(result: dict) -> str:
 
     for name, r in result["rigs"].items():
         for axis, p in r["pose"].items():
-            lines.append(row(f"{name} ({r['network']}, {r['steps']} steps)", axis, p))
+            lines.append(row(f"{name} ({r['network']}, keep {r['keep']:g}, {r['steps']} "
+                             f"steps; reader {r['reader']})", axis, p))
     for name, p in result.get("optimised", {}).items():
-        if name != "steps":
+        if name not in ("steps", "reader"):
             axis, keep = name.split(", ")
             lines.append(row(f"each latent optimised ({keep}, "
                              f"{result['optimised']['steps']} steps)", axis, p))
@@ -109,4 +119,6 @@ def table(result: dict) -> str:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from mi_face.cli import run_reporting_errors
+
+    raise SystemExit(run_reporting_errors(main, Path(__file__).name))
