@@ -671,6 +671,8 @@ TABLES = {
         "real_ict_aflw2000+identity_init-mofa_ict_encoder_run_xz128k.json"),
     "mofa_real": script_table("mofa_real", "mofa_real.json"),
     "generator_reading": script_table("generator_reading", "generator_reading.json"),
+    "stylerig": script_table("stylerig", "stylerig.json"),
+    "pie": script_table("pie", "pie.json"),
     "real_levers": real_levers,
     "video_mean": script_table("video", "video_ict_rounds0.json"),
     "video_joint": script_table("video", "video_ict_rounds2.json"),
