@@ -122,10 +122,9 @@ def cmd_edit(args) -> int:
             mix = mix_latents(rig, z, args.mix) if args.mix else None
             write_edits(tmp, rig, result, mix=mix)
         else:
-            from ..nets.pie import embed_photo
-
             from ..data.images import write_png
             from ..nets.generator import to_linear
+            from ..nets.pie import embed_photo
             from ..nets.rig_edits import upsampled
 
             emb, target, history = embed_photo(rig, args.image, args.face, args.pie_steps,

@@ -555,6 +555,7 @@ def train_rignet(cfg: RigConfig, resume: bool = False, overwrite: bool = False,
 
 def _train(cfg: RigConfig, resume: bool, progress) -> dict:
     from .threads import configure
+    from .train import _keep_records_up_to
 
     configure()
     out = Path(cfg.out)
@@ -591,7 +592,7 @@ def _train(cfg: RigConfig, resume: bool, progress) -> dict:
     loss = RigLoss(cfg, reader.model, reader.camera)
     scale = KeepScale(reader.model, corpus.codes)
     log = out / "log.jsonl"
-    _keep_log_up_to(log, start)
+    _keep_records_up_to(log, start)  # a killed run logged steps its checkpoint lacks
     t_start = time.perf_counter()
     for step in range(start, cfg.steps):
         t0 = time.perf_counter()
@@ -620,12 +621,6 @@ def _train(cfg: RigConfig, resume: bool, progress) -> dict:
             _save(ckpt, rig, optimizer, step + 1, cfg, controls, reader, corpus)
     return {"steps": cfg.steps, "seconds": time.perf_counter() - t_start,
             "checkpoint": str(ckpt), "corpus": len(corpus)}
-
-
-def _keep_log_up_to(path: Path, step: int) -> None:
-    from .train import _keep_records_up_to
-
-    _keep_records_up_to(path, step)
 
 
 def load_rig(path, encoder: str | None = None) -> Rig:
