@@ -21,7 +21,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 MIXED = RESULTS / "mofa_ict_encoder_mixed_300w.pt"
-UPSAMPLE = 4
 
 
 def main() -> int:
@@ -34,13 +33,12 @@ def main() -> int:
     ap.add_argument("--output", type=Path, default=RESULTS / "mofa_ict_encoder_generator.pt")
     args = ap.parse_args()
 
-    import torch
     from mofa_real import SETTINGS
 
     from mi_face.data.images import write_png
     from mi_face.data.photo_corpus import build
     from mi_face.detect import detector
-    from mi_face.nets.generator import latents, load_generator, to_linear
+    from mi_face.nets.generator import for_detection, latents, load_generator
     from mi_face.nets.train import TrainConfig, export_encoder, train
 
     faces = args.work / "faces"
@@ -48,10 +46,7 @@ def main() -> int:
     net = load_generator()
     z = latents(args.faces, 2)
     for start in range(0, args.faces, 64):
-        with torch.no_grad():
-            big = torch.nn.functional.interpolate(net(z[start:start + 64]),
-                                                  scale_factor=UPSAMPLE, mode="bilinear")
-        for k, image in enumerate(to_linear(big)):
+        for k, image in enumerate(for_detection(net(z[start:start + 64]))):
             path = faces / f"face{start + k:05d}.png"
             if not path.is_file():
                 write_png(path, image)

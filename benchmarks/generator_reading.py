@@ -23,7 +23,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-UPSAMPLE = 4
 
 
 def main() -> int:
@@ -36,7 +35,6 @@ def main() -> int:
     ap.add_argument("--output", type=Path, default=RESULTS / "generator_reading.json")
     args = ap.parse_args()
 
-    import torch
 
     from mi_face.bench.real import box_nme, stage_landmarks_2d
     from mi_face.camera import Camera
@@ -45,17 +43,14 @@ def main() -> int:
     from mi_face.fitting.landmark_init import fit_landmarks_robust
     from mi_face.fitting.problem import Observation
     from mi_face.model.importers import load_model
-    from mi_face.nets.generator import latents, load_generator, to_linear
+    from mi_face.nets.generator import DETECTION_UPSAMPLE, for_detection, latents, load_generator
     from mi_face.nets.inference import Encoder
 
     t0 = time.perf_counter()
     model = load_model("ict")
     det = detector(args.detector)
     net = load_generator()
-    with torch.no_grad():
-        big = torch.nn.functional.interpolate(net(latents(args.samples, 0)),
-                                              scale_factor=UPSAMPLE, mode="bilinear")
-    images = to_linear(big)
+    images = for_detection(net(latents(args.samples, 0)))
     size = images.shape[1]
     camera = Camera.from_fov(size, size, 25.0)
     encoders = {p.stem: Encoder(p) for p in args.encoders}
@@ -87,7 +82,7 @@ def main() -> int:
     summary = {n: float(np.mean([r[n] for r in rows if r[n] is not None])) if rows else None
                for n in names}
     result = {"samples": args.samples, "detector": det.name, "found": found,
-              "upsample": UPSAMPLE, "nme_to_detector": summary, "rows": rows,
+              "upsample": DETECTION_UPSAMPLE, "nme_to_detector": summary, "rows": rows,
               "seconds": time.perf_counter() - t0}
     args.output.write_text(json.dumps(result, indent=1))
     print(table(result))

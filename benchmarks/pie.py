@@ -26,7 +26,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-UPSAMPLE = 4
 
 
 def default_photos() -> list[Path]:
@@ -58,9 +57,9 @@ def main() -> int:
     from mi_face.data.images import read_image_bounded
     from mi_face.detect import detector
     from mi_face.detect.recognition import FaceRecognizer, descriptor_distance
-    from mi_face.nets.generator import to_linear
+    from mi_face.nets.generator import DETECTION_UPSAMPLE, for_detection, to_linear
     from mi_face.nets.pie import MAX_PHOTO_PX, PIEConfig, PortraitTarget, embed
-    from mi_face.nets.rig_edits import Edit, edit_latents
+    from mi_face.nets.rig_edits import Edit, edit_latents, upsampled
     from mi_face.nets.stylerig import load_rig
 
     t0 = time.perf_counter()
@@ -82,7 +81,8 @@ def main() -> int:
         photo_id = rec.descriptor(image, face)
         target = PortraitTarget.of(rig, image, face.landmarks, face.confidence)
         gen = rig.reader.view.framing
-        target_lms = gen.to_photo(target.landmarks[0].numpy().astype(np.float64)) * UPSAMPLE
+        target_lms = DETECTION_UPSAMPLE * gen.to_photo(
+            target.landmarks[0].numpy().astype(np.float64))
         row = {"photo": path.name, "found": True}
         for name, cfg in methods.items():
             t = time.perf_counter()
@@ -92,8 +92,7 @@ def main() -> int:
             srgb = ((drawn[0] + 1) / 2).clamp(0, 1)
             goal = ((target.generated[0] + 1) / 2).clamp(0, 1)
             mse = float(((srgb - goal) ** 2).mean())
-            big = to_linear(torch.nn.functional.interpolate(drawn, scale_factor=UPSAMPLE,
-                                                            mode="bilinear"))[0]
+            big = for_detection(drawn)[0]
             m = {"psnr_db": 10 * np.log10(1 / max(mse, 1e-12)),
                  "seconds": time.perf_counter() - t,
                  "energy": history[-1]["energy"]}
@@ -122,7 +121,7 @@ def main() -> int:
                     per_edit[f"{component}_{k}"] = {}
             for key, entry in per_edit.items():
                 face_img = result.faces[key][0]
-                big = np.repeat(np.repeat(face_img, UPSAMPLE, 0), UPSAMPLE, 1)
+                big = upsampled(face_img, DETECTION_UPSAMPLE)
                 f = det.detect(big)
                 entry["recognition"] = descriptor_distance(rec.descriptor(big, f[0]),
                                                            photo_id) if f else None

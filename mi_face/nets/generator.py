@@ -108,6 +108,18 @@ def to_linear(images: torch.Tensor) -> np.ndarray:
     return srgb_to_linear(srgb).astype(np.float32)
 
 
+DETECTION_UPSAMPLE = 4  # the detectors' smallest faces are larger than 64 px
+
+
+def for_detection(images: torch.Tensor) -> np.ndarray:
+    """(B, 3, SIZE, SIZE) generator output -> (B, 4 SIZE, 4 SIZE, 3) linear RGB, upsampled
+    bilinearly for the face detectors; landmarks found there are DETECTION_UPSAMPLE times the
+    generator's pixel coordinates."""
+    with torch.no_grad():
+        return to_linear(nn.functional.interpolate(images, scale_factor=DETECTION_UPSAMPLE,
+                                                   mode="bilinear"))
+
+
 def sample(net: FaceGenerator, n: int, seed: int = 0) -> np.ndarray:
     """(n, SIZE, SIZE, 3) linear RGB faces of `n` prior latents."""
     if n < 1:

@@ -46,11 +46,17 @@ from torch import nn
 from ..errors import ConfigError
 from ..fileio import atomic_path, atomic_write_text
 from .checkpoints import load_checkpoint, run_folder
-from .generator import LATENT, SIZE, FaceGenerator, load_generator
+from .generator import (
+    DETECTION_UPSAMPLE,
+    LATENT,
+    SIZE,
+    FaceGenerator,
+    for_detection,
+    load_generator,
+)
 
 # The semantic components (ch. 7.3) and the parts of the face model's code that hold them.
 COMPONENTS = {"pose": "rotation", "expression": "delta", "light": "gamma"}
-UPSAMPLE = 4  # the detector reads the generator's faces 4x upsampled (64 -> 256 px)
 LATENT_CODE = 32  # l_i of the RigNet encoder (ch. 7.5)
 
 
@@ -85,7 +91,7 @@ class GeneratorView(nn.Module):
 
     def landmarks_to_view(self, upsampled_uv: np.ndarray) -> np.ndarray:
         """Landmarks (..., 2) detected on the 4x-upsampled generator image -> view pixels."""
-        return self.framing.to_net(np.asarray(upsampled_uv) / UPSAMPLE)
+        return self.framing.to_net(np.asarray(upsampled_uv) / DETECTION_UPSAMPLE)
 
 
 class FaceReader(nn.Module):
@@ -138,12 +144,8 @@ class FaceReader(nn.Module):
 def detect_generated(generator: FaceGenerator, z: torch.Tensor, detector) -> list:
     """The detector's first face (or None) on each latent's face, read 4x upsampled (the
     detectors' smallest faces are larger than 64 px); coordinates of the upsampled image."""
-    from .generator import to_linear
-
-    with torch.no_grad():
-        big = nn.functional.interpolate(generator(z), scale_factor=UPSAMPLE, mode="bilinear")
     out = []
-    for image in to_linear(big):
+    for image in for_detection(generator(z)):
         faces = detector.detect(image)
         out.append(faces[0] if faces else None)
     return out
@@ -160,7 +162,7 @@ def default_framing(generator: FaceGenerator, model, camera, n: int = 64, seed: 
     if len(faces) < n // 4:
         raise ConfigError(f"the detector found {len(faces)} of {n} generated faces; the "
                           "generator's faces cannot be framed")
-    mean = np.mean([f.landmarks for f in faces], 0) / UPSAMPLE
+    mean = np.mean([f.landmarks for f in faces], 0) / DETECTION_UPSAMPLE
     return Framing.of(model, camera, mean, np.ones(68, bool))
 
 
@@ -237,8 +239,6 @@ class Controls:
         s = layout.slices()
         self.layout = layout
         self.parts = {name: s[part] for name, part in COMPONENTS.items()}
-        self.columns = np.concatenate([np.arange(sl.start, sl.stop)
-                                       for sl in self.parts.values()])
         self.mean = torch.as_tensor(mean, dtype=torch.float32)
         self.std = torch.as_tensor(std, dtype=torch.float32)
         offsets = np.cumsum([0] + [sl.stop - sl.start for sl in self.parts.values()])
